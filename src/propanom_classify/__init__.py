@@ -1,0 +1,1 @@
+"""propanom_classify."""

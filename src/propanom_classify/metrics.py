@@ -1,0 +1,190 @@
+"""Per-timestep classification metrics, the post-failure correction, and per-trial reports.
+
+All precision/recall/F1 numbers come from ``sklearn.metrics.precision_recall_fscore_support``.
+Averages (macro, weighted, micro) are over the classes present in the labels or the
+predictions (scikit-learn's default label set), with ``zero_division=0``; the per-class table
+lists all 25 classes with their support.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+from sklearn.metrics import confusion_matrix, precision_recall_fscore_support
+
+from propanom_sim.catalog import CLASSES, N_CLASSES, NOMINAL, confusable_set
+
+
+def timestep_scores(y_true: np.ndarray, y_pred: np.ndarray) -> dict[str, Any]:
+    """Precision, recall, F1 (macro, weighted, micro) and per-class values over all samples."""
+    t = np.asarray(y_true).ravel()
+    p = np.asarray(y_pred).ravel()
+    if t.shape != p.shape:
+        raise ValueError(f"y_true and y_pred differ in size: {t.shape} vs {p.shape}")
+    out: dict[str, Any] = {"n_samples": int(t.size)}
+    for avg in ("macro", "weighted", "micro"):
+        pr, rc, f1, _ = precision_recall_fscore_support(t, p, average=avg, zero_division=0)
+        out[avg] = {"precision": float(pr), "recall": float(rc), "f1": float(f1)}
+    pr, rc, f1, sup = precision_recall_fscore_support(
+        t, p, labels=np.arange(N_CLASSES), average=None, zero_division=0
+    )
+    out["per_class"] = [
+        {
+            "class_id": k,
+            "name": CLASSES[k],
+            "precision": float(pr[k]),
+            "recall": float(rc[k]),
+            "f1": float(f1[k]),
+            "support": int(sup[k]),
+        }
+        for k in range(N_CLASSES)
+    ]
+    return out
+
+
+def correct_post_failure(
+    y_true: np.ndarray,
+    y_pred: np.ndarray,
+    class_ids: np.ndarray,
+    anomaly_end: np.ndarray,
+    times: np.ndarray,
+) -> np.ndarray:
+    """The paper's 'corrected' predictions (III.A, Fig. 6): forgive confusable classes post-failure.
+
+    For trial m of class c, a predicted sample at time t counts as correct (the prediction is
+    replaced by the label) exactly when all of:
+
+    - ``t > anomaly_end[m]`` (the injected failure has ended; NaN = nominal, never corrected);
+    - ``y_true[m, t] == c`` (the label says the trial's anomaly is still visible: with
+      relabeled labels, a detector-extended residual; where the label is nominal, no
+      correction, so a false alarm stays a false alarm);
+    - ``y_pred[m, t]`` is in ``confusable_set(c)`` (same component, post-failure look-alike).
+
+    Only which-class confusions are forgiven, never anomalous-vs-nominal errors. With truth
+    labels the label after the failure end is nominal, so the correction changes nothing
+    there. Inputs: y (M, T), class_ids (M,), anomaly_end (M,) [s], times (T,) [s].
+    """
+    y_true = np.asarray(y_true)
+    y_pred = np.asarray(y_pred)
+    class_ids = np.asarray(class_ids)
+    end = np.asarray(anomaly_end, dtype=np.float64)
+    if y_true.shape != y_pred.shape or y_true.ndim != 2:
+        raise ValueError(f"y_true and y_pred must both be (M, T), got {y_true.shape}, {y_pred.shape}")
+    m, t = y_true.shape
+    if class_ids.shape != (m,) or end.shape != (m,) or np.shape(times) != (t,):
+        raise ValueError("class_ids and anomaly_end must be (M,), times (T,)")
+    accept = np.zeros((N_CLASSES, N_CLASSES), dtype=bool)  # accept[c, k]: k forgiven for c
+    for c in range(N_CLASSES):
+        accept[c, sorted(confusable_set(c))] = True
+    with np.errstate(invalid="ignore"):
+        after = np.asarray(times)[None, :] > end[:, None]  # NaN end -> False
+    fix = after & (y_true == class_ids[:, None]) & accept[class_ids[:, None], y_pred]
+    return np.where(fix, y_true, y_pred)
+
+
+def confusion_counts(y_true: np.ndarray, y_pred: np.ndarray) -> np.ndarray:
+    """(25, 25) counts, rows = true class, columns = predicted class."""
+    return confusion_matrix(
+        np.asarray(y_true).ravel(), np.asarray(y_pred).ravel(), labels=np.arange(N_CLASSES)
+    )
+
+
+def normalize_rows(counts: np.ndarray) -> np.ndarray:
+    """Row-normalized confusion matrix (a class with no samples gives a zero row)."""
+    counts = np.asarray(counts, dtype=np.float64)
+    total = counts.sum(1, keepdims=True)
+    return np.divide(counts, total, out=np.zeros_like(counts), where=total > 0)
+
+
+def first_reports(y_pred: np.ndarray, debounce: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Per trial, the first reported anomaly: (class id or -1, sample index of the report or -1).
+
+    A report is issued at sample t when the last ``debounce`` predictions (t - k + 1 .. t) are
+    all the same non-nominal class; ``debounce=1`` is the first non-nominal prediction. The
+    index is when the report is issued (what an operator sees live), not when the run began.
+    """
+    y = np.asarray(y_pred)
+    k = int(debounce)
+    if k < 1:
+        raise ValueError(f"debounce must be >= 1, got {debounce}")
+    m, t = y.shape
+    cls = np.full(m, -1, dtype=np.int64)
+    at = np.full(m, -1, dtype=np.int64)
+    if t < k:
+        return cls, at
+    w = sliding_window_view(y, k, axis=1)  # (M, T-k+1, k)
+    hit = (w != NOMINAL).all(-1) & (w == w[..., :1]).all(-1)
+    any_hit = hit.any(1)
+    first = hit.argmax(1)
+    rows = np.flatnonzero(any_hit)
+    at[rows] = first[rows] + k - 1
+    cls[rows] = y[rows, at[rows]]
+    return cls, at
+
+
+def trial_reports(
+    y_pred: np.ndarray,
+    class_ids: np.ndarray,
+    anomaly_start: np.ndarray,
+    times: np.ndarray,
+    debounce: int = 1,
+) -> dict[str, Any]:
+    """First-reported-class accuracy and detection delay over trials.
+
+    Anomaly trials: accuracy = first reported class == trial class (also within the confusable
+    set); delay = time of the first report - anomaly start [s] (negative: a report before the
+    injection, i.e. a false alarm that happened to come first); undetected trials have no delay.
+    Nominal trials: false-alarm rate = fraction with any report.
+    """
+    class_ids = np.asarray(class_ids)
+    start = np.asarray(anomaly_start, dtype=np.float64)
+    times = np.asarray(times)
+    cls, at = first_reports(y_pred, debounce)
+    anomalous = class_ids != NOMINAL
+    detected = at >= 0
+    delay = np.where(detected & anomalous, times[np.maximum(at, 0)] - start, np.nan)
+    exact = anomalous & (cls == class_ids)
+    confusable = np.array(
+        [a and c in confusable_set(int(k)) for a, c, k in zip(anomalous, cls, class_ids, strict=True)],
+        dtype=bool,
+    )
+    n_anom = int(anomalous.sum())
+    n_nom = int((~anomalous).sum())
+    d = delay[np.isfinite(delay)]
+    per_class = []
+    for k in range(1, N_CLASSES):
+        sel = class_ids == k
+        if sel.any():
+            dk = delay[sel][np.isfinite(delay[sel])]
+            per_class.append(
+                {
+                    "class_id": k,
+                    "name": CLASSES[k],
+                    "n_trials": int(sel.sum()),
+                    "first_class_accuracy": float(exact[sel].mean()),
+                    "detected": float(detected[sel].mean()),
+                    "median_delay_s": float(np.median(dk)) if dk.size else None,
+                }
+            )
+    return {
+        "debounce": int(debounce),
+        "n_anomaly_trials": n_anom,
+        "n_nominal_trials": n_nom,
+        "first_class_accuracy": float(exact.sum() / n_anom) if n_anom else None,
+        "first_class_accuracy_confusable": float(confusable.sum() / n_anom) if n_anom else None,
+        "detected_fraction": float(detected[anomalous].mean()) if n_anom else None,
+        "delay_s": {
+            "mean": float(d.mean()) if d.size else None,
+            "median": float(np.median(d)) if d.size else None,
+            "p90": float(np.percentile(d, 90)) if d.size else None,
+        },
+        "false_alarm_rate_nominal": float(detected[~anomalous].mean()) if n_nom else None,
+        "per_class": per_class,
+        "per_trial": {
+            "reported_class": cls.tolist(),
+            "report_index": at.tolist(),
+            "delay_s": [None if not np.isfinite(x) else float(x) for x in delay],
+        },
+    }

@@ -1,0 +1,204 @@
+"""The LSTM classifier (paper II.D) and its batch and live prediction paths.
+
+Network: per-channel normalization (training-split mean/std, stored as buffers so the model
+file is self-contained) -> stacked ``nn.LSTM`` layers of 100, 75, 50 units (batch_first) ->
+a per-timestep ``nn.Linear`` to 25 class logits. Input is SI units, output logits.
+
+Batch prediction follows the training scheme (windows.py): each sample's probabilities come
+from the window in which it lies in the last 50 positions, so it sees 51..100 samples of
+context (1..100 in the first window). The live path (:meth:`Classifier.proba_latest`,
+:class:`LiveClassifier`) runs the model from a zero state over the last
+``min(t + 1, 100)`` samples, so after the first 100 samples it always sees 100. The two agree
+exactly for t < 100 and at the last position of every window, and elsewhere differ only in
+how much (trained-for) context the sample has: live is within the trained range, at its top.
+``predict_proba(..., context="live")`` reproduces the live outputs in batch (about ``stride``,
+i.e. 50, times the compute) when an evaluation must match the node exactly.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from propanom_classify.windows import WindowScheme, from_windows, to_windows
+from propanom_sim.catalog import CHANNELS, N_CLASSES
+
+HIDDEN: tuple[int, ...] = (100, 75, 50)
+
+
+class LSTMNet(nn.Module):
+    """Normalize -> stacked LSTMs -> per-timestep linear; (B, L, C) SI -> (B, L, classes)."""
+
+    def __init__(
+        self,
+        n_channels: int = len(CHANNELS),
+        hidden: Sequence[int] = HIDDEN,
+        n_classes: int = N_CLASSES,
+    ) -> None:
+        super().__init__()
+        self.n_channels = int(n_channels)
+        self.hidden = tuple(int(h) for h in hidden)
+        self.n_classes = int(n_classes)
+        self.register_buffer("mean", torch.zeros(n_channels))
+        self.register_buffer("std", torch.ones(n_channels))
+        sizes = (n_channels, *self.hidden)
+        self.lstms = nn.ModuleList(
+            nn.LSTM(sizes[i], sizes[i + 1], batch_first=True) for i in range(len(self.hidden))
+        )
+        self.head = nn.Linear(sizes[-1], n_classes)
+
+    def set_normalization(self, mean: np.ndarray, std: np.ndarray) -> None:
+        """Store per-channel statistics (a zero std is stored as 1: a constant channel)."""
+        std = np.where(np.asarray(std) > 0, std, 1.0)
+        self.mean.copy_(torch.as_tensor(np.asarray(mean), dtype=torch.float32))
+        self.std.copy_(torch.as_tensor(std, dtype=torch.float32))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        z = (x - self.mean) / self.std
+        for lstm in self.lstms:
+            z, _ = lstm(z)
+        return self.head(z)
+
+
+def channel_stats(sensors: np.ndarray, indices: np.ndarray, chunk: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """Per-channel mean and std over the trials ``indices`` of a (N, T, C) (memmapped) array.
+
+    Accumulated in float64 over chunks of trials, so a memmapped set is never read whole.
+    """
+    indices = np.sort(np.asarray(indices))
+    c = sensors.shape[-1]
+    s1 = np.zeros(c)
+    s2 = np.zeros(c)
+    count = 0
+    for i in range(0, len(indices), chunk):
+        block = np.asarray(sensors[indices[i : i + chunk]], dtype=np.float64).reshape(-1, c)
+        s1 += block.sum(0)
+        s2 += np.square(block).sum(0)
+        count += block.shape[0]
+    mean = s1 / count
+    var = np.maximum(s2 / count - mean**2, 0.0)
+    return mean, np.sqrt(var)
+
+
+def predict_logits(
+    net: LSTMNet,
+    sensors: torch.Tensor,
+    scheme: WindowScheme,
+    *,
+    scored: bool = False,
+) -> torch.Tensor:
+    """(B, T, C) -> (B, T', classes) logits by the window scheme (T' = T unless ``scored``)."""
+    plan = scheme.plan(sensors.shape[1])
+    out = net(to_windows(sensors, plan))
+    return from_windows(out, plan, sensors.shape[0], scored=scored)
+
+
+class Classifier:
+    """A trained model: network, window scheme and file header; what :func:`load_model` returns."""
+
+    def __init__(
+        self,
+        net: LSTMNet,
+        scheme: WindowScheme,
+        header: dict[str, Any] | None = None,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        self.device = torch.device(device)
+        self.net = net.to(self.device).eval()
+        self.scheme = scheme
+        self.header = header or {}
+
+    @property
+    def n_classes(self) -> int:
+        return self.net.n_classes
+
+    @torch.inference_mode()
+    def predict_proba(
+        self,
+        sensors: np.ndarray,
+        *,
+        batch_size: int = 32,
+        context: str = "window",
+    ) -> np.ndarray:
+        """Class probabilities (M, T, 25) float32 for sensors (M, T, 7) in SI units.
+
+        ``context="window"``: the training scheme (each sample from the window where it is in
+        the last 50). ``context="live"``: each sample from the last ``min(t+1, 100)`` samples,
+        identical to the live node, at about ``stride`` (50) times the cost.
+        """
+        x = np.asarray(sensors)
+        if x.ndim == 2:
+            x = x[None]
+        if x.ndim != 3 or x.shape[-1] != self.net.n_channels:
+            raise ValueError(f"sensors must be (M, T, {self.net.n_channels}), got {np.shape(sensors)}")
+        if context not in ("window", "live"):
+            raise ValueError(f"context must be 'window' or 'live', got {context!r}")
+        out = np.empty((*x.shape[:2], self.n_classes), dtype=np.float32)
+        for i in range(0, x.shape[0], batch_size):
+            xb = torch.as_tensor(np.asarray(x[i : i + batch_size], dtype=np.float32), device=self.device)
+            if context == "window":
+                logits = predict_logits(self.net, xb, self.scheme)
+            else:
+                logits = self._live_logits(xb)
+            out[i : i + batch_size] = torch.softmax(logits.float(), -1).cpu().numpy()
+        return out
+
+    def _live_logits(self, x: torch.Tensor, chunk: int = 512) -> torch.Tensor:
+        """Batch equivalent of the live path: the window ending at every sample."""
+        b, t, c = x.shape
+        length = min(self.scheme.length, t)
+        head = self.net(x[:, :length])  # samples 0..length-1 from the first window
+        if t == length:
+            return head
+        ends = torch.arange(length, t, device=x.device)
+        idx = ends[:, None] - length + 1 + torch.arange(length, device=x.device)[None, :]
+        tails = []
+        for j in range(0, len(ends), chunk):
+            w = x[:, idx[j : j + chunk]].reshape(-1, length, c)
+            tails.append(self.net(w)[:, -1].reshape(b, -1, self.n_classes))
+        return torch.cat([head, *tails], dim=1)
+
+    @torch.inference_mode()
+    def proba_latest(self, recent: np.ndarray) -> np.ndarray:
+        """Probabilities (25,) of the newest sample given the last <= 100 samples (n, 7) SI.
+
+        Runs from a zero state over ``recent[-length:]``: the live node's per-sample call.
+        """
+        r = np.asarray(recent, dtype=np.float32)
+        if r.ndim != 2 or r.shape[1] != self.net.n_channels or r.shape[0] < 1:
+            raise ValueError(f"recent must be (n >= 1, {self.net.n_channels}), got {r.shape}")
+        xb = torch.as_tensor(r[-self.scheme.length :], device=self.device)[None]
+        return torch.softmax(self.net(xb)[0, -1].float(), -1).cpu().numpy()
+
+    def live(self) -> LiveClassifier:
+        """A per-sample streaming wrapper (ring buffer of the last 100 samples)."""
+        return LiveClassifier(self)
+
+
+class LiveClassifier:
+    """Push one sample at a time, get its probabilities; :meth:`reset` at a new trial."""
+
+    def __init__(self, classifier: Classifier) -> None:
+        self.classifier = classifier
+        self._buf: deque[np.ndarray] = deque(maxlen=classifier.scheme.length)
+
+    def reset(self) -> None:
+        self._buf.clear()
+
+    def __len__(self) -> int:
+        return len(self._buf)
+
+    def push(self, sample: np.ndarray) -> np.ndarray:
+        """Append one (7,) SI sample; returns its (25,) probabilities. Refuses non-finite input."""
+        s = np.asarray(sample, dtype=np.float32)
+        if s.shape != (self.classifier.net.n_channels,):
+            raise ValueError(f"sample must be ({self.classifier.net.n_channels},), got {s.shape}")
+        if not np.isfinite(s).all():
+            raise ValueError("sample is not finite")
+        self._buf.append(s)
+        return self.classifier.proba_latest(np.stack(self._buf))

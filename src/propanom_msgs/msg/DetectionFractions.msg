@@ -1,0 +1,17 @@
+# Mahalanobis-distance detection fractions for one sample (paper Eqs. 2-4).
+# A fraction is the M-distance over the nominal cutoff: above 1 is off-nominal.
+# Provisional values use backward windows only and are published at once; the final value
+# for a sample follows when its forward windows are complete (window size - 1 samples later).
+
+std_msgs/Header header        # stamp: the stamp of the sensor sample these fractions describe
+string trial_id               # the run this sample belongs to
+uint32 sample_index           # index of the described sample, 0-based
+float64 elapsed               # s since the start of operations of the described sample
+float64 overall               # F_ovr: max over window sizes of forward_backward (NaN if unavailable)
+bool anomalous                # overall > 1
+uint32[] window_sizes         # window sizes T in samples, e.g. [1, 20, 100]
+uint32[] window_strides       # stride of each window size in samples, e.g. [1, 1, 5]
+float64[] forward_backward    # F_FB per window size (provisional: the backward window only)
+string[] channel_names        # channels of per_channel, in order
+float64[] per_channel         # per-channel overall fraction, for diagnosis (which sensor is off)
+bool final                    # false for provisional values, true once forward windows are complete

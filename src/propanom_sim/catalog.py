@@ -1,0 +1,159 @@
+"""The telemetry schema every package shares: sensor channels, valves, anomaly classes.
+
+This module is the one place that defines these facts. Detector, classifier, nodes, bag
+tools and docs import them from here; nothing else spells a channel or class name.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+#: Sensor channels in output order (columns of ``trial.sensors`` and ``SensorFrame.values``).
+CHANNELS: tuple[str, ...] = (
+    "tower_pressure",
+    "tower_temperature",
+    "bottle_pressure",
+    "bottle_temperature",
+    "ullage_pressure",
+    "ullage_temperature",
+    "lox_level",
+)
+
+#: SI unit of each channel, same order as :data:`CHANNELS`.
+CHANNEL_UNITS: tuple[str, ...] = ("Pa", "K", "Pa", "K", "Pa", "K", "m")
+
+#: Valves in output order (columns of ``trial.valve_position`` and ``ValveStates``).
+VALVES: tuple[str, ...] = ("SOV-TOW", "SOV-HB", "SOV-PT1", "SOV-PT2", "LRV")
+
+
+class Component(str, Enum):
+    """A failing component of the catalog; SOV-PT1 and SOV-PT2 fail together."""
+
+    SOV_TOW = "SOV-TOW"
+    SOV_HB = "SOV-HB"
+    SOV_PT = "SOV-PT1,2"
+    LRV = "LRV"
+
+
+class FailureMode(str, Enum):
+    """The kind of valve failure a class injects."""
+
+    NOMINAL = "nominal"
+    FAIL_CLOSED = "fail closed"
+    FAIL_OPEN = "fail open"
+    INTERNAL_LEAKAGE = "internal leakage"
+    SLOW_OPENING = "slow opening"
+    SLOW_CLOSING = "slow closing"
+    HIGH_CRACK = "high crack"
+    LOW_CRACK = "low crack"
+    LOCKUP_FAILURE = "lockup failure"
+    HIGH_RESEAT = "high reseat"
+    LOW_RESEAT = "low reseat"
+
+
+class Duration(str, Enum):
+    """How long an injected anomaly lasts (design.md, anomaly catalog)."""
+
+    NONE = "none"  # nominal
+    SHORT = "short"  # about 1 s: fail open, fail closed
+    MEDIUM = "medium"  # 40-100 s: internal leakage
+    TO_END = "to end"  # from the start time to the end of the run
+
+
+@dataclass(frozen=True)
+class AnomalyClass:
+    """One of the 25 classes: its id, component, failure mode and duration kind."""
+
+    id: int
+    component: Component | None
+    mode: FailureMode
+    duration: Duration
+
+    @property
+    def name(self) -> str:
+        if self.component is None:
+            return "nominal"
+        return f"{self.component.value} {self.mode.value}"
+
+
+def _duration(mode: FailureMode) -> Duration:
+    if mode in (FailureMode.FAIL_OPEN, FailureMode.FAIL_CLOSED):
+        return Duration.SHORT
+    if mode is FailureMode.INTERNAL_LEAKAGE:
+        return Duration.MEDIUM
+    return Duration.TO_END
+
+
+def _build() -> tuple[AnomalyClass, ...]:
+    sov_modes = (
+        FailureMode.FAIL_CLOSED,
+        FailureMode.FAIL_OPEN,
+        FailureMode.INTERNAL_LEAKAGE,
+        FailureMode.SLOW_OPENING,
+        FailureMode.SLOW_CLOSING,
+    )
+    lrv_modes = (
+        FailureMode.HIGH_CRACK,
+        FailureMode.LOW_CRACK,
+        FailureMode.LOCKUP_FAILURE,
+        FailureMode.FAIL_CLOSED,
+        FailureMode.FAIL_OPEN,
+        FailureMode.SLOW_OPENING,
+        FailureMode.SLOW_CLOSING,
+        FailureMode.HIGH_RESEAT,
+        FailureMode.LOW_RESEAT,
+    )
+    classes = [AnomalyClass(0, None, FailureMode.NOMINAL, Duration.NONE)]
+    for component in (Component.SOV_TOW, Component.SOV_HB, Component.SOV_PT):
+        for mode in sov_modes:
+            classes.append(AnomalyClass(len(classes), component, mode, _duration(mode)))
+    for mode in lrv_modes:
+        classes.append(AnomalyClass(len(classes), Component.LRV, mode, _duration(mode)))
+    return tuple(classes)
+
+
+#: All 25 classes; index = class id.
+ANOMALY_CLASSES: tuple[AnomalyClass, ...] = _build()
+
+#: Class names; index = class id.
+CLASSES: tuple[str, ...] = tuple(c.name for c in ANOMALY_CLASSES)
+
+NOMINAL: int = 0
+N_CLASSES: int = len(CLASSES)
+
+#: Failure modes whose post-failure residuals look alike on one component (paper lesson 4, Fig. 6).
+CONFUSABLE_MODES: frozenset[FailureMode] = frozenset(
+    {
+        FailureMode.FAIL_OPEN,
+        FailureMode.INTERNAL_LEAKAGE,
+        FailureMode.SLOW_OPENING,
+        FailureMode.SLOW_CLOSING,
+    }
+)
+
+
+def confusable_set(class_id: int) -> frozenset[int]:
+    """Class ids accepted for ``class_id`` after its failure has ended (itself included).
+
+    Per component: fail open, internal leakage, slow opening and slow closing are confusable
+    once the valve is no longer failed. Other classes are confusable only with themselves.
+    """
+    c = class_by_id(class_id)
+    if c.mode not in CONFUSABLE_MODES:
+        return frozenset({class_id})
+    return frozenset(
+        k.id for k in ANOMALY_CLASSES if k.component is c.component and k.mode in CONFUSABLE_MODES
+    )
+
+
+def class_by_id(class_id: int) -> AnomalyClass:
+    """The class with this id; ValueError naming the id when there is none."""
+    if isinstance(class_id, bool) or not isinstance(class_id, int | np.integer):
+        raise ValueError(f"class_id must be an integer in 0..{N_CLASSES - 1}, got {class_id!r}")
+    if not 0 <= int(class_id) < N_CLASSES:
+        raise ValueError(f"class_id must be in 0..{N_CLASSES - 1}, got {class_id}")
+    return ANOMALY_CLASSES[int(class_id)]
+

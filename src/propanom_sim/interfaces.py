@@ -1,0 +1,175 @@
+"""The project's topics: names, message types, QoS profiles, and the rosbags typestore.
+
+Every node, recorder, player and bag converter takes its topic definitions from here, so a
+generated bag, a live run and a replay agree on names, types and QoS. This module imports
+no rclpy at import time: offline tools (the generator, bag conversion) use the rosbags side,
+nodes call :meth:`QosSpec.to_rclpy` and :meth:`Topic.msg_class`.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import sys
+from dataclasses import dataclass
+from enum import Enum
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
+from rosbags.interfaces import QosTime as _QosTime
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+if TYPE_CHECKING:
+    from rclpy.qos import QoSProfile
+    from rosbags.typesys.store import Typestore
+
+MSG_PACKAGE = "propanom_msgs"
+
+#: The message types of propanom_msgs, dependencies first.
+MSG_TYPES: tuple[str, ...] = (
+    "Setting",
+    "SensorFrame",
+    "ValveStates",
+    "AnomalyTruth",
+    "TrialInfo",
+    "DetectionFractions",
+    "ClassProbabilities",
+)
+
+
+class Reliability(str, Enum):
+    RELIABLE = "reliable"
+    BEST_EFFORT = "best_effort"
+
+
+class Durability(str, Enum):
+    VOLATILE = "volatile"
+    TRANSIENT_LOCAL = "transient_local"
+
+
+@dataclass(frozen=True)
+class QosSpec:
+    """A keep-last QoS profile, convertible to rclpy and to rosbag2 metadata."""
+
+    depth: int
+    reliability: Reliability = Reliability.RELIABLE
+    durability: Durability = Durability.VOLATILE
+
+    def to_rclpy(self) -> QoSProfile:
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=self.depth,
+            reliability=ReliabilityPolicy[self.reliability.name],
+            durability=DurabilityPolicy[self.durability.name],
+        )
+
+    def to_rosbags(self) -> Qos:
+        """The profile as rosbags writes it into metadata.yaml (offered_qos_profiles)."""
+        zero = _QosTime(sec=0, nsec=0)  # 0 = the rmw default (no deadline, no lifespan)
+        return Qos(
+            history=QosHistory.KEEP_LAST,
+            depth=self.depth,
+            reliability=QosReliability[self.reliability.name],
+            durability=QosDurability[self.durability.name],
+            deadline=zero,
+            lifespan=zero,
+            liveliness=QosLiveliness.AUTOMATIC,
+            liveliness_lease_duration=zero,
+            avoid_ros_namespace_conventions=False,
+        )
+
+
+#: Per-sample streams: reliable with a deep queue, so a consumer that falls behind for a
+#: second (435 samples at 200x real time) drops nothing.
+SAMPLE_QOS = QosSpec(depth=1000)
+#: Run descriptions: transient local, so a late subscriber still learns the current run.
+LATCHED_QOS = QosSpec(depth=1, durability=Durability.TRANSIENT_LOCAL)
+#: /diagnostics as diagnostic_updater publishes it.
+DIAGNOSTICS_QOS = QosSpec(depth=10)
+#: /clock as rosbag2's player publishes it.
+CLOCK_QOS = QosSpec(depth=1, reliability=Reliability.BEST_EFFORT)
+
+
+@dataclass(frozen=True)
+class Topic:
+    """A topic of the graph: its name, its ROS type (``pkg/msg/Name``) and its QoS."""
+
+    name: str
+    msgtype: str
+    qos: QosSpec
+
+    def msg_class(self) -> type:
+        """The rclpy message class (imports the generated Python module)."""
+        package, _, name = self.msgtype.split("/")
+        return getattr(importlib.import_module(f"{package}.msg"), name)
+
+
+SENSORS = Topic("/propanom/sensors", f"{MSG_PACKAGE}/msg/SensorFrame", SAMPLE_QOS)
+VALVES = Topic("/propanom/valves", f"{MSG_PACKAGE}/msg/ValveStates", SAMPLE_QOS)
+TRUTH = Topic("/propanom/truth", f"{MSG_PACKAGE}/msg/AnomalyTruth", SAMPLE_QOS)
+TRIAL = Topic("/propanom/trial", f"{MSG_PACKAGE}/msg/TrialInfo", LATCHED_QOS)
+DETECTION = Topic("/propanom/detection", f"{MSG_PACKAGE}/msg/DetectionFractions", SAMPLE_QOS)
+DETECTION_PROVISIONAL = Topic(
+    "/propanom/detection/provisional", f"{MSG_PACKAGE}/msg/DetectionFractions", SAMPLE_QOS
+)
+CLASSIFICATION = Topic(
+    "/propanom/classification", f"{MSG_PACKAGE}/msg/ClassProbabilities", SAMPLE_QOS
+)
+DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", DIAGNOSTICS_QOS)
+CLOCK = Topic("/clock", "rosgraph_msgs/msg/Clock", CLOCK_QOS)
+
+#: What a simulator or a replay publishes: the telemetry of one run.
+TELEMETRY_TOPICS: tuple[Topic, ...] = (TRIAL, SENSORS, VALVES, TRUTH)
+#: Every topic of the graph.
+TOPICS: tuple[Topic, ...] = (
+    *TELEMETRY_TOPICS,
+    DETECTION,
+    DETECTION_PROVISIONAL,
+    CLASSIFICATION,
+    DIAGNOSTICS,
+    CLOCK,
+)
+
+
+def topic_by_name(name: str) -> Topic:
+    """The project topic called ``name``; ValueError listing the known ones otherwise."""
+    for topic in TOPICS:
+        if topic.name == name:
+            return topic
+    known = ", ".join(t.name for t in TOPICS)
+    raise ValueError(f"unknown topic {name!r}; the project's topics are {known}")
+
+
+def msg_dir() -> Path:
+    """The folder holding propanom_msgs' .msg files.
+
+    The installed package puts them in ``<prefix>/share/propanom_msgs/msg``; a source checkout
+    has them in ``src/propanom_msgs/msg``. Both hold the same files.
+    """
+    candidates = [
+        Path(sys.prefix) / "share" / MSG_PACKAGE / "msg",
+        Path(__file__).resolve().parents[1] / MSG_PACKAGE / "msg",
+    ]
+    for candidate in candidates:
+        if (candidate / "SensorFrame.msg").is_file():
+            return candidate
+    raise FileNotFoundError(
+        f"no {MSG_PACKAGE} .msg files found in {', '.join(map(str, candidates))}; "
+        "run `make` to build and install propanom_msgs"
+    )
+
+
+@functools.cache
+def typestore() -> Typestore:
+    """The Jazzy typestore with propanom_msgs' types registered (built once per process)."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    folder = msg_dir()
+    types = {}
+    for name in MSG_TYPES:
+        text = (folder / f"{name}.msg").read_text()
+        types.update(get_types_from_msg(text, f"{MSG_PACKAGE}/msg/{name}"))
+    store.register(types)
+    return store

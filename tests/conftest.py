@@ -1,0 +1,77 @@
+"""Shared fixtures: a private ROS 2 context and domain per test, and a bounded spin helper.
+
+Each ROS test gets its own rclpy Context and ROS domain id (from domain_coordinator, which
+reserves the id with a lock port so parallel test processes never share one), a
+SingleThreadedExecutor on that context, and ``spin_until``: a spin loop with a deadline that
+fails the test with a readable message instead of hanging.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+
+# Discovery stays on this host: tests never talk to another machine's participants.
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
+@pytest.fixture
+def ros_domain_id() -> Iterator[int]:
+    """A ROS domain id no other test process on this machine is using."""
+    import domain_coordinator
+
+    with domain_coordinator.domain_id() as domain_id:
+        yield domain_id
+
+
+@pytest.fixture
+def ros_context(ros_domain_id: int):
+    """An initialised rclpy Context of this test's own, shut down afterwards."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def executor(ros_context):
+    """A SingleThreadedExecutor on this test's context; its nodes are destroyed afterwards."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    ex = SingleThreadedExecutor(context=ros_context)
+    try:
+        yield ex
+    finally:
+        for node in list(ex.get_nodes()):
+            ex.remove_node(node)
+            node.destroy_node()
+        ex.shutdown(timeout_sec=1.0)
+
+
+SpinUntil = Callable[..., None]
+
+
+@pytest.fixture
+def spin_until(executor) -> SpinUntil:
+    """``spin_until(predicate, timeout=5.0, what="...")``: spin until predicate() is true.
+
+    Spins the test's executor in 50 ms slices; fails the test naming ``what`` when the
+    deadline passes first.
+    """
+
+    def _spin_until(predicate: Callable[[], bool], timeout: float = 5.0, what: str = "") -> None:
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline:
+                pytest.fail(f"timed out after {timeout:.1f} s waiting for {what or predicate}")
+            executor.spin_once(timeout_sec=0.05)
+
+    return _spin_until
