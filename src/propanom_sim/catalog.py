@@ -7,7 +7,7 @@ tools and docs import them from here; nothing else spells a channel or class nam
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
@@ -29,7 +29,7 @@ CHANNEL_UNITS: tuple[str, ...] = ("Pa", "K", "Pa", "K", "Pa", "K", "m")
 VALVES: tuple[str, ...] = ("SOV-TOW", "SOV-HB", "SOV-PT1", "SOV-PT2", "LRV")
 
 
-class Component(str, Enum):
+class Component(StrEnum):
     """A failing component of the catalog; SOV-PT1 and SOV-PT2 fail together."""
 
     SOV_TOW = "SOV-TOW"
@@ -38,7 +38,7 @@ class Component(str, Enum):
     LRV = "LRV"
 
 
-class FailureMode(str, Enum):
+class FailureMode(StrEnum):
     """The kind of valve failure a class injects."""
 
     NOMINAL = "nominal"
@@ -54,7 +54,7 @@ class FailureMode(str, Enum):
     LOW_RESEAT = "low reseat"
 
 
-class Duration(str, Enum):
+class Duration(StrEnum):
     """How long an injected anomaly lasts (design.md, anomaly catalog)."""
 
     NONE = "none"  # nominal
@@ -157,3 +157,23 @@ def class_by_id(class_id: int) -> AnomalyClass:
         raise ValueError(f"class_id must be in 0..{N_CLASSES - 1}, got {class_id}")
     return ANOMALY_CLASSES[int(class_id)]
 
+
+# --- Time grid and phases of a trial (design.md, "The plant") ---------------------------------
+
+#: Samples per trial on the uniform output grid.
+N_SAMPLES: int = 2721
+#: Length of a trial, s.
+DURATION: float = 1250.0
+#: Output sample period, s (1250 / 2720).
+SAMPLE_PERIOD: float = DURATION / (N_SAMPLES - 1)
+#: Operation phases: (name, start s, end s).
+PHASES: tuple[tuple[str, float, float], ...] = (
+    ("propellant loading", 0.0, 1100.0),
+    ("valve test", 1100.0, 1200.0),
+    ("pre-launch pressurization", 1200.0, 1250.0),
+)
+
+
+def sample_times() -> np.ndarray:
+    """The output grid, s: k * 1250 / 2720 for k = 0..2720 (exact at integer seconds)."""
+    return np.arange(N_SAMPLES, dtype=np.float64) * DURATION / (N_SAMPLES - 1)

@@ -12,7 +12,7 @@ import functools
 import importlib
 import sys
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -38,12 +38,12 @@ MSG_TYPES: tuple[str, ...] = (
 )
 
 
-class Reliability(str, Enum):
+class Reliability(StrEnum):
     RELIABLE = "reliable"
     BEST_EFFORT = "best_effort"
 
 
-class Durability(str, Enum):
+class Durability(StrEnum):
     VOLATILE = "volatile"
     TRANSIENT_LOCAL = "transient_local"
 

@@ -1,0 +1,316 @@
+"""Writing and reading the project's telemetry topics in rosbag2 (mcap) bags.
+
+The generator writes runs with :func:`write_runs`; the dataset converter and the player read
+them back with :func:`read_runs`, which decodes all samples of a run at once through the
+fixed-layout codec of :mod:`propanom_sim.telemetry` and falls back to per-message decoding for
+bags whose messages do not share one layout (recorded by other tools, for example).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+
+from propanom_sim import interfaces, telemetry
+
+
+class BagError(ValueError):
+    """A bag that cannot be read as the project's telemetry; the message names the bag."""
+
+
+def open_writer(path: Path) -> Writer:
+    """A rosbag2 v9 writer with mcap storage (what `ros2 bag record` writes in Jazzy)."""
+    return Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+
+
+def add_topics(writer: Writer, topics: Sequence[interfaces.Topic]) -> dict[str, Any]:
+    """Add a connection per topic, with the type's definition and the QoS its publisher offers."""
+    store = interfaces.typestore()
+    return {
+        t.name: writer.add_connection(
+            t.name, t.msgtype, typestore=store, offered_qos_profiles=[t.qos.to_rosbags()]
+        )
+        for t in topics
+    }
+
+
+def write_runs(path: Path, runs: Iterable[telemetry.EncodedRun]) -> int:
+    """Write runs into a new bag at ``path``; returns the number of messages written."""
+    count = 0
+    with open_writer(path) as writer:
+        conns = add_topics(writer, interfaces.TELEMETRY_TOPICS)
+        for run in runs:
+            for topic, timestamp, raw in run.messages():
+                writer.write(conns[topic.name], timestamp, raw)
+                count += 1
+    return count
+
+
+@dataclass
+class DecodedRun:
+    """One run's telemetry as arrays, decoded from a bag.
+
+    ``labels`` is None for runs without a truth topic (real telemetry). ``info`` is the
+    TrialInfo message (rosbags object) or None if the bag has none for this run.
+    """
+
+    trial_id: str
+    info: Any
+    sample_index: np.ndarray  # (n,) uint32
+    elapsed: np.ndarray  # (n,) float64 s
+    stamp_ns: np.ndarray  # (n,) int64 header stamps
+    sensors: np.ndarray  # (n, n_channels) float64 SI
+    channel_names: tuple[str, ...]
+    valve_names: tuple[str, ...] = ()
+    valve_command: np.ndarray | None = None  # (n, n_valves) bool
+    valve_position: np.ndarray | None = None  # (n, n_valves) float64
+    lrv_lockup: np.ndarray | None = None  # (n,) bool
+    labels: np.ndarray | None = None  # (n,) int
+    sources: list[str] = field(default_factory=list)
+
+    @property
+    def n_samples(self) -> int:
+        return len(self.sample_index)
+
+    @property
+    def class_id(self) -> int | None:
+        if self.info is None or self.info.class_id == 255:
+            return None
+        return int(self.info.class_id)
+
+
+def _stack(raws: list[bytes]) -> np.ndarray | None:
+    size = len(raws[0])
+    if any(len(r) != size for r in raws):
+        return None
+    return np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(len(raws), size)
+
+
+def _decode_fast(layout: telemetry.FixedLayout, raws: list[bytes]) -> dict | None:
+    blobs = _stack(raws)
+    if blobs is None or blobs.shape[1] != layout.size:
+        return None
+    if not np.all(blobs[:, layout._constant] == layout.template[layout._constant]):
+        return None
+    return layout.decode(blobs)
+
+
+def _decode_slow(msgtype: str, raws: list[bytes]) -> list[Any]:
+    store = interfaces.typestore()
+    return [store.deserialize_cdr(r, msgtype) for r in raws]
+
+
+def _sample_columns(msgs: list[Any]) -> dict[str, np.ndarray]:
+    return {
+        "header.stamp.sec": np.array([m.header.stamp.sec for m in msgs], dtype=np.int32),
+        "header.stamp.nanosec": np.array([m.header.stamp.nanosec for m in msgs], dtype=np.uint32),
+        "sample_index": np.array([m.sample_index for m in msgs], dtype=np.uint32),
+        "elapsed": np.array([m.elapsed for m in msgs], dtype=np.float64),
+    }
+
+
+def _decode_samples(
+    layout: telemetry.FixedLayout, raws: list[bytes], slow: Any
+) -> dict[str, np.ndarray]:
+    """Columns of a topic's messages: the fixed-layout path, else message by message."""
+    cols = _decode_fast(layout, raws)
+    if cols is None:
+        msgs = _decode_slow(layout.msgtype, raws)
+        cols = {**_sample_columns(msgs), **slow(msgs)}
+    return cols
+
+
+def _decode_truth(trial_id: str, frame_id: str, info: Any, raws: list[bytes]) -> dict:
+    """Truth columns; nominal and anomalous messages differ in size, so decode per size."""
+    sizes = np.array([len(r) for r in raws])
+    classes = {0} if info is None or info.class_id in (0, 255) else {0, int(info.class_id)}
+    out = {
+        "sample_index": np.empty(len(raws), np.uint32),
+        "class_id": np.full(len(raws), -1, np.int16),
+    }
+    for class_id in classes:
+        layout = telemetry.truth_layout(trial_id, class_id, frame_id)
+        rows = np.flatnonzero(sizes == layout.size)
+        cols = _decode_fast(layout, [raws[i] for i in rows]) if len(rows) else None
+        if cols is not None:
+            out["sample_index"][rows] = cols["sample_index"]
+            out["class_id"][rows] = class_id
+    rest = np.flatnonzero(out["class_id"] < 0)
+    if len(rest):
+        msgs = _decode_slow(interfaces.TRUTH.msgtype, [raws[i] for i in rest])
+        out["sample_index"][rest] = [m.sample_index for m in msgs]
+        out["class_id"][rest] = [m.class_id for m in msgs]
+    return out
+
+
+def _decode_run(trial_id: str, info: Any, topics: dict[str, list[bytes]], where: str) -> DecodedRun:
+    sensor_raws = topics.get(interfaces.SENSORS.name, [])
+    if not sensor_raws:
+        raise BagError(f"{where}: trial {trial_id!r} has no {interfaces.SENSORS.name} messages")
+    store = interfaces.typestore()
+    first = store.deserialize_cdr(sensor_raws[0], interfaces.SENSORS.msgtype)
+    frame_id = first.header.frame_id
+    channels = tuple(first.channel_names)
+
+    def sensor_values(msgs: list[Any]) -> dict[str, np.ndarray]:
+        if any(tuple(m.channel_names) != channels for m in msgs):
+            raise BagError(f"{where}: trial {trial_id!r} changes its channel list mid-run")
+        return {"values": np.array([m.values for m in msgs], dtype=float)}
+
+    cols = _decode_samples(
+        telemetry.sensor_layout(trial_id, frame_id, channels), sensor_raws, sensor_values
+    )
+    run = DecodedRun(
+        trial_id=trial_id,
+        info=info,
+        sample_index=cols["sample_index"],
+        elapsed=cols["elapsed"],
+        stamp_ns=cols["header.stamp.sec"].astype(np.int64) * telemetry.NS_PER_S
+        + cols["header.stamp.nanosec"],
+        sensors=np.asarray(cols["values"], dtype=np.float64).reshape(len(sensor_raws), -1),
+        channel_names=channels,
+        sources=[where],
+    )
+
+    valve_raws = topics.get(interfaces.VALVES.name, [])
+    if valve_raws:
+        first = store.deserialize_cdr(valve_raws[0], interfaces.VALVES.msgtype)
+        run.valve_names = tuple(first.valve_names)
+
+        def valve_values(msgs: list[Any]) -> dict[str, np.ndarray]:
+            return {
+                "commanded_open": np.array([m.commanded_open for m in msgs], dtype=bool),
+                "position": np.array([m.position for m in msgs], dtype=float),
+                "lrv_lockup": np.array([m.lrv_lockup for m in msgs], dtype=bool),
+            }
+
+        layout = telemetry.valve_layout(trial_id, frame_id, run.valve_names)
+        vcols = _decode_samples(layout, valve_raws, valve_values)
+        _check_aligned(run, vcols["sample_index"], interfaces.VALVES.name, where)
+        run.valve_command = vcols["commanded_open"].astype(bool)
+        run.valve_position = vcols["position"]
+        run.lrv_lockup = vcols["lrv_lockup"].astype(bool)
+
+    truth_raws = topics.get(interfaces.TRUTH.name, [])
+    if truth_raws:
+        tcols = _decode_truth(trial_id, frame_id, info, truth_raws)
+        _check_aligned(run, tcols["sample_index"], interfaces.TRUTH.name, where)
+        run.labels = tcols["class_id"]
+    return run
+
+
+def _check_aligned(run: DecodedRun, index: np.ndarray, topic: str, where: str) -> None:
+    if len(index) != run.n_samples or not np.array_equal(index, run.sample_index):
+        raise BagError(
+            f"{where}: trial {run.trial_id!r}: {topic} has {len(index)} samples, "
+            f"{interfaces.SENSORS.name} has {run.n_samples}, or their sample indices differ"
+        )
+
+
+def check_complete(run: DecodedRun, where: str) -> None:
+    """Refuse a run with missing, repeated or out-of-order samples (never pad)."""
+    expected = run.info.n_samples if run.info is not None else run.n_samples
+    index = run.sample_index
+    if run.n_samples != expected or not np.array_equal(index, np.arange(expected)):
+        missing = np.setdiff1d(np.arange(expected), index)
+        detail = f"{len(missing)} missing (first {missing[:5].tolist()})" if len(missing) else ""
+        raise BagError(
+            f"{where}: trial {run.trial_id!r} has {run.n_samples} of {expected} samples "
+            f"in order 0..{expected - 1}" + (f"; {detail}" if detail else "")
+        )
+
+
+def read_runs(path: Path, *, require_complete: bool = True) -> Iterator[DecodedRun]:
+    """The runs in one bag, in order of their first message.
+
+    Raises :class:`BagError` naming the bag for a bag that cannot be opened, that has no
+    sensor topic, or (with ``require_complete``) a run with missing samples.
+    """
+    path = Path(path)
+    where = str(path)
+    store = interfaces.typestore()
+    try:
+        reader = Reader(path)
+        reader.open()
+    except Exception as exc:  # rosbags raises several unrelated types for bad bags
+        raise BagError(f"{where}: not a readable rosbag2 bag ({exc})") from exc
+    try:
+        wanted = {t.name for t in interfaces.TELEMETRY_TOPICS}
+        conns = [c for c in reader.connections if c.topic in wanted]
+        if not any(c.topic == interfaces.SENSORS.name for c in reader.connections):
+            topics = ", ".join(sorted({c.topic for c in reader.connections})) or "none"
+            raise BagError(f"{where}: no {interfaces.SENSORS.name} topic (topics: {topics})")
+        for c in conns:
+            expected = interfaces.topic_by_name(c.topic).msgtype
+            if c.msgtype != expected:
+                raise BagError(f"{where}: {c.topic} has type {c.msgtype}, expected {expected}")
+        infos: dict[str, Any] = {}
+        per_trial: dict[str, dict[str, list[bytes]]] = {}
+        pending: dict[str, list[bytes]] = defaultdict(list)
+        order: list[str] = []
+        try:
+            for conn, _timestamp, raw in reader.messages(connections=conns):
+                if conn.topic == interfaces.TRIAL.name:
+                    info = store.deserialize_cdr(raw, conn.msgtype)
+                    infos[info.trial_id] = info
+                    if info.trial_id not in per_trial:
+                        per_trial[info.trial_id] = defaultdict(list)
+                        order.append(info.trial_id)
+                    continue
+                pending[conn.topic].append(bytes(raw))
+        except Exception as exc:
+            raise BagError(f"{where}: corrupt or truncated bag ({exc})") from exc
+    finally:
+        reader.close()
+
+    for topic, raws in pending.items():
+        msgtype = interfaces.topic_by_name(topic).msgtype
+        groups = _split_by_trial(msgtype, raws)
+        for trial_id, group in groups.items():
+            if trial_id not in per_trial:
+                per_trial[trial_id] = defaultdict(list)
+                order.append(trial_id)
+            per_trial[trial_id][topic] = group
+    for trial_id in order:
+        run = _decode_run(trial_id, infos.get(trial_id), per_trial[trial_id], where)
+        if require_complete:
+            check_complete(run, where)
+        yield run
+
+
+def _split_by_trial(msgtype: str, raws: list[bytes]) -> dict[str, list[bytes]]:
+    """Group a topic's messages by trial id, read from the bytes without a full decode."""
+    store = interfaces.typestore()
+    groups: dict[str, list[bytes]] = defaultdict(list)
+    for raw in raws:
+        trial_id = _peek_trial_id(raw)
+        if trial_id is None:
+            trial_id = store.deserialize_cdr(raw, msgtype).trial_id
+        groups[trial_id].append(raw)
+    return groups
+
+
+def _peek_trial_id(raw: bytes) -> str | None:
+    """trial_id of a per-sample message without decoding it all.
+
+    Every per-sample message starts with a std_msgs/Header (int32 sec, uint32 nanosec, string
+    frame_id) followed by ``string trial_id``; CDR strings are a uint32 length (with the NUL)
+    and the bytes, 4-aligned after the 4-byte encapsulation header.
+    """
+    try:
+        at = 4 + 8
+        n = int.from_bytes(raw[at : at + 4], "little")
+        at += 4 + n
+        at = 4 + math.ceil((at - 4) / 4) * 4
+        n = int.from_bytes(raw[at : at + 4], "little")
+        text = bytes(raw[at + 4 : at + 4 + n - 1])
+        return text.decode()
+    except (UnicodeDecodeError, ValueError):
+        return None

@@ -1,0 +1,254 @@
+"""propanom-generate: Monte Carlo anomaly data as rosbag2 (mcap) bags.
+
+Draws a balanced set of trials (every requested class, nominal included, equally often),
+simulates them in parallel and writes them in shards: ``OUT/shard-00000/`` is a complete
+rosbag2 bag holding the same topics and messages the live sim node publishes, and
+``OUT/manifest.json`` lists every trial with its class, seed and settings.
+
+Trial ``i`` of a run with seed ``S`` always gets the same class and seed (``trial_seed``), so a
+set is reproducible for any number of workers. A shard is written under a temporary name and
+renamed when complete; an interrupted run leaves the finished shards readable, and running
+the same command again resumes with the missing shards only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+from collections.abc import Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from propanom_sim import catalog
+
+MANIFEST = "manifest.json"
+FORMAT = "propanom-generated-bags/1"
+#: Generated trials are laid out on a fixed epoch, one run every RUN_SPACING seconds, so that
+#: bag timestamps are reproducible and runs never overlap.
+EPOCH_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z
+RUN_SPACING_S = 1300
+
+
+@dataclass(frozen=True)
+class TrialPlan:
+    """What trial ``index`` of a generated set is: its id, class and Monte Carlo seed."""
+
+    index: int
+    trial_id: str
+    class_id: int
+    seed: int
+
+    @property
+    def start_ns(self) -> int:
+        return EPOCH_NS + self.index * RUN_SPACING_S * 10**9
+
+
+def trial_seed(seed: int, index: int) -> int:
+    """The seed of trial ``index`` in a set generated with ``seed`` (independent streams)."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint64)[0] >> 1)
+
+
+def plan_trials(n_trials: int, seed: int, classes: Sequence[int] | None = None) -> list[TrialPlan]:
+    """A balanced, shuffled assignment of classes to trials; the same for the same inputs."""
+    classes = list(range(catalog.N_CLASSES)) if classes is None else list(classes)
+    for class_id in classes:
+        catalog.class_by_id(class_id)
+    if n_trials < 1:
+        raise ValueError(f"trials must be at least 1, got {n_trials}")
+    assignment = np.resize(np.asarray(classes, dtype=int), n_trials)
+    np.random.default_rng([seed, 0xC1A55]).shuffle(assignment)
+    return [
+        TrialPlan(i, f"gen-{seed}-{i:06d}", int(c), trial_seed(seed, i))
+        for i, c in enumerate(assignment)
+    ]
+
+
+def shard_name(shard: int) -> str:
+    return f"shard-{shard:05d}"
+
+
+def simulate_plan(plan: TrialPlan):
+    """Settings, simulated trial and encoded messages of one planned trial."""
+    from propanom_sim import sample_settings, simulate, telemetry
+
+    settings = sample_settings(class_id=plan.class_id, seed=plan.seed)
+    trial = simulate(settings)
+    run = telemetry.encode_run(
+        trial, plan.trial_id, seed=plan.seed, settings=settings.to_dict(), start_ns=plan.start_ns
+    )
+    return settings, trial, run
+
+
+def write_shard(out: Path, shard: int, plans: Sequence[TrialPlan]) -> list[dict]:
+    """Simulate and write one shard; returns its manifest entries. Atomic by rename."""
+    from propanom_sim import bags
+
+    final = out / shard_name(shard)
+    partial = out / f".{shard_name(shard)}.partial-{os.getpid()}"
+    if partial.exists():
+        shutil.rmtree(partial)
+    entries = []
+
+    def runs():
+        for plan in plans:
+            settings, trial, run = simulate_plan(plan)
+            entries.append(
+                {
+                    "index": plan.index,
+                    "trial_id": plan.trial_id,
+                    "class_id": plan.class_id,
+                    "class_name": catalog.CLASSES[plan.class_id],
+                    "seed": plan.seed,
+                    "shard": shard_name(shard),
+                    "anomaly_start": _json_float(trial.anomaly_start),
+                    "anomaly_end": _json_float(trial.anomaly_end),
+                    "settings": settings.to_dict(),
+                }
+            )
+            yield run
+
+    bags.write_runs(partial, runs())
+    (partial / "trials.json").write_text(json.dumps(entries, indent=1))
+    partial.rename(final)
+    return entries
+
+
+def _json_float(value) -> float | None:
+    if value is None or not np.isfinite(value):
+        return None
+    return float(value)
+
+
+def completed_shards(out: Path) -> set[int]:
+    """Shards already on disk (renamed into place, so complete)."""
+    done = set()
+    for path in out.glob("shard-*"):
+        if (path / "trials.json").is_file() and (path / "metadata.yaml").is_file():
+            done.add(int(path.name.split("-")[1]))
+    return done
+
+
+def generate(
+    out: Path,
+    n_trials: int,
+    seed: int,
+    classes: Sequence[int] | None = None,
+    workers: int = 1,
+    shard_size: int = 50,
+    progress: bool = True,
+) -> dict:
+    """Generate a set into ``out`` (resuming if present); returns the manifest."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    plans = plan_trials(n_trials, seed, classes)
+    request = {
+        "format": FORMAT,
+        "trials": n_trials,
+        "seed": seed,
+        "classes": sorted({p.class_id for p in plans}),
+        "shard_size": shard_size,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    request_file = out / "request.json"
+    if request_file.exists():
+        previous = json.loads(request_file.read_text())
+        if previous != request:
+            raise ValueError(
+                f"{out} holds a different set ({previous}); choose another --out or delete it"
+            )
+    else:
+        request_file.write_text(json.dumps(request, indent=1))
+
+    shards = [plans[i : i + shard_size] for i in range(0, len(plans), shard_size)]
+    done = completed_shards(out)
+    todo = [k for k in range(len(shards)) if k not in done]
+    bar = tqdm(
+        total=len(plans),
+        initial=sum(len(shards[k]) for k in done if k < len(shards)),
+        unit="trial",
+        desc=f"generate {out.name}",
+        disable=not progress,
+    )
+    try:
+        if workers <= 1:
+            for k in todo:
+                write_shard(out, k, shards[k])
+                bar.update(len(shards[k]))
+        else:
+            with ProcessPoolExecutor(max_workers=workers) as pool:
+                pending = {pool.submit(write_shard, out, k, shards[k]): k for k in todo}
+                while pending:
+                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for future in finished:
+                        k = pending.pop(future)
+                        future.result()
+                        bar.update(len(shards[k]))
+    finally:
+        bar.close()
+    return write_manifest(out, request)
+
+
+def write_manifest(out: Path, request: dict) -> dict:
+    """Collect the shards' trial lists into OUT/manifest.json."""
+    trials = []
+    for path in sorted(out.glob("shard-*")):
+        trials.extend(json.loads((path / "trials.json").read_text()))
+    trials.sort(key=lambda t: t["index"])
+    manifest = {**request, "n_trials": len(trials), "trials": trials}
+    (out / MANIFEST).write_text(json.dumps(manifest, indent=1))
+    return manifest
+
+
+def shard_paths(out: Path) -> list[Path]:
+    """The bags of a generated set, in order."""
+    return sorted(p for p in Path(out).glob("shard-*") if (p / "metadata.yaml").is_file())
+
+
+def _parse_classes(text: str) -> list[int]:
+    try:
+        return [int(x) for x in text.replace(",", " ").split()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"classes must be integers 0..24, got {text!r}") from None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="propanom-generate", description=__doc__.split("\n")[0])
+    parser.add_argument("--trials", type=int, required=True, help="number of trials")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the set (default 0)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder, e.g. bags/NAME")
+    parser.add_argument(
+        "--classes", type=_parse_classes, default=None, help="class ids, e.g. '0 3 8' (default all)"
+    )
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--shard-size", type=int, default=50, help="trials per bag (default 50)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    try:
+        manifest = generate(
+            args.out,
+            args.trials,
+            args.seed,
+            args.classes,
+            workers=args.workers,
+            shard_size=args.shard_size,
+            progress=not args.quiet,
+        )
+    except ValueError as exc:
+        print(f"propanom-generate: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("propanom-generate: interrupted; run the same command to resume", file=sys.stderr)
+        return 130
+    print(f"{manifest['n_trials']} trials in {len(shard_paths(args.out))} bags under {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,192 @@
+"""propanom-sim: the digital twin as a live telemetry source.
+
+Simulates trials back to back and publishes each one on the project's telemetry topics at a
+chosen real-time factor: TrialInfo (transient local) first, then per sample SensorFrame,
+ValveStates and AnomalyTruth, and /clock. The per-sample messages are the same CDR bytes the
+generator writes into bags (:mod:`propanom_sim.telemetry`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+from builtin_interfaces.msg import Time
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+
+from propanom_sim import catalog, interfaces, rosnode, telemetry
+
+
+class SimNode(Node):
+    """Publishes simulated trials; see the module docstring."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("propanom_sim", **kwargs)
+        p = rosnode
+        self.anomaly_class = p.declare(
+            self, "anomaly_class", 0, p.int_param("anomaly class id, 0 = nominal", 0, 24)
+        )
+        self.seed = p.declare(
+            self,
+            "seed",
+            0,
+            p.int_param("Monte Carlo seed of the first trial; trial k uses seed + k", 0, 2**62),
+        )
+        self.trial_id = p.declare(
+            self, "trial_id", "", p.str_param("id of the first trial; empty: sim-<class>-<seed>")
+        )
+        self.trials = p.declare(
+            self, "trials", 1, p.int_param("trials to run back to back", 1, 10**6)
+        )
+        self.real_time_factor = p.declare(
+            self,
+            "real_time_factor",
+            1.0,
+            p.float_param(
+                "1 = wall clock, 10 = ten times faster, 0 = as fast as possible", 0.0, 1e5
+            ),
+        )
+        self.frame_id = p.declare(self, "frame_id", "ground_stage", p.str_param("header frame id"))
+        self.wait_for_subscribers = p.declare(
+            self,
+            "wait_for_subscribers",
+            0,
+            p.int_param(
+                "start a trial only once this many sensor subscribers have matched", 0, 100
+            ),
+        )
+        self.shutdown_when_done = p.declare(
+            self,
+            "shutdown_when_done",
+            False,
+            p.bool_param("shut the node down after the last trial"),
+        )
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        def pub(topic: interfaces.Topic, msg_class=None):
+            cls = msg_class or topic.msg_class()
+            return self.create_publisher(cls, topic.name, topic.qos.to_rclpy())
+
+        self._pub_trial = pub(interfaces.TRIAL)
+        self._pub_sensors = pub(interfaces.SENSORS)
+        self._pub_valves = pub(interfaces.VALVES)
+        self._pub_truth = pub(interfaces.TRUTH)
+        self._pub_clock = pub(interfaces.CLOCK, Clock)
+        self.diagnostics = rosnode.Diagnostics(self, "simulator")
+
+        self.trials_done = 0
+        self.samples_published = 0
+        self._run: telemetry.EncodedRun | None = None
+        self._next = 0
+        self._t0 = 0.0
+        self._timer = self.create_timer(self._period(), self._tick)
+
+    # -- parameters ---------------------------------------------------------------------
+    def _period(self) -> float:
+        """Timer period in s: one sample period over the real-time factor (0: every spin)."""
+        rtf = self.real_time_factor
+        return 0.0 if rtf == 0 else min(catalog.SAMPLE_PERIOD / rtf, 0.1)
+
+    def _on_set_parameters(self, params: Sequence[Parameter]) -> SetParametersResult:
+        for param in params:
+            if param.name == "trial_id" and any(c.isspace() for c in param.value):
+                return SetParametersResult(
+                    successful=False, reason="trial_id must not contain whitespace"
+                )
+        for param in params:
+            setattr(self, param.name, param.value)
+            if param.name == "real_time_factor" and self._run is not None:
+                # Re-anchor the schedule so the change applies from the next sample on.
+                self._t0 = time.monotonic() - self._elapsed_of(self._next) / max(param.value, 1e-12)
+        if any(p.name == "real_time_factor" for p in params):
+            self._timer.cancel()
+            self._timer = self.create_timer(self._period(), self._tick)
+        return SetParametersResult(successful=True)
+
+    # -- trials ---------------------------------------------------------------------------
+    def _start_trial(self) -> None:
+        from propanom_sim import sample_settings, simulate
+
+        k = self.trials_done
+        seed = self.seed + k
+        base = self.trial_id or f"sim-{self.anomaly_class:02d}-{self.seed}"
+        trial_id = base if self.trials == 1 else f"{base}-{k:04d}"
+        try:
+            settings = sample_settings(class_id=self.anomaly_class, seed=seed)
+            trial = simulate(settings)
+        except ValueError as exc:
+            self.diagnostics.update(rosnode.ERROR, f"cannot simulate trial {trial_id}: {exc}")
+            self.trials_done += 1
+            return
+        start_ns = self.get_clock().now().nanoseconds
+        self._run = telemetry.encode_run(
+            trial,
+            trial_id,
+            seed=seed,
+            settings=settings.to_dict(),
+            start_ns=start_ns,
+            frame_id=self.frame_id,
+        )
+        self._next = 0
+        self._t0 = time.monotonic()
+        self._pub_trial.publish(self._run.trial_info)
+        self.diagnostics.update(
+            rosnode.OK,
+            f"running trial {trial_id}",
+            trial_id=trial_id,
+            anomaly_class=catalog.CLASSES[self.anomaly_class],
+            seed=seed,
+        )
+
+    def _elapsed_of(self, index: int) -> float:
+        assert self._run is not None
+        return float(self._run.timestamps[index] - self._run.start_ns) / telemetry.NS_PER_S
+
+    @property
+    def done(self) -> bool:
+        return self.trials_done >= self.trials and self._run is None
+
+    def _tick(self) -> None:
+        if self._run is None:
+            if self.trials_done >= self.trials:
+                return
+            if self._pub_sensors.get_subscription_count() < self.wait_for_subscribers:
+                self.diagnostics.update(rosnode.OK, "waiting for subscribers")
+                return
+            self._start_trial()
+            if self._run is None:
+                return
+        run = self._run
+        if self.real_time_factor == 0:
+            due = self._next + 1
+        else:
+            ahead = (time.monotonic() - self._t0) * self.real_time_factor
+            due = self._next
+            while due < run.n_samples and self._elapsed_of(due) <= ahead:
+                due += 1
+        for i in range(self._next, min(due, run.n_samples)):
+            sensors, valves, truth = run.sample(i)
+            self._pub_sensors.publish(sensors)
+            self._pub_valves.publish(valves)
+            self._pub_truth.publish(truth)
+            stamp = int(run.timestamps[i])
+            sec, nanosec = divmod(stamp, telemetry.NS_PER_S)
+            self._pub_clock.publish(Clock(clock=Time(sec=sec, nanosec=nanosec)))
+            self.samples_published += 1
+        self._next = min(due, run.n_samples)
+        self.diagnostics.set_values(sample=self._next, samples_published=self.samples_published)
+        if self._next >= run.n_samples:
+            self._run = None
+            self.trials_done += 1
+            if self.trials_done >= self.trials:
+                self.diagnostics.update(rosnode.OK, f"finished {self.trials_done} trial(s)")
+                if self.shutdown_when_done:
+                    self.context.try_shutdown()
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Console entry point: ``propanom-sim --ros-args -p anomaly_class:=21 -p seed:=7``."""
+    return rosnode.spin(SimNode, args)
