@@ -28,7 +28,7 @@ $(STAMPS)/project: pyproject.toml constraints.txt | $(BIN)/python
 
 # The rosidl interface package, built with CMake through scikit-build-core into the venv.
 $(STAMPS)/msgs: $(MSG_SOURCES) $(STAMPS)/project
-	$(PIP) install --force-reinstall --no-deps ./src/propanom_msgs $(QUIET)
+	$(PIP) install -c constraints.txt ./src/propanom_msgs $(QUIET)
 	@touch $@
 
 demo: install
