@@ -16,6 +16,8 @@ from propanom_sim import catalog
 def sample_messages() -> dict[str, object]:
     """One rclpy message per propanom_msgs type, keyed by type name, every field set."""
     from builtin_interfaces.msg import Time
+    from std_msgs.msg import Header
+
     from propanom_msgs.msg import (
         AnomalyTruth,
         ClassProbabilities,
@@ -25,7 +27,6 @@ def sample_messages() -> dict[str, object]:
         TrialInfo,
         ValveStates,
     )
-    from std_msgs.msg import Header
 
     stamp = Time(sec=1_700_000_123, nanosec=456_789)
     header = Header(stamp=stamp, frame_id="ground_stage")

@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 
 import pytest
-from msg_samples import assert_same_fields, sample_messages
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
+from msg_samples import assert_same_fields, sample_messages
 from propanom_sim import interfaces
 
 MSG_NAMES = interfaces.MSG_TYPES
@@ -114,7 +114,10 @@ def test_message_written_to_mcap_bag_reads_back_equal(tmp_path):
     with Reader(bag) as reader:
         got = {}
         for conn, timestamp, raw in reader.messages():
-            got[conn.msgtype.rsplit("/", 1)[-1]] = (timestamp, store.deserialize_cdr(raw, conn.msgtype))
+            got[conn.msgtype.rsplit("/", 1)[-1]] = (
+                timestamp,
+                store.deserialize_cdr(raw, conn.msgtype),
+            )
     assert sorted(got) == sorted(samples)
     for i, (name, msg) in enumerate(samples.items()):
         timestamp, decoded = got[name]

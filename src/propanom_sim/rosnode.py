@@ -144,7 +144,13 @@ class Diagnostics:
         if changed:
             log = self._node.get_logger()
             text = f"{_LEVEL_NAMES.get(level, level)}: {message}"
-            (log.error if level >= ERROR else log.warning if level == WARN else log.info)(text)
+            # rclpy ties a severity to each call site: one call per level.
+            if level >= ERROR:
+                log.error(text)
+            elif level == WARN:
+                log.warning(text)
+            else:
+                log.info(text)
             self.publish()
 
     def set_values(self, **values: Any) -> None:
