@@ -79,12 +79,8 @@ class DetectorNode(Node):
         self._elapsed = np.zeros(n)
         self.frames_received = 0
         self.finals_published = 0
-        self.errors_seen = 0
         self._cost_s: list[float] = []
-        self._last_frame = time.monotonic()
-        self._last_error = 0.0
-        self._period = 1.0
-        self.create_timer(1.0, self._watchdog)
+        self.health = rosnode.InputMonitor(self, self.diagnostics, self.stall_periods)
         if self.detector is not None:
             self.diagnostics.update(
                 rosnode.OK,
@@ -101,11 +97,11 @@ class DetectorNode(Node):
     def _on_trial(self, info) -> None:
         self._expected[info.trial_id] = int(info.n_samples)
         if info.sample_period > 0:
-            self._period = float(info.sample_period)
+            self.health.period = float(info.sample_period)
 
     def _on_sensors(self, frame) -> None:
         self.frames_received += 1
-        self._last_frame = time.monotonic()
+        self.health.frame()
         if self.stream is None:
             return
         start = time.perf_counter()
@@ -113,6 +109,7 @@ class DetectorNode(Node):
             self._finish_trial()
             self.stream.reset()
             self._trial_id = frame.trial_id
+            self.health.active = True
         i = int(frame.sample_index)
         if 0 <= i < len(self._stamp):
             self._stamp[i] = frame.header.stamp.sec * 1_000_000_000 + frame.header.stamp.nanosec
@@ -151,28 +148,10 @@ class DetectorNode(Node):
             last_trial=self._trial_id, finals_published=self.finals_published
         )
         self._trial_id = None
+        self.health.active = False
 
     def _report(self, exc: Exception, frame) -> None:
-        self.errors_seen += 1
-        self._last_error = time.monotonic()
-        text = f"trial {frame.trial_id} sample {frame.sample_index}: {exc}"
-        self.diagnostics.update(rosnode.ERROR, text, errors=self.errors_seen, last_error=text)
-
-    def _watchdog(self) -> None:
-        """Stalled input raises a WARN; an ERROR clears 2 s after the last bad sample."""
-        now = time.monotonic()
-        silent = now - self._last_frame
-        if self.diagnostics.level == rosnode.ERROR and self.stream is not None:
-            if now - self._last_error > 2.0:
-                self.diagnostics.update(rosnode.OK, "running; see last_error for the last fault")
-            return
-        if self._trial_id is not None and silent > self.stall_periods * self._period:
-            self.diagnostics.update(
-                rosnode.WARN,
-                f"input stalled: no sensor frame for {silent:.1f} s in trial {self._trial_id}",
-            )
-        elif self.diagnostics.level == rosnode.WARN and silent <= self._period:
-            self.diagnostics.update(rosnode.OK, "input resumed")
+        self.health.error(f"trial {frame.trial_id} sample {frame.sample_index}: {exc}")
 
     # -- output ---------------------------------------------------------------------------
     def _publish(self, pub, fractions: StreamFractions, *, final: bool) -> None:

@@ -5,6 +5,7 @@ Imports rclpy: only nodes and ROS tools import this module, never algorithm code
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -161,3 +162,47 @@ class Diagnostics:
         msg = DiagnosticArray(status=[self._status])
         msg.header.stamp = self._node.get_clock().now().to_msg()
         self._pub.publish(msg)
+
+
+class InputMonitor:
+    """Health of a node's sensor input, reported through its :class:`Diagnostics`.
+
+    ``frame()`` on every input message, ``error(text)`` on a bad one. A timer calls
+    ``check()`` once a second: no frame for ``stall_periods`` sample periods inside a run
+    raises a WARN ("input stalled"); an ERROR is held until ``hold_s`` seconds pass with no
+    new bad input, then the status returns to OK with the last fault kept in ``last_error``.
+    """
+
+    def __init__(
+        self, node: Node, diagnostics: Diagnostics, stall_periods: int, hold_s: float = 2.0
+    ):
+        self.diagnostics = diagnostics
+        self.stall_periods = stall_periods
+        self.hold_s = hold_s
+        self.period = 1.0  # s between samples; set from TrialInfo
+        self.active = False  # inside a run
+        self.errors = 0
+        self._last_frame = time.monotonic()
+        self._last_error = 0.0
+        node.create_timer(1.0, self.check)
+
+    def frame(self) -> None:
+        self._last_frame = time.monotonic()
+
+    def error(self, text: str) -> None:
+        self.errors += 1
+        self._last_error = time.monotonic()
+        self.diagnostics.update(ERROR, text, errors=self.errors, last_error=text)
+
+    def check(self) -> None:
+        now = time.monotonic()
+        level = self.diagnostics.level
+        if level == ERROR:
+            if now - self._last_error > self.hold_s:
+                self.diagnostics.update(OK, "running; see last_error for the last fault")
+            return
+        silent = now - self._last_frame
+        if self.active and silent > self.stall_periods * self.period:
+            self.diagnostics.update(WARN, f"input stalled: no sensor frame for {silent:.1f} s")
+        elif level == WARN and silent <= self.period:
+            self.diagnostics.update(OK, "input resumed")
