@@ -90,9 +90,12 @@ def write_shard(out: Path, shard: int, plans: Sequence[TrialPlan]) -> list[dict]
     from propanom_sim import bags
 
     final = out / shard_name(shard)
-    partial = out / f".{shard_name(shard)}.partial-{os.getpid()}"
+    # Written in a private folder under the final name (rosbags names the .mcap file after
+    # its folder), then moved into place: a shard in OUT is always complete.
+    partial = out / ".partial" / f"{os.getpid()}" / shard_name(shard)
     if partial.exists():
         shutil.rmtree(partial)
+    partial.parent.mkdir(parents=True, exist_ok=True)
     entries = []
 
     def runs():
@@ -167,6 +170,7 @@ def generate(
         request_file.write_text(json.dumps(request, indent=1))
 
     shards = [plans[i : i + shard_size] for i in range(0, len(plans), shard_size)]
+    shutil.rmtree(out / ".partial", ignore_errors=True)  # left by an interrupted run
     done = completed_shards(out)
     todo = [k for k in range(len(shards)) if k not in done]
     bar = tqdm(
@@ -192,6 +196,7 @@ def generate(
                         bar.update(len(shards[k]))
     finally:
         bar.close()
+    shutil.rmtree(out / ".partial", ignore_errors=True)
     return write_manifest(out, request)
 
 
