@@ -1,0 +1,158 @@
+"""propanom-fit-detector and propanom-relabel: the detector's command-line tools.
+
+``propanom-fit-detector SOURCE... --out FILE`` fits the detector to nominal runs, read from a
+dataset (its training split by default) or from bags (every nominal run in them).
+``propanom-relabel DATASET --detector FILE`` scores every anomalous trial of a dataset,
+stores the detector-corrected labels as the dataset's ``relabeled`` label set and reports,
+per class, how much of the injected window the detector did not see and how far it extended
+it. Both exit non-zero with one readable line on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from propanom_detect.detector import MDistanceDetector
+from propanom_detect.relabel import detect_and_relabel, relabel_report
+from propanom_sim import catalog
+
+
+def _is_dataset(path: Path) -> bool:
+    return (Path(path) / "dataset.json").is_file()
+
+
+def nominal_sensors(sources: Sequence[Path], split: str = "train", max_trials: int = 0):
+    """(N, n, P) float64 sensors of the nominal runs in datasets or bags, and where from."""
+    arrays, origin = [], []
+    for source in map(Path, sources):
+        if _is_dataset(source):
+            from propanom_classify.dataset import Dataset
+
+            ds = Dataset.open(source)
+            idx = np.asarray(ds.split[split]) if split != "all" else np.arange(ds.n_trials)
+            idx = idx[ds.class_ids[idx] == catalog.NOMINAL]
+            arrays.append(np.asarray(ds.sensors[np.sort(idx)], dtype=np.float64))
+            origin.append(f"{source} ({split} split, {len(idx)} nominal trials)")
+        else:
+            from propanom_classify.bag2data import expand_bag_paths
+            from propanom_sim import bags
+
+            for path in expand_bag_paths([source]):
+                runs = [r for r in bags.read_runs(path) if r.class_id in (0, None)]
+                if runs:
+                    arrays.append(np.stack([r.sensors for r in runs]))
+                    origin.append(f"{path} ({len(runs)} nominal runs)")
+    if not arrays:
+        raise ValueError("no nominal trials in " + ", ".join(map(str, sources)))
+    sensors = np.concatenate(arrays)
+    if max_trials:
+        sensors = sensors[:max_trials]
+    return sensors, origin
+
+
+def _progress_bar(total: int, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="trial")
+
+
+def fit_main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="propanom-fit-detector", description="Fit the M-distance detector to nominal runs."
+    )
+    parser.add_argument("sources", nargs="+", type=Path, help="datasets, bags or folders of bags")
+    parser.add_argument("--out", type=Path, required=True, help="detector file to write (.npz)")
+    parser.add_argument(
+        "--split",
+        default="train",
+        choices=("train", "val", "test", "all"),
+        help="dataset split to fit on (default train)",
+    )
+    parser.add_argument("--windows", type=int, nargs="+", default=[1, 20, 100])
+    parser.add_argument("--strides", type=int, nargs="+", default=[1, 1, 5])
+    parser.add_argument("--theta", type=float, default=1e-4)
+    parser.add_argument("--p-star", type=float, default=0.99)
+    parser.add_argument(
+        "--cutoff-folds",
+        type=int,
+        default=5,
+        help="cross-fitted cutoffs (0: in-sample, as the paper)",
+    )
+    parser.add_argument("--max-trials", type=int, default=0, help="use at most this many")
+    args = parser.parse_args(argv)
+    try:
+        sensors, origin = nominal_sensors(args.sources, args.split, args.max_trials)
+        det = MDistanceDetector(
+            windows=args.windows,
+            strides=args.strides,
+            theta=args.theta,
+            p_star=args.p_star,
+            cutoff_folds=args.cutoff_folds,
+        )
+        start = time.perf_counter()
+        with _progress_bar(len(det.specs), "fit windows") as bar:
+            det.fit(sensors, catalog.CHANNELS, progress=bar.update)
+        det.save(args.out)
+    except (ValueError, OSError) as exc:
+        print(f"propanom-fit-detector: error: {exc}", file=sys.stderr)
+        return 1
+    print(
+        f"fitted on {len(sensors)} nominal trials in {time.perf_counter() - start:.1f} s "
+        f"from {'; '.join(origin)} -> {args.out}"
+    )
+    return 0
+
+
+def relabel_dataset(dataset_path: Path, detector: MDistanceDetector, progress: bool = True):
+    """Relabel a dataset in place; returns the report and the seconds it took."""
+    from propanom_classify.dataset import Dataset
+
+    ds = Dataset.open(dataset_path)
+    start_s, _end_s = ds.anomaly_window()
+    times = np.asarray(ds.times)
+    start_index = np.where(
+        np.isfinite(start_s), np.searchsorted(times, np.nan_to_num(start_s, nan=0.0)), 0
+    )
+    class_id = ds.class_ids
+    t0 = time.perf_counter()
+    from tqdm import tqdm
+
+    with tqdm(total=ds.n_trials, desc="relabel", unit="trial", disable=not progress) as bar:
+        labels = detect_and_relabel(
+            detector, ds.sensors, class_id, start_index, progress=bar.update
+        )
+    seconds = time.perf_counter() - t0
+    ds.set_labels("relabeled", labels)
+    dt = float(times[1] - times[0]) if len(times) > 1 else None
+    return relabel_report(ds.labels("truth"), labels, class_id, dt=dt), seconds
+
+
+def relabel_main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="propanom-relabel", description="Correct a dataset's labels with the detector."
+    )
+    parser.add_argument("dataset", type=Path, help="dataset written by propanom-bag2data")
+    parser.add_argument("--detector", type=Path, required=True, help="detector file")
+    parser.add_argument("--report", type=Path, help="write the per-class report as JSON here")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    try:
+        detector = MDistanceDetector.load(args.detector)
+        report, seconds = relabel_dataset(args.dataset, detector, progress=not args.quiet)
+    except (ValueError, OSError) as exc:
+        print(f"propanom-relabel: error: {exc}", file=sys.stderr)
+        return 1
+    print(report.to_table())
+    print(f"relabeled {args.dataset} in {seconds:.1f} s")
+    if args.report:
+        args.report.write_text(
+            json.dumps({"seconds": seconds, "classes": report.as_dicts()}, indent=1, default=float)
+        )
+    return 0
