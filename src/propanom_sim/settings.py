@@ -1,0 +1,569 @@
+"""Trial settings: Monte Carlo dispersions and anomaly draws (paper Table A.1), validated.
+
+``sample_settings(class_id, seed)`` draws one trial. Every random setting is a bounded normal
+at 3 sigma (mean = mid-range, sigma = half-range / 3, truncated to the range by rejection).
+The dispersions come from the stream ``SeedSequence([seed, 0])`` and do not depend on the
+class, so the nominal trial of a seed is the anomalous trial with the fault removed; anomaly
+draws come from ``[seed, 1, class_id]`` and the sensor-noise seed from ``[seed, 2]``.
+Nothing depends on how many workers draw trials.
+
+Start times are drawn where the fault is exercised (see docs/plant.md): the dispersed plant is
+first run without a fault, and the draw uses that run's valve events (e.g. a fail closed starts
+while its valve opens; a slow closing starts before a close command).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from propanom_sim import catalog
+from propanom_sim.catalog import Component, Duration, FailureMode
+from propanom_sim.plant_design import T_UNLOCK_S, TANK_VOLUME_M3
+
+# --- Dispersion ranges: (low, high) of each bounded normal; also the validation range. -------
+DISPERSIONS: dict[str, tuple[float, float]] = {
+    "source_pressure_pa": (39.5e6, 42.5e6),
+    "source_temperature_k": (280.0, 300.0),
+    "ambient_temperature_k": (283.0, 303.0),
+    "tower_band_high_pa": (35.5e6, 37.0e6),
+    "tower_band_width_pa": (1.0e6, 2.0e6),
+    "bottle_band_high_pa": (28.0e6, 30.0e6),
+    "bottle_band_width_pa": (1.0e6, 2.0e6),
+    "lrv_crack_pa": (172.0e3, 188.0e3),
+    "lrv_band_width_pa": (8.0e3, 11.0e3),
+    "valve_test_band_high_pa": (290.0e3, 310.0e3),
+    "valve_test_band_width_pa": (10.0e3, 20.0e3),
+    "prelaunch1_band_high_pa": (225.0e3, 235.0e3),
+    "prelaunch2_band_high_pa": (265.0e3, 275.0e3),
+    "prelaunch3_band_high_pa": (305.0e3, 315.0e3),
+    "prelaunch_band_width_pa": (8.0e3, 12.0e3),
+    "bottle_pressure0_pa": (18.0e6, 24.0e6),
+    "tower_temperature0_k": (275.0, 310.0),
+    "bottle_temperature0_k": (275.0, 310.0),
+    "ullage_temperature0_k": (240.0, 290.0),
+    "tank_wall_temperature0_k": (220.0, 270.0),
+    "wall_temperature_offset_k": (-5.0, 5.0),
+    "lox_initial_volume_m3": (0.3, 0.8),
+    "lox_slow_fill_rate_m3s": (0.003, 0.006),
+    "lox_slow_fill_end_s": (60.0, 120.0),
+    "lox_final_ullage_fraction": (0.06, 0.09),
+    "lox_fill_end_s": (990.0, 1090.0),
+}
+
+#: Validation ranges of the stored settings (the draws above land inside them).
+RANGES: dict[str, tuple[float, float]] = {
+    "source_pressure_pa": (30.0e6, 45.0e6),
+    "source_temperature_k": (250.0, 330.0),
+    "ambient_temperature_k": (250.0, 330.0),
+    "tower_band_low_pa": (20.0e6, 40.0e6),
+    "tower_band_high_pa": (20.0e6, 40.0e6),
+    "bottle_band_low_pa": (10.0e6, 35.0e6),
+    "bottle_band_high_pa": (10.0e6, 35.0e6),
+    "lrv_crack_pa": (130.0e3, 400.0e3),
+    "lrv_reseat_pa": (120.0e3, 400.0e3),
+    "valve_test_band_low_pa": (150.0e3, 500.0e3),
+    "valve_test_band_high_pa": (150.0e3, 500.0e3),
+    "prelaunch1_band_low_pa": (150.0e3, 500.0e3),
+    "prelaunch1_band_high_pa": (150.0e3, 500.0e3),
+    "prelaunch2_band_low_pa": (150.0e3, 500.0e3),
+    "prelaunch2_band_high_pa": (150.0e3, 500.0e3),
+    "prelaunch3_band_low_pa": (150.0e3, 500.0e3),
+    "prelaunch3_band_high_pa": (150.0e3, 500.0e3),
+    "tower_pressure0_pa": (15.0e6, 42.0e6),
+    "tower_temperature0_k": (250.0, 330.0),
+    "bottle_pressure0_pa": (5.0e6, 35.0e6),
+    "bottle_temperature0_k": (250.0, 330.0),
+    "ullage_pressure0_pa": (120.0e3, 400.0e3),
+    "ullage_temperature0_k": (150.0, 330.0),
+    "tower_wall_temperature0_k": (250.0, 330.0),
+    "bottle_wall_temperature0_k": (250.0, 330.0),
+    "tank_wall_temperature0_k": (150.0, 330.0),
+    "lox_initial_volume_m3": (0.0, 5.0),
+    "lox_slow_fill_rate_m3s": (0.0, 0.05),
+    "lox_slow_fill_end_s": (0.0, 300.0),
+    "lox_fill_rate_m3s": (0.005, 0.1),
+    "lox_final_ullage_fraction": (0.03, 0.5),
+}
+
+#: Table A.1 ranges per component: fail-open fraction, slow opening and slow closing delay (s).
+FAIL_OPEN_FRACTION = {
+    Component.SOV_TOW: (0.1, 0.3),
+    Component.SOV_HB: (0.1, 0.3),
+    Component.SOV_PT: (0.1, 0.3),
+    Component.LRV: (0.1, 0.5),
+}
+SLOW_OPENING_DELAY_S = {
+    Component.SOV_TOW: (0.1, 0.25),
+    Component.SOV_HB: (0.1, 0.25),
+    Component.SOV_PT: (0.025, 0.1),
+    Component.LRV: (1.0, 3.0),
+}
+SLOW_CLOSING_DELAY_S = {
+    Component.SOV_TOW: (5.0, 10.0),
+    Component.SOV_HB: (1.0, 2.5),
+    Component.SOV_PT: (1.5, 3.0),
+    Component.LRV: (5.5, 7.5),
+}
+#: Crack/reseat shifts as multiples of the dispersed crack-reseat band width (not in the paper).
+HIGH_CRACK_SHIFT = (0.5, 1.5)
+LOW_CRACK_SHIFT = (0.3, 0.7)
+HIGH_RESEAT_SHIFT = (0.3, 0.7)
+LOW_RESEAT_SHIFT = (0.5, 1.5)
+#: Durations (s) of short (fail open/closed) and medium (internal leakage) anomalies.
+SHORT_DURATION_S = (0.8, 1.6)
+MEDIUM_DURATION_S = (40.0, 100.0)
+#: Start time H(t) switch of the internal-leak bounds (Table A.1).
+LEAK_SWITCH_S = 1000.0
+#: Seconds kept clear at both ends of the run for start times.
+START_MARGIN_S = 5.0
+
+
+def leak_log10_bounds(component: Component, start_s: float) -> tuple[float, float]:
+    """Table A.1 bounds of log10(leak area fraction) for a leak starting at ``start_s``."""
+    h = 1.0 if start_s > LEAK_SWITCH_S else 0.0
+    if component is Component.SOV_TOW:
+        return (-2.8 - 1.2 * h, -1.8 - 1.2 * h)
+    if component is Component.SOV_HB:
+        return (-2.3 - 0.7 * h, -1.7 - 0.3 * h)
+    if component is Component.SOV_PT:
+        return (-2.52, -2.0)
+    raise ValueError(f"component {component.value} has no internal-leakage mode")
+
+
+#: The one anomaly parameter field each failure mode uses (None: no parameter).
+MODE_PARAMETER: dict[FailureMode, str | None] = {
+    FailureMode.NOMINAL: None,
+    FailureMode.FAIL_CLOSED: None,
+    FailureMode.FAIL_OPEN: "fail_open_fraction",
+    FailureMode.INTERNAL_LEAKAGE: "leak_area_fraction",
+    FailureMode.SLOW_OPENING: "slow_opening_delay_s",
+    FailureMode.SLOW_CLOSING: "slow_closing_delay_s",
+    FailureMode.HIGH_CRACK: "lrv_anomalous_crack_pa",
+    FailureMode.LOW_CRACK: "lrv_anomalous_crack_pa",
+    FailureMode.LOCKUP_FAILURE: None,
+    FailureMode.HIGH_RESEAT: "lrv_anomalous_reseat_pa",
+    FailureMode.LOW_RESEAT: "lrv_anomalous_reseat_pa",
+}
+ANOMALY_PARAMETERS: tuple[str, ...] = (
+    "fail_open_fraction",
+    "leak_area_fraction",
+    "slow_opening_delay_s",
+    "slow_closing_delay_s",
+    "lrv_anomalous_crack_pa",
+    "lrv_anomalous_reseat_pa",
+)
+
+NAN = float("nan")
+
+
+@dataclass(frozen=True)
+class TrialSettings:
+    """Everything that defines one trial. Pressures Pa, temperatures K, times s, volumes m^3.
+
+    Anomaly fields are NaN where they do not apply (all of them for the nominal class);
+    ``anomaly_start_s``/``anomaly_end_s`` are NaN for nominal trials. Validated on creation:
+    a bad value raises ValueError naming the field.
+    """
+
+    seed: int
+    class_id: int
+    noise_seed: int
+    source_pressure_pa: float
+    source_temperature_k: float
+    ambient_temperature_k: float
+    tower_band_low_pa: float
+    tower_band_high_pa: float
+    bottle_band_low_pa: float
+    bottle_band_high_pa: float
+    lrv_crack_pa: float
+    lrv_reseat_pa: float
+    valve_test_band_low_pa: float
+    valve_test_band_high_pa: float
+    prelaunch1_band_low_pa: float
+    prelaunch1_band_high_pa: float
+    prelaunch2_band_low_pa: float
+    prelaunch2_band_high_pa: float
+    prelaunch3_band_low_pa: float
+    prelaunch3_band_high_pa: float
+    tower_pressure0_pa: float
+    tower_temperature0_k: float
+    bottle_pressure0_pa: float
+    bottle_temperature0_k: float
+    ullage_pressure0_pa: float
+    ullage_temperature0_k: float
+    tower_wall_temperature0_k: float
+    bottle_wall_temperature0_k: float
+    tank_wall_temperature0_k: float
+    lox_initial_volume_m3: float
+    lox_slow_fill_rate_m3s: float
+    lox_slow_fill_end_s: float
+    lox_fill_rate_m3s: float
+    lox_final_ullage_fraction: float
+    anomaly_start_s: float = NAN
+    anomaly_end_s: float = NAN
+    fail_open_fraction: float = NAN
+    leak_area_fraction: float = NAN
+    slow_opening_delay_s: float = NAN
+    slow_closing_delay_s: float = NAN
+    lrv_anomalous_crack_pa: float = NAN
+    lrv_anomalous_reseat_pa: float = NAN
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+    @property
+    def anomaly(self) -> catalog.AnomalyClass:
+        return catalog.class_by_id(self.class_id)
+
+    @property
+    def lox_fill_end_s(self) -> float:
+        """Time the fast fill reaches the final ullage fraction (then replenish holds level)."""
+        v_target = (1.0 - self.lox_final_ullage_fraction) * TANK_VOLUME_M3
+        v_slow = self.lox_initial_volume_m3 + self.lox_slow_fill_rate_m3s * self.lox_slow_fill_end_s
+        return self.lox_slow_fill_end_s + (v_target - v_slow) / self.lox_fill_rate_m3s
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe dict (NaN written as None)."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float) and math.isnan(v):
+                v = None
+            out[f.name] = v
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrialSettings:
+        """Inverse of :meth:`to_dict`; unknown or missing keys raise ValueError."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown settings field(s): {', '.join(unknown)}")
+        kwargs: dict[str, Any] = {}
+        for f in fields(cls):
+            if f.name not in data:
+                if f.default is dataclasses.MISSING:
+                    raise ValueError(f"settings field {f.name} is missing")
+                continue
+            v = data[f.name]
+            if f.type == "int":
+                kwargs[f.name] = v
+            else:
+                kwargs[f.name] = NAN if v is None else v
+        return cls(**kwargs)
+
+    def anomaly_items(self) -> list[tuple[str, str]]:
+        """Key/value strings of the anomaly settings (for TrialInfo messages)."""
+        c = self.anomaly
+        items = [
+            ("class_id", str(self.class_id)),
+            ("class_name", c.name),
+            ("component", c.component.value if c.component else "none"),
+            ("mode", c.mode.value),
+            ("duration", c.duration.value),
+            ("anomaly_start_s", repr(float(self.anomaly_start_s))),
+            ("anomaly_end_s", repr(float(self.anomaly_end_s))),
+        ]
+        name = MODE_PARAMETER[c.mode]
+        if name is not None:
+            items.append((name, repr(float(getattr(self, name)))))
+        return items
+
+
+def _check_int(name: str, v: Any) -> None:
+    if isinstance(v, bool) or not isinstance(v, int | np.integer) or not 0 <= int(v) < 2**63:
+        raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
+
+
+def _check_float(name: str, v: Any, lo: float, hi: float) -> None:
+    if isinstance(v, bool) or not isinstance(v, int | float | np.floating | np.integer):
+        raise ValueError(f"{name} must be a number, got {v!r}")
+    if not math.isfinite(float(v)):
+        raise ValueError(f"{name} must be finite, got {v!r}")
+    if not lo <= float(v) <= hi:
+        raise ValueError(f"{name} must be in [{lo:g}, {hi:g}], got {float(v):g}")
+
+
+def _validate(s: TrialSettings) -> None:
+    _check_int("seed", s.seed)
+    _check_int("noise_seed", s.noise_seed)
+    if isinstance(s.class_id, bool) or not isinstance(s.class_id, int | np.integer):
+        raise ValueError(f"class_id must be an integer, got {s.class_id!r}")
+    cls = catalog.class_by_id(s.class_id)
+    for name, (lo, hi) in RANGES.items():
+        _check_float(name, getattr(s, name), lo, hi)
+    for lo_name, hi_name in (
+        ("tower_band_low_pa", "tower_band_high_pa"),
+        ("bottle_band_low_pa", "bottle_band_high_pa"),
+        ("lrv_reseat_pa", "lrv_crack_pa"),
+        ("valve_test_band_low_pa", "valve_test_band_high_pa"),
+        ("prelaunch1_band_low_pa", "prelaunch1_band_high_pa"),
+        ("prelaunch2_band_low_pa", "prelaunch2_band_high_pa"),
+        ("prelaunch3_band_low_pa", "prelaunch3_band_high_pa"),
+    ):
+        if not getattr(s, lo_name) < getattr(s, hi_name):
+            raise ValueError(f"{lo_name} must be below {hi_name}")
+    if s.tower_band_high_pa >= s.source_pressure_pa:
+        raise ValueError("tower_band_high_pa must be below source_pressure_pa")
+    if s.bottle_band_high_pa >= s.tower_band_low_pa:
+        raise ValueError("bottle_band_high_pa must be below tower_band_low_pa")
+    fill_end = s.lox_fill_end_s
+    if not s.lox_slow_fill_end_s < fill_end < catalog.PHASES[0][2]:
+        raise ValueError(
+            f"lox_fill_rate_m3s gives a fill end of {fill_end:.1f} s, outside "
+            f"({s.lox_slow_fill_end_s:g}, {catalog.PHASES[0][2]:g}) s"
+        )
+    # Anomaly settings.
+    param = MODE_PARAMETER[cls.mode]
+    for name in ANOMALY_PARAMETERS:
+        v = getattr(s, name)
+        if name != param and not (isinstance(v, float) and math.isnan(v)):
+            raise ValueError(f"{name} must be NaN (unused) for class {cls.id} ({cls.name})")
+    if cls.mode is FailureMode.NOMINAL:
+        for name in ("anomaly_start_s", "anomaly_end_s"):
+            v = getattr(s, name)
+            if not (isinstance(v, float) and math.isnan(v)):
+                raise ValueError(f"{name} must be NaN for the nominal class")
+        return
+    _check_float("anomaly_start_s", s.anomaly_start_s, 0.0, catalog.DURATION)
+    _check_float("anomaly_end_s", s.anomaly_end_s, 0.0, catalog.DURATION)
+    dur = s.anomaly_end_s - s.anomaly_start_s
+    if cls.duration is Duration.SHORT:
+        _check_float("anomaly_end_s - anomaly_start_s", dur, *SHORT_DURATION_S)
+    elif cls.duration is Duration.MEDIUM:
+        _check_float("anomaly_end_s - anomaly_start_s", dur, *MEDIUM_DURATION_S)
+    elif s.anomaly_end_s != catalog.DURATION:
+        raise ValueError(
+            f"anomaly_end_s must be {catalog.DURATION:g} (lasts to the end of the run)"
+        )
+    if param is None:
+        return
+    v = getattr(s, param)
+    comp = cls.component
+    assert comp is not None
+    if param == "fail_open_fraction":
+        _check_float(param, v, *FAIL_OPEN_FRACTION[comp])
+    elif param == "slow_opening_delay_s":
+        _check_float(param, v, *SLOW_OPENING_DELAY_S[comp])
+    elif param == "slow_closing_delay_s":
+        _check_float(param, v, *SLOW_CLOSING_DELAY_S[comp])
+    elif param == "leak_area_fraction":
+        _check_float(param, v, -math.inf, math.inf)
+        if v <= 0.0:
+            raise ValueError(f"leak_area_fraction must be positive (a leak area), got {v:g}")
+        lo, hi = leak_log10_bounds(comp, s.anomaly_start_s)
+        if not lo - 1e-12 <= math.log10(v) <= hi + 1e-12:
+            raise ValueError(
+                f"leak_area_fraction must have log10 in [{lo:g}, {hi:g}] for a start at "
+                f"{s.anomaly_start_s:g} s, got {math.log10(v):g}"
+            )
+    elif param == "lrv_anomalous_crack_pa":
+        width = s.lrv_crack_pa - s.lrv_reseat_pa
+        if cls.mode is FailureMode.HIGH_CRACK:
+            lo, hi = s.lrv_crack_pa + 0.1 * width, s.lrv_crack_pa + 3.0 * width
+        else:
+            lo, hi = s.lrv_reseat_pa + 0.1 * width, s.lrv_crack_pa - 0.1 * width
+        _check_float(param, v, lo, hi)
+    elif param == "lrv_anomalous_reseat_pa":
+        width = s.lrv_crack_pa - s.lrv_reseat_pa
+        if cls.mode is FailureMode.HIGH_RESEAT:
+            lo, hi = s.lrv_reseat_pa + 0.1 * width, s.lrv_crack_pa - 0.1 * width
+        else:
+            lo, hi = max(s.lrv_reseat_pa - 3.0 * width, 110.0e3), s.lrv_reseat_pa - 0.1 * width
+        _check_float(param, v, lo, hi)
+
+
+def bounded_normal(rng: np.random.Generator, lo: float, hi: float) -> float:
+    """Normal with mean (lo+hi)/2 and sigma (hi-lo)/6, truncated to [lo, hi] by rejection."""
+    mid = 0.5 * (lo + hi)
+    sigma = (hi - lo) / 6.0
+    while True:
+        x = float(rng.normal(mid, sigma))
+        if lo <= x <= hi:
+            return x
+
+
+def nominal_settings(seed: int) -> TrialSettings:
+    """The dispersed nominal trial of ``seed`` (class 0)."""
+    _check_int("seed", seed)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0]))
+    d = {name: bounded_normal(rng, lo, hi) for name, (lo, hi) in DISPERSIONS.items()}
+    noise_seed = int(np.random.SeedSequence([int(seed), 2]).generate_state(1, np.uint64)[0] >> 1)
+    tow_hi = d["tower_band_high_pa"]
+    tow_lo = tow_hi - d["tower_band_width_pa"]
+    hb_hi = d["bottle_band_high_pa"]
+    hb_lo = hb_hi - d["bottle_band_width_pa"]
+    crack = d["lrv_crack_pa"]
+    reseat = crack - d["lrv_band_width_pa"]
+    pl_w = d["prelaunch_band_width_pa"]
+    u = rng.uniform(size=2)
+    v_target = (1.0 - d["lox_final_ullage_fraction"]) * TANK_VOLUME_M3
+    v_slow = d["lox_initial_volume_m3"] + d["lox_slow_fill_rate_m3s"] * d["lox_slow_fill_end_s"]
+    fill_rate = (v_target - v_slow) / (d["lox_fill_end_s"] - d["lox_slow_fill_end_s"])
+    off = d["wall_temperature_offset_k"]
+    return TrialSettings(
+        seed=int(seed),
+        class_id=0,
+        noise_seed=noise_seed,
+        source_pressure_pa=d["source_pressure_pa"],
+        source_temperature_k=d["source_temperature_k"],
+        ambient_temperature_k=d["ambient_temperature_k"],
+        tower_band_low_pa=tow_lo,
+        tower_band_high_pa=tow_hi,
+        bottle_band_low_pa=hb_lo,
+        bottle_band_high_pa=hb_hi,
+        lrv_crack_pa=crack,
+        lrv_reseat_pa=reseat,
+        valve_test_band_low_pa=d["valve_test_band_high_pa"] - d["valve_test_band_width_pa"],
+        valve_test_band_high_pa=d["valve_test_band_high_pa"],
+        prelaunch1_band_low_pa=d["prelaunch1_band_high_pa"] - pl_w,
+        prelaunch1_band_high_pa=d["prelaunch1_band_high_pa"],
+        prelaunch2_band_low_pa=d["prelaunch2_band_high_pa"] - pl_w,
+        prelaunch2_band_high_pa=d["prelaunch2_band_high_pa"],
+        prelaunch3_band_low_pa=d["prelaunch3_band_high_pa"] - pl_w,
+        prelaunch3_band_high_pa=d["prelaunch3_band_high_pa"],
+        tower_pressure0_pa=tow_lo + u[0] * (tow_hi - tow_lo),
+        tower_temperature0_k=d["tower_temperature0_k"],
+        bottle_pressure0_pa=d["bottle_pressure0_pa"],
+        bottle_temperature0_k=d["bottle_temperature0_k"],
+        ullage_pressure0_pa=reseat + u[1] * (crack - reseat),
+        ullage_temperature0_k=d["ullage_temperature0_k"],
+        tower_wall_temperature0_k=d["ambient_temperature_k"] + off,
+        bottle_wall_temperature0_k=d["ambient_temperature_k"] - off,
+        tank_wall_temperature0_k=d["tank_wall_temperature0_k"],
+        lox_initial_volume_m3=d["lox_initial_volume_m3"],
+        lox_slow_fill_rate_m3s=d["lox_slow_fill_rate_m3s"],
+        lox_slow_fill_end_s=d["lox_slow_fill_end_s"],
+        lox_fill_rate_m3s=fill_rate,
+        lox_final_ullage_fraction=d["lox_final_ullage_fraction"],
+    )
+
+
+def _valve_of(component: Component) -> str:
+    return {
+        Component.SOV_TOW: "SOV-TOW",
+        Component.SOV_HB: "SOV-HB",
+        Component.SOV_PT: "SOV-PT1",
+        Component.LRV: "LRV",
+    }[component]
+
+
+def _open_intervals(events, valve: str) -> list[tuple[float, float]]:
+    """Commanded-open intervals of ``valve`` from an event list."""
+    out = []
+    t_open = None
+    for t, v, kind in events:
+        if v != valve:
+            continue
+        if kind in ("open", "crack") and t_open is None:
+            t_open = t
+        elif kind in ("close", "reseat", "lockup") and t_open is not None:
+            out.append((t_open, t))
+            t_open = None
+    if t_open is not None:
+        out.append((t_open, catalog.DURATION))
+    return out
+
+
+def _draw_start(rng, cls: catalog.AnomalyClass, events, duration: float) -> float:
+    """Start time where the fault is exercised, from the fault-free run's ``events``."""
+    comp = cls.component
+    assert comp is not None
+    valve = _valve_of(comp)
+    mode = cls.mode
+    t_max = catalog.DURATION - START_MARGIN_S
+    intervals = _open_intervals(events, valve)
+    if mode is FailureMode.FAIL_CLOSED and intervals:
+        # The window covers an open command: the valve fails to open when commanded.
+        t_open, _ = intervals[int(rng.integers(len(intervals)))]
+        start = t_open - rng.uniform(0.05, 0.35 * duration)
+        return float(min(max(start, 1.0), catalog.DURATION - duration - 1.0))
+    if mode is FailureMode.FAIL_OPEN:
+        start = 0.0
+        for _ in range(200):
+            start = float(rng.uniform(START_MARGIN_S, catalog.DURATION - duration - 1.0))
+            end = start + duration
+            if not any(a < end + 0.5 and b > start - 0.5 for a, b in intervals):
+                break
+        return start
+    if mode is FailureMode.INTERNAL_LEAKAGE:
+        return float(rng.uniform(START_MARGIN_S, catalog.DURATION - duration - 1.0))
+    if mode is FailureMode.LOCKUP_FAILURE:
+        return float(rng.uniform(START_MARGIN_S, 1195.0))
+    kinds = {
+        FailureMode.SLOW_OPENING: ("open", "crack"),
+        FailureMode.SLOW_CLOSING: ("close", "reseat"),
+        FailureMode.HIGH_CRACK: ("crack",),
+        FailureMode.LOW_CRACK: ("crack",),
+        FailureMode.HIGH_RESEAT: ("reseat",),
+        FailureMode.LOW_RESEAT: ("reseat",),
+        FailureMode.FAIL_CLOSED: ("open", "crack"),
+    }[mode]
+    times = [t for t, v, k in events if v == valve and k in kinds]
+    if mode in (FailureMode.HIGH_CRACK, FailureMode.LOW_CRACK):
+        # The crack at unlock starts far above any crack pressure: it exercises no threshold.
+        times = [t for t in times if t != T_UNLOCK_S]
+    if not times:
+        return float(rng.uniform(START_MARGIN_S, t_max))
+    # Start before the last time the fault is exercised (so it shows at least once).
+    hi = max(times) - min(0.5, 0.5 * max(times))
+    lo = min(START_MARGIN_S, 0.5 * hi)
+    return float(rng.uniform(lo, hi))
+
+
+def sample_settings(class_id: int, seed: int) -> TrialSettings:
+    """Draw the settings of one trial of ``class_id`` (0..24) for ``seed`` (>= 0)."""
+    cls = catalog.class_by_id(class_id)
+    base = nominal_settings(seed)
+    if cls.mode is FailureMode.NOMINAL:
+        return base
+    from propanom_sim.simulate import fault_free_events
+
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1, int(class_id)]))
+    comp = cls.component
+    assert comp is not None
+    if cls.duration is Duration.SHORT:
+        duration = bounded_normal(rng, *SHORT_DURATION_S)
+    elif cls.duration is Duration.MEDIUM:
+        duration = bounded_normal(rng, *MEDIUM_DURATION_S)
+    else:
+        duration = math.nan
+    start = _draw_start(
+        rng, cls, fault_free_events(base), 0.0 if math.isnan(duration) else duration
+    )
+    end = catalog.DURATION if cls.duration is Duration.TO_END else start + duration
+    extra: dict[str, float] = {}
+    width = base.lrv_crack_pa - base.lrv_reseat_pa
+    mode = cls.mode
+    if mode is FailureMode.FAIL_OPEN:
+        extra["fail_open_fraction"] = bounded_normal(rng, *FAIL_OPEN_FRACTION[comp])
+    elif mode is FailureMode.SLOW_OPENING:
+        extra["slow_opening_delay_s"] = bounded_normal(rng, *SLOW_OPENING_DELAY_S[comp])
+    elif mode is FailureMode.SLOW_CLOSING:
+        extra["slow_closing_delay_s"] = bounded_normal(rng, *SLOW_CLOSING_DELAY_S[comp])
+    elif mode is FailureMode.INTERNAL_LEAKAGE:
+        extra["leak_area_fraction"] = 10.0 ** bounded_normal(rng, *leak_log10_bounds(comp, start))
+    elif mode is FailureMode.HIGH_CRACK:
+        extra["lrv_anomalous_crack_pa"] = base.lrv_crack_pa + width * bounded_normal(
+            rng, *HIGH_CRACK_SHIFT
+        )
+    elif mode is FailureMode.LOW_CRACK:
+        extra["lrv_anomalous_crack_pa"] = base.lrv_crack_pa - width * bounded_normal(
+            rng, *LOW_CRACK_SHIFT
+        )
+    elif mode is FailureMode.HIGH_RESEAT:
+        extra["lrv_anomalous_reseat_pa"] = base.lrv_reseat_pa + width * bounded_normal(
+            rng, *HIGH_RESEAT_SHIFT
+        )
+    elif mode is FailureMode.LOW_RESEAT:
+        extra["lrv_anomalous_reseat_pa"] = base.lrv_reseat_pa - width * bounded_normal(
+            rng, *LOW_RESEAT_SHIFT
+        )
+    return dataclasses.replace(
+        base, class_id=int(class_id), anomaly_start_s=start, anomaly_end_s=end, **extra
+    )
