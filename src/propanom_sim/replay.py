@@ -1,0 +1,353 @@
+"""propanom-replay: play a bag back onto the graph, the way `ros2 bag play` does.
+
+Publishes the recorded topics with their recorded QoS and timing (``--rate``, ``--loop``,
+``--start-offset``, ``--topics``), optionally /clock from the bag time (``--clock``). The
+messages are published as the recorded CDR bytes, so the sensor values arrive bit for bit.
+With ``--map FILE.yaml`` a bag of other message types (test-stand telemetry) is replayed as
+the project's SensorFrame and TrialInfo (see :mod:`propanom_sim.channel_map`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import math
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from builtin_interfaces.msg import Time
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from propanom_sim import bags, catalog, channel_map, interfaces, rosnode, telemetry
+
+
+class ReplayError(ValueError):
+    """A bag or map that cannot be replayed; the message names what is wrong."""
+
+
+def _rclpy_qos(offers: Sequence[Any], fallback: interfaces.QosSpec):
+    """The QoS a replaying publisher offers: the first recorded offer, else the project's."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    if not offers:
+        return fallback.to_rclpy()
+    q = offers[0]
+    reliability = "BEST_EFFORT" if q.reliability.name == "BEST_EFFORT" else "RELIABLE"
+    durability = "TRANSIENT_LOCAL" if q.durability.name == "TRANSIENT_LOCAL" else "VOLATILE"
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=max(int(q.depth), fallback.depth),
+        reliability=ReliabilityPolicy[reliability],
+        durability=DurabilityPolicy[durability],
+    )
+
+
+def _msg_class(msgtype: str) -> type:
+    package, _, name = msgtype.split("/")
+    try:
+        return getattr(importlib.import_module(f"{package}.msg"), name)
+    except (ImportError, AttributeError):
+        raise ReplayError(f"message type {msgtype} is not installed: cannot publish it") from None
+
+
+class ReplayNode(Node):
+    """Publishes a bag's messages on a wall-clock schedule scaled by ``rate``."""
+
+    def __init__(
+        self,
+        bag: Path,
+        *,
+        rate: float = 1.0,
+        loop: bool = False,
+        start_offset: float = 0.0,
+        topics: Sequence[str] | None = None,
+        clock: bool = False,
+        map_file: Path | None = None,
+        **kwargs,
+    ) -> None:
+        super().__init__("propanom_replay", **kwargs)
+        if rate < 0 or not math.isfinite(rate):
+            raise ReplayError(f"--rate must be >= 0, got {rate}")
+        self.bag = Path(bag)
+        self.rate = rate
+        self.loop = loop
+        self.start_offset_ns = int(start_offset * 1e9)
+        self.publish_clock = clock
+        self.diagnostics = rosnode.Diagnostics(self, "replay")
+        self.published = 0
+        self.done = False
+        self._reader = _open(self.bag)
+        try:
+            self._store = self._reader_typestore()
+            self.map = None
+            if map_file is not None:
+                self.map = channel_map.load_map(map_file, self.bag.name)
+                self._check_map()
+            self._connections = self._select(topics)
+            self._topic_pubs = self._make_publishers()
+            self._clock_pub = None
+            if clock:
+                self._clock_pub = self.create_publisher(
+                    Clock, interfaces.CLOCK.name, interfaces.CLOCK.qos.to_rclpy()
+                )
+            self._start()
+        except Exception:
+            self._reader.close()
+            raise
+        self._timer = self.create_timer(0.0 if rate == 0 else 0.002, self._tick)
+        self.diagnostics.update(rosnode.OK, f"replaying {self.bag} at rate {rate:g}")
+
+    # -- set-up ---------------------------------------------------------------------------
+    def _reader_typestore(self):
+        """The project's typestore plus any types whose definitions the bag embeds."""
+        from rosbags.typesys import get_types_from_msg
+
+        store = interfaces.typestore()
+        extra = {}
+        for conn in self._reader.connections:
+            if conn.msgtype not in store.fielddefs and conn.msgdef.data:
+                try:
+                    extra.update(get_types_from_msg(conn.msgdef.data, conn.msgtype))
+                except Exception as exc:
+                    raise ReplayError(f"{self.bag}: {conn.topic}: bad definition ({exc})") from None
+        if extra:
+            store.register(extra)
+        return store
+
+    def _select(self, topics: Sequence[str] | None):
+        conns = list(self._reader.connections)
+        if self.map is not None:
+            conns = [c for c in conns if c.topic in self.map.topics]
+        elif topics:
+            missing = set(topics) - {c.topic for c in conns}
+            if missing:
+                raise ReplayError(f"{self.bag}: no topic {sorted(missing)} in the bag")
+            conns = [c for c in conns if c.topic in topics]
+        if not conns:
+            raise ReplayError(f"{self.bag}: nothing to replay")
+        for conn in conns:
+            if conn.msgtype not in self._store.fielddefs:
+                raise ReplayError(
+                    f"{self.bag}: {conn.topic} has type {conn.msgtype}, which this installation "
+                    "does not know and the bag does not define"
+                )
+        return conns
+
+    def _check_map(self) -> None:
+        assert self.map is not None
+        present = {c.topic: c for c in self._reader.connections}
+        for source in self.map.sources:
+            if source.topic not in present:
+                raise channel_map.MapError(
+                    f"map: channel {source.channel}: no topic {source.topic} in {self.bag}"
+                )
+        if self.map.sample_topic not in present:
+            raise channel_map.MapError(f"map: sample_topic {self.map.sample_topic} not in the bag")
+        # Resolve every field path once on the first message of its topic.
+        seen: set[str] = set()
+        for conn, _t, raw in self._reader.messages(
+            connections=[present[t] for t in self.map.topics]
+        ):
+            if conn.topic in seen:
+                continue
+            msg = self._store.deserialize_cdr(raw, conn.msgtype)
+            for source in self.map.by_topic(conn.topic):
+                source.value(msg)
+            seen.add(conn.topic)
+            if seen == self.map.topics:
+                break
+        self._n_samples = present[self.map.sample_topic].msgcount
+
+    def _make_publishers(self) -> dict[str, Any]:
+        if self.map is not None:
+            return {
+                t.name: self.create_publisher(t.msg_class(), t.name, t.qos.to_rclpy())
+                for t in (interfaces.TRIAL, interfaces.SENSORS)
+            }
+        pubs = {}
+        for conn in self._connections:
+            try:
+                fallback = interfaces.topic_by_name(conn.topic).qos
+            except ValueError:
+                fallback = interfaces.SAMPLE_QOS
+            qos = _rclpy_qos(conn.ext.offered_qos_profiles, fallback)
+            pubs[conn.topic] = self.create_publisher(_msg_class(conn.msgtype), conn.topic, qos)
+        return pubs
+
+    # -- playing --------------------------------------------------------------------------
+    def _start(self) -> None:
+        first = self._reader.start_time + self.start_offset_ns
+        self._messages: Iterator = iter(
+            self._reader.messages(connections=self._connections, start=first)
+        )
+        self._pending = next(self._messages, None)
+        self._bag_t0 = self._pending[1] if self._pending is not None else first
+        self._wall_t0 = time.monotonic()
+        self._sample = 0
+        if self.map is not None:
+            self._assembler = channel_map.FrameAssembler(self.map)
+            self._publish_map_info()
+
+    def _due(self, bag_t: int) -> bool:
+        if self.rate == 0:
+            return True
+        return (bag_t - self._bag_t0) / 1e9 / self.rate <= time.monotonic() - self._wall_t0
+
+    def _tick(self) -> None:
+        if self.done:
+            return
+        try:
+            if self.rate == 0:
+                # One timestamp group (one sample of every topic) per executor turn, so the
+                # subscribers in the same process keep up.
+                if self._pending is not None:
+                    stamp = self._pending[1]
+                    while self._pending is not None and self._pending[1] == stamp:
+                        self._emit(*self._pending)
+                        self._pending = next(self._messages, None)
+            else:
+                while self._pending is not None and self._due(self._pending[1]):
+                    self._emit(*self._pending)
+                    self._pending = next(self._messages, None)
+        except channel_map.MapError as exc:
+            self.diagnostics.update(rosnode.ERROR, f"map: {exc}")
+            self._pending = None
+        except Exception as exc:  # a damaged chunk mid-bag: say so, stop, keep the node up
+            self.diagnostics.update(rosnode.ERROR, f"{self.bag}: stopped: {exc}")
+            self._pending = None
+        if self._pending is None:
+            if self.loop and self.published:
+                self._start()
+            else:
+                self.done = True
+                self.diagnostics.update(rosnode.OK, f"finished: {self.published} messages")
+
+    def _emit(self, conn, bag_t: int, raw: bytes) -> None:
+        if self.map is None:
+            self._topic_pubs[conn.topic].publish(bytes(raw))
+        else:
+            values = self._assembler.update(
+                conn.topic, self._store.deserialize_cdr(raw, conn.msgtype)
+            )
+            if values is None:
+                return
+            self._publish_frame(bag_t, values)
+        self.published += 1
+        if self._clock_pub is not None:
+            sec, nanosec = divmod(int(bag_t), 1_000_000_000)
+            self._clock_pub.publish(Clock(clock=Time(sec=sec, nanosec=nanosec)))
+
+    def _publish_map_info(self) -> None:
+        store = self._store
+        TrialInfo = store.types[interfaces.TRIAL.msgtype]
+        RTime = store.types["builtin_interfaces/msg/Time"]
+        sec, nanosec = divmod(int(self._bag_t0), 1_000_000_000)
+        n = int(self._n_samples)
+        span = (self._reader.end_time - self._reader.start_time) / 1e9
+        info = TrialInfo(
+            trial_id=self.map.trial_id,
+            start=RTime(sec=sec, nanosec=nanosec),
+            sample_period=span / max(n - 1, 1),
+            n_samples=n,
+            channel_names=list(catalog.CHANNELS),
+            channel_units=list(catalog.CHANNEL_UNITS),
+            valve_names=[],
+            class_id=255,
+            class_name="unknown",
+            anomaly_start=math.nan,
+            anomaly_end=math.nan,
+            seed=0,
+            settings=[],
+        )
+        self._topic_pubs[interfaces.TRIAL.name].publish(
+            bytes(store.serialize_cdr(info, interfaces.TRIAL.msgtype))
+        )
+
+    def _publish_frame(self, bag_t: int, values: list[float]) -> None:
+        store = self._store
+        SensorFrame = store.types[interfaces.SENSORS.msgtype]
+        Header = store.types["std_msgs/msg/Header"]
+        RTime = store.types["builtin_interfaces/msg/Time"]
+        sec, nanosec = divmod(int(bag_t), 1_000_000_000)
+        import numpy as np
+
+        frame = SensorFrame(
+            header=Header(stamp=RTime(sec=sec, nanosec=nanosec), frame_id=self.map.frame_id),
+            trial_id=self.map.trial_id,
+            sample_index=self._sample,
+            elapsed=(bag_t - self._bag_t0) / telemetry.NS_PER_S,
+            channel_names=list(catalog.CHANNELS),
+            values=np.asarray(values, dtype=np.float64),
+        )
+        self._topic_pubs[interfaces.SENSORS.name].publish(
+            bytes(store.serialize_cdr(frame, interfaces.SENSORS.msgtype))
+        )
+        self._sample += 1
+
+    def destroy_node(self) -> None:
+        self._reader.close()
+        super().destroy_node()
+
+
+def _open(bag: Path):
+    from rosbags.rosbag2 import Reader
+
+    try:
+        reader = Reader(Path(bag))
+        reader.open()
+    except Exception as exc:
+        raise bags.BagError(f"{bag}: not a readable rosbag2 bag ({exc})") from None
+    return reader
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``propanom-replay BAG [--rate R] [--loop] [--start-offset S] [--topics ...] [--clock]``."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.utilities import remove_ros_args
+
+    argv = list(sys.argv if argv is None else argv)
+    parser = argparse.ArgumentParser(prog="propanom-replay", description=__doc__.split("\n")[0])
+    parser.add_argument("bag", type=Path)
+    parser.add_argument("--rate", type=float, default=1.0, help="1 = recorded speed, 0 = max")
+    parser.add_argument("--loop", action="store_true")
+    parser.add_argument("--start-offset", type=float, default=0.0, help="skip the first S s")
+    parser.add_argument("--topics", nargs="+", help="replay only these topics")
+    parser.add_argument("--clock", action="store_true", help="publish /clock from the bag time")
+    parser.add_argument("--map", type=Path, dest="map_file", help="channel map for other types")
+    parser.add_argument("--exit", action="store_true", help="exit when the bag is done")
+    args = parser.parse_args(remove_ros_args(argv)[1:])
+    rclpy.init(args=argv)
+    node = None
+    try:
+        node = ReplayNode(
+            args.bag,
+            rate=args.rate,
+            loop=args.loop,
+            start_offset=args.start_offset,
+            topics=args.topics,
+            clock=args.clock,
+            map_file=args.map_file,
+        )
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not (args.exit and node.done):
+            executor.spin_once(timeout_sec=0.1)
+    except (ReplayError, bags.BagError, channel_map.MapError) as exc:
+        print(f"propanom-replay: error: {exc}", file=sys.stderr)
+        return 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
