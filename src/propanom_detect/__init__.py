@@ -1,1 +1,45 @@
-"""propanom_detect."""
+"""propanom_detect: the M-distance detector, streaming fractions, relabeling, GP validation.
+
+Plain numpy/numba, no ROS: the detector node and the CLI tools are thin wrappers.
+"""
+
+from propanom_detect.detector import DetectionResult, MDistanceDetector, WindowFractions
+from propanom_detect.errors import (
+    BadSampleError,
+    ChannelMismatchError,
+    DetectorFileError,
+    DetectorInputError,
+    HorizonError,
+    NonFiniteError,
+    NotFittedError,
+    SampleGapError,
+    SampleOrderError,
+    ShapeError,
+    StreamInputError,
+)
+from propanom_detect.relabel import RelabelReport, detect_and_relabel, relabel, relabel_report
+from propanom_detect.stream import DetectionStream, StreamClosedError, StreamFractions
+
+__all__ = [
+    "BadSampleError",
+    "ChannelMismatchError",
+    "DetectionResult",
+    "DetectionStream",
+    "DetectorFileError",
+    "DetectorInputError",
+    "HorizonError",
+    "MDistanceDetector",
+    "NonFiniteError",
+    "NotFittedError",
+    "RelabelReport",
+    "SampleGapError",
+    "SampleOrderError",
+    "ShapeError",
+    "StreamClosedError",
+    "StreamFractions",
+    "StreamInputError",
+    "WindowFractions",
+    "detect_and_relabel",
+    "relabel",
+    "relabel_report",
+]

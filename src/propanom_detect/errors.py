@@ -31,9 +31,7 @@ class NonFiniteError(DetectorInputError):
         self.name = name
         self.count = count
         self.first_index = first_index
-        super().__init__(
-            f"{name}: {count} non-finite value(s), first at index {first_index}"
-        )
+        super().__init__(f"{name}: {count} non-finite value(s), first at index {first_index}")
 
 
 class ChannelMismatchError(DetectorInputError):

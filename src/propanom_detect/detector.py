@@ -1,0 +1,400 @@
+"""The M-distance detector (paper section II.C, Eqs. 1-4): fit on nominal runs, score runs.
+
+See ``docs/detector.md`` for the exact definition. In short: channels are normalized by the
+nominal mean and standard deviation; for every window size, window start and channel the
+nominal mean and covariance give a Mahalanobis distance ``d^p`` (with ``theta^2 I`` added to
+the covariance); ``d = max_p d^p``; the cutoff of a window start is the ``P*`` quantile of the
+nominal ``d`` (cross-fitted by default); ``F = d / cutoff``; per sample the forward and backward
+windows are combined by a minimum and the window sizes by a maximum.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from propanom_detect import windows as _win
+from propanom_detect.errors import (
+    ChannelMismatchError,
+    NonFiniteError,
+    NotFittedError,
+    ShapeError,
+)
+from propanom_detect.fitting import NominalSet, fit_window, score_block
+from propanom_detect.windows import (
+    WindowSpec,
+    make_windows,
+    overall_fraction,
+    window_exists,
+)
+
+if TYPE_CHECKING:
+    from propanom_detect.stream import DetectionStream
+
+#: Smallest cutoff: where all nominal distances of a window are 0 (a sample that has no
+#: dispersion on every channel), F = d / 1e-12 flags any deviation.
+CUTOFF_FLOOR = 1e-12
+
+#: Progress callback: called with the number of trials just finished.
+Progress = Callable[[int], object]
+
+
+@dataclass
+class WindowFit:
+    """Fitted state of one window size."""
+
+    spec: WindowSpec
+    mu: np.ndarray  # (S, P, m) window means (normalized units)
+    chol: np.ndarray  # (S, P, m, m) upper Cholesky factors of Sigma + theta^2 I
+    cutoff: np.ndarray  # (S,) P* quantile of nominal d = max_p d^p
+    cutoff_channel: np.ndarray  # (P, S) P* quantile of nominal d^p
+
+
+@dataclass
+class WindowFractions:
+    """Detection fractions of every window start for one window size."""
+
+    spec: WindowSpec
+    fraction: np.ndarray  # (M, S): d / cutoff
+    channel: np.ndarray | None  # (M, P, S): d^p / cutoff^p
+
+
+@dataclass
+class DetectionResult:
+    """Per-sample detection fractions of a batch of trials.
+
+    Attributes
+    ----------
+    overall
+        ``(M, n)``: ``F_ovr``, the maximum over window sizes of ``F_FB``.
+    forward_backward
+        ``(M, n_windows, n)``: ``F_FB`` per window size (NaN where the run is too short for
+        either window), or None if not requested.
+    per_channel
+        ``(M, P, n)``: the same combination of each channel's own fraction
+        ``d^p / cutoff^p``, for diagnosis, or None if not requested.
+    anomalous
+        ``(M, n)`` bool: ``overall > 1``.
+    """
+
+    overall: np.ndarray
+    forward_backward: np.ndarray | None
+    per_channel: np.ndarray | None
+
+    @property
+    def anomalous(self) -> np.ndarray:
+        return self.overall > 1.0
+
+
+class MDistanceDetector:
+    """Mahalanobis-distance detector over time windows with forward-backward fractions.
+
+    Parameters
+    ----------
+    windows, strides
+        Window sizes ``T`` and their strides ``s`` (``T`` a multiple of ``s``; the covariance
+        is ``T/s`` square).
+    theta
+        Regularization: ``Sigma + theta^2 I`` is inverted (normalized units).
+    p_star
+        Probability level of the cutoff (the nominal quantile of ``d``).
+    cutoff_folds
+        0: cutoffs from in-sample nominal distances (the paper). K >= 2: each nominal trial's
+        distance comes from the moments fitted without its fold (trial i in fold i % K).
+    """
+
+    def __init__(
+        self,
+        windows: Sequence[int] = (1, 20, 100),
+        strides: Sequence[int] = (1, 1, 5),
+        theta: float = 1e-4,
+        p_star: float = 0.99,
+        cutoff_folds: int = 5,
+    ) -> None:
+        self.specs = make_windows(tuple(windows), tuple(strides))
+        if len({s.size for s in self.specs}) != len(self.specs):
+            raise ValueError(f"window sizes must be distinct, got {tuple(windows)}")
+        if not theta > 0:
+            raise ValueError(f"theta must be > 0, got {theta}")
+        if not 0 < p_star < 1:
+            raise ValueError(f"p_star must be in (0, 1), got {p_star}")
+        if cutoff_folds == 1 or cutoff_folds < 0:
+            raise ValueError(f"cutoff_folds must be 0 (in-sample) or >= 2, got {cutoff_folds}")
+        self.theta = float(theta)
+        self.p_star = float(p_star)
+        self.cutoff_folds = int(cutoff_folds)
+        self.channels: tuple[str, ...] | None = None
+        self.n_samples: int | None = None
+        self.n_nominal: int | None = None
+        self.norm_mean: np.ndarray | None = None
+        self.norm_std: np.ndarray | None = None
+        self.fits: list[WindowFit] = []
+        self.fingerprint: str | None = None
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def windows(self) -> tuple[int, ...]:
+        return tuple(s.size for s in self.specs)
+
+    @property
+    def strides(self) -> tuple[int, ...]:
+        return tuple(s.stride for s in self.specs)
+
+    @property
+    def is_fitted(self) -> bool:
+        return bool(self.fits)
+
+    @property
+    def n_channels(self) -> int:
+        self._require_fitted()
+        assert self.channels is not None
+        return len(self.channels)
+
+    def settings(self) -> dict:
+        """The constructor arguments, JSON-serializable."""
+        return {
+            "windows": list(self.windows),
+            "strides": list(self.strides),
+            "theta": self.theta,
+            "p_star": self.p_star,
+            "cutoff_folds": self.cutoff_folds,
+        }
+
+    # ------------------------------------------------------------------ fitting
+    def fit(
+        self,
+        nominal: np.ndarray,
+        channels: Sequence[str] | None = None,
+        progress: Progress | None = None,
+    ) -> MDistanceDetector:
+        """Fit means, covariances and cutoffs on nominal trials ``(N, n, P)``.
+
+        ``channels`` names the P columns; by default the catalog's channels when P matches
+        them, else ``channel_0 ..``. ``progress`` is called with 1 after each window size.
+        """
+        nominal = np.asarray(nominal, dtype=np.float64)
+        if nominal.ndim != 3:
+            raise ShapeError("nominal", "(N, n_samples, n_channels)", nominal.shape)
+        n_trials, n, n_channels = nominal.shape
+        channels = _default_channels(n_channels) if channels is None else tuple(channels)
+        if len(channels) != n_channels:
+            raise ChannelMismatchError(
+                tuple(channels), tuple(f"column {i}" for i in range(n_channels))
+            )
+        min_trials = 2 if self.cutoff_folds == 0 else _min_trials_for_folds(self.cutoff_folds)
+        if n_trials < min_trials:
+            raise ShapeError("nominal", f"at least {min_trials} trials", nominal.shape)
+        too_long = [s.size for s in self.specs if s.span >= n]
+        if too_long:
+            raise ShapeError(
+                "nominal", f"more than the span of windows {too_long} samples", nominal.shape
+            )
+        _check_finite("nominal", nominal)
+
+        mean = nominal.mean(axis=(0, 1))
+        std = nominal.std(axis=(0, 1))
+        std = np.where(std > 0, std, 1.0)
+        xn = np.ascontiguousarray(((nominal - mean) / std).transpose(0, 2, 1))
+        prepared = NominalSet.build(xn, self.cutoff_folds)
+        del xn
+        fits = []
+        for spec in self.specs:
+            mu, chol, dist = fit_window(prepared, spec, self.theta)  # dist (P, S, N)
+            cutoff = np.quantile(dist.max(axis=0), self.p_star, axis=-1)
+            cutoff_channel = np.quantile(dist, self.p_star, axis=-1)
+            # A window whose nominal distances are all zero (no dispersion at all) would give
+            # 0/0; the floor makes any deviation there anomalous and a match nominal.
+            cutoff = np.maximum(cutoff, CUTOFF_FLOOR)
+            cutoff_channel = np.maximum(cutoff_channel, CUTOFF_FLOOR)
+            fits.append(WindowFit(spec, mu, chol, cutoff, cutoff_channel))
+            if progress is not None:
+                progress(1)
+        self.channels = channels
+        self.n_samples = n
+        self.n_nominal = n_trials
+        self.norm_mean, self.norm_std = mean, std
+        self.fits = fits
+        self.fingerprint = _fingerprint(nominal, channels, self.settings())
+        return self
+
+    # ------------------------------------------------------------------ scoring
+    def normalize(self, x: np.ndarray) -> np.ndarray:
+        """Normalized block ``(P, n, M)`` of trials ``x (M, n, P)`` (the kernels' layout)."""
+        self._require_fitted()
+        xb = (np.asarray(x, dtype=np.float64) - self.norm_mean) / self.norm_std
+        return np.ascontiguousarray(xb.transpose(2, 1, 0))
+
+    def window_fractions(
+        self,
+        x: np.ndarray,
+        channels: Sequence[str] | None = None,
+        per_channel: bool = True,
+        allow_nan: bool = False,
+    ) -> list[WindowFractions]:
+        """Detection fractions of every window start, per window size (Eq. 2).
+
+        ``x (M, n, P)`` must have the fitted horizon and channels. With ``allow_nan`` NaN input
+        gives NaN fractions for the windows touching it instead of raising. Not chunked: for
+        many trials call it on slices.
+        """
+        x = self._check_input(x, channels)
+        x = np.asarray(x, dtype=np.float64)
+        if not allow_nan:
+            _check_finite("x", x)
+        return self._window_fractions(self.normalize(x), per_channel)
+
+    def _window_fractions(self, xb: np.ndarray, per_channel: bool) -> list[WindowFractions]:
+        out = []
+        for fit in self.fits:
+            dist = score_block(xb, fit.mu, fit.chol, fit.spec)  # (P, S, C)
+            frac = (dist.max(axis=0) / fit.cutoff[:, None]).T
+            chan = None
+            if per_channel:
+                chan = (dist / fit.cutoff_channel[:, :, None]).transpose(2, 0, 1)
+            out.append(WindowFractions(fit.spec, np.ascontiguousarray(frac), chan))
+        return out
+
+    def fractions(
+        self,
+        x: np.ndarray,
+        channels: Sequence[str] | None = None,
+        per_channel: bool = True,
+        forward_backward: bool = True,
+        chunk_size: int = 64,
+        progress: Progress | None = None,
+        allow_nan: bool = False,
+    ) -> DetectionResult:
+        """Per-sample detection fractions (Eqs. 3-4) of trials ``x (M, n, P)``.
+
+        Scores in chunks of ``chunk_size`` trials so memory stays bounded by the chunk
+        (``M x n`` for ``overall`` plus the optional outputs); ``progress(k)`` is called after
+        each chunk with its size. ``per_channel=False`` / ``forward_backward=False`` skip those
+        outputs (they are ``P`` and ``n_windows`` times the size of ``overall``).
+        """
+        x = self._check_input(x, channels)
+        n_trials, n, n_channels = x.shape
+        overall = np.empty((n_trials, n))
+        fb_all = np.empty((n_trials, len(self.specs), n)) if forward_backward else None
+        pc_all = np.empty((n_trials, n_channels, n)) if per_channel else None
+        exists = np.stack([window_exists(s, n) for s in self.specs])
+        for lo in range(0, n_trials, chunk_size):
+            hi = min(lo + chunk_size, n_trials)
+            chunk = np.asarray(x[lo:hi], dtype=np.float64)
+            if not allow_nan:
+                _check_finite("x", chunk, offset=lo)
+            wf = self._window_fractions(self.normalize(chunk), per_channel)
+            fb = np.stack(
+                [_win.forward_backward(w.fraction, w.spec.span, n)[2] for w in wf], axis=1
+            )
+            overall[lo:hi] = overall_fraction(fb, exists)
+            if fb_all is not None:
+                fb_all[lo:hi] = fb
+            if pc_all is not None:
+                fbc = np.stack(
+                    [_win.forward_backward(w.channel, w.spec.span, n)[2] for w in wf], axis=-2
+                )  # (C, P, n_windows, n)
+                pc_all[lo:hi] = overall_fraction(fbc, exists)
+            if progress is not None:
+                progress(hi - lo)
+        return DetectionResult(overall, fb_all, pc_all)
+
+    def anomalous(
+        self,
+        x: np.ndarray,
+        channels: Sequence[str] | None = None,
+        chunk_size: int = 64,
+        progress: Progress | None = None,
+    ) -> np.ndarray:
+        """``(M, n)`` bool: where ``F_ovr > 1`` (the relabeling input), at minimum memory."""
+        res = self.fractions(
+            x,
+            channels,
+            per_channel=False,
+            forward_backward=False,
+            chunk_size=chunk_size,
+            progress=progress,
+        )
+        return res.anomalous
+
+    def stream(self) -> DetectionStream:
+        """A live stream for one trial (see :class:`~propanom_detect.stream.DetectionStream`)."""
+        from propanom_detect.stream import DetectionStream
+
+        self._require_fitted()
+        return DetectionStream(self)
+
+    # ------------------------------------------------------------------ files
+    def save(self, path: str | Path) -> None:
+        """Write the fitted detector to ``path`` (format: ``docs/detector.md``, no pickle)."""
+        from propanom_detect.fileformat import save_detector
+
+        self._require_fitted()
+        save_detector(self, path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> MDistanceDetector:
+        """Read a detector written by :meth:`save`."""
+        from propanom_detect.fileformat import load_detector
+
+        return load_detector(path)
+
+    # ------------------------------------------------------------------ checks
+    def _require_fitted(self) -> None:
+        if not self.fits:
+            raise NotFittedError("the detector is not fitted: call fit() or load()")
+
+    def _check_input(self, x: np.ndarray, channels: Sequence[str] | None) -> np.ndarray:
+        """Check channels and shape; ``x`` stays as given (a memmap is not read here)."""
+        self._require_fitted()
+        assert self.channels is not None
+        if channels is not None and tuple(channels) != self.channels:
+            raise ChannelMismatchError(self.channels, tuple(channels))
+        if not hasattr(x, "shape"):
+            x = np.asarray(x, dtype=np.float64)
+        expected = f"(M, {self.n_samples}, {len(self.channels)})"
+        if len(x.shape) != 3 or x.shape[1] != self.n_samples or x.shape[2] != len(self.channels):
+            raise ShapeError("x", expected, tuple(x.shape))
+        return x
+
+    def __repr__(self) -> str:
+        state = f"fitted on {self.n_nominal} trials" if self.fits else "not fitted"
+        return f"MDistanceDetector({self.settings()}, {state})"
+
+
+def _default_channels(n_channels: int) -> tuple[str, ...]:
+    from propanom_sim.catalog import CHANNELS
+
+    if n_channels == len(CHANNELS):
+        return CHANNELS
+    return tuple(f"channel_{i}" for i in range(n_channels))
+
+
+def _min_trials_for_folds(n_folds: int) -> int:
+    """Fewest trials so that every fold is non-empty and every complement has 2 trials."""
+    n = n_folds
+    while n - -(-n // n_folds) < 2:
+        n += 1
+    return n
+
+
+def _check_finite(name: str, x: np.ndarray, offset: int = 0) -> None:
+    """Raise :class:`NonFiniteError` if ``x`` holds NaN/inf (``offset``: first trial index)."""
+    bad = ~np.isfinite(x)
+    if bad.any():
+        first = tuple(int(i) for i in np.argwhere(bad)[0])
+        first = (first[0] + offset, *first[1:])
+        raise NonFiniteError(name, int(bad.sum()), first)
+
+
+def _fingerprint(nominal: np.ndarray, channels: tuple[str, ...], settings: dict) -> str:
+    """sha256 of the nominal data (float64, C order), its shape, channels and settings."""
+    h = hashlib.sha256()
+    h.update(json.dumps({"shape": nominal.shape, "channels": channels, **settings}).encode())
+    h.update(np.ascontiguousarray(nominal).tobytes())
+    return h.hexdigest()

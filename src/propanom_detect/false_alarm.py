@@ -1,0 +1,100 @@
+"""Per-sample false-alarm rate on held-out nominal trials: cross-fitted vs in-sample cutoffs.
+
+``python -m propanom_detect.false_alarm [--twin-fit N --twin-held M]`` fits the detector on
+one set of nominal trials and counts ``F_ovr > 1`` (and ``F_FB > 1`` per window size, and
+the raw window fraction ``F > 1``) on another, for ``cutoff_folds = 5`` and ``0``. Data: the
+Table A.2 GP draws and, when ``--twin-fit`` is given, nominal runs of the digital twin.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from propanom_detect.detector import MDistanceDetector
+
+
+def false_alarm_rates(
+    fit_nominal: np.ndarray,
+    held_nominal: np.ndarray,
+    channels: Sequence[str] | None = None,
+    folds: Sequence[int] = (5, 0),
+    **detector_args,
+) -> dict[int, dict[str, object]]:
+    """Rates per ``cutoff_folds`` value: ``overall``, ``fb`` (per window), ``window``."""
+    out = {}
+    for k in folds:
+        det = MDistanceDetector(cutoff_folds=k, **detector_args).fit(fit_nominal, channels)
+        res = det.fractions(held_nominal, per_channel=False)
+        wf = det.window_fractions(held_nominal, per_channel=False)
+        out[k] = {
+            "overall": float(np.mean(res.overall > 1)),
+            "fb": [float(np.nanmean(res.forward_backward[:, w] > 1)) for w in range(len(wf))],
+            "window": [float(np.mean(w.fraction > 1)) for w in wf],
+            "windows": det.windows,
+        }
+    return out
+
+
+def _print(name: str, rates: dict[int, dict[str, object]], n_fit: int, n_held: int) -> None:
+    print(f"\n{name}: fitted on {n_fit} nominal trials, scored {n_held} held-out nominal trials")
+    print("| cutoffs | F_ovr > 1 | F_FB > 1 per window | window F > 1 per window |")
+    print("|---|---|---|---|")
+    for k, r in rates.items():
+        label = f"cross-fitted ({k} folds)" if k else "in-sample (paper)"
+        fb = ", ".join(f"T={w}: {v:.2%}" for w, v in zip(r["windows"], r["fb"], strict=True))
+        win = ", ".join(f"{v:.2%}" for v in r["window"])
+        print(f"| {label} | {r['overall']:.2%} | {fb} | {win} |")
+
+
+def gp_nominal(n_trials: int, seed: int, n_points: int = 200) -> np.ndarray:
+    """``(n_trials, n_points, 1)`` nominal GP draws."""
+    from propanom_detect import gp
+
+    rng = np.random.default_rng(seed)
+    return gp.nominal_trials(n_trials, gp.grid(n_points), rng)[:, :, None]
+
+
+def twin_nominal(n_trials: int, seed: int) -> np.ndarray:
+    """``(n_trials, 2721, 7)`` nominal twin runs (seeds ``seed .. seed + n_trials - 1``)."""
+    from propanom_sim import sample_settings, simulate
+    from propanom_sim.catalog import NOMINAL
+
+    return np.stack([simulate(sample_settings(NOMINAL, seed + i)).sensors for i in range(n_trials)])
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--gp-fit", type=int, default=200)
+    parser.add_argument("--gp-held", type=int, default=2000)
+    parser.add_argument("--twin-fit", type=int, default=0, help="0: skip the twin")
+    parser.add_argument("--twin-held", type=int, default=200)
+    args = parser.parse_args(argv)
+    gp_fit, gp_held = gp_nominal(args.gp_fit, 1), gp_nominal(args.gp_held, 2)
+    _print(
+        "GP (Table A.2), windows (1, 20, 100) strides (1, 1, 5), 200 points",
+        false_alarm_rates(gp_fit, gp_held, ("y",)),
+        args.gp_fit,
+        args.gp_held,
+    )
+    if args.twin_fit:
+        t0 = time.perf_counter()
+        fit = twin_nominal(args.twin_fit, 100_000)
+        held = twin_nominal(args.twin_held, 200_000)
+        print(
+            f"(simulated {args.twin_fit + args.twin_held} twin trials in "
+            f"{time.perf_counter() - t0:.0f} s)"
+        )
+        _print(
+            "digital twin, default windows",
+            false_alarm_rates(fit, held),
+            args.twin_fit,
+            args.twin_held,
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,138 @@
+"""The detector file: a NumPy ``.npz`` archive read with ``allow_pickle=False``.
+
+Layout (format version 1), all arrays float64 unless noted:
+
+- ``header``: uint8, UTF-8 JSON object with ``format`` (``"propanom-mdistance-detector"``),
+  ``format_version`` (1), ``channels``, ``windows``, ``strides``, ``theta``, ``p_star``,
+  ``cutoff_folds``, ``n_nominal``, ``n_samples``, ``fingerprint`` (sha256 of the nominal
+  data and settings), ``normalization`` and ``propanom_version``.
+- ``norm_mean``, ``norm_std``: ``(P,)`` channel normalization.
+- per window size ``k`` (in ``windows`` order), with ``S`` starts and ``m`` points:
+  ``w{k}_mu (S, P, m)``; ``w{k}_chol (S, P, m(m+1)/2)``, the upper Cholesky factor U of
+  ``Sigma + theta^2 I`` packed row by row (``numpy.triu_indices(m)`` order);
+  ``w{k}_cutoff (S,)``; ``w{k}_cutoff_channel (P, S)``.
+
+Loading rebuilds exactly the fitted arrays, so a loaded detector scores bit-identically.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from propanom_detect.errors import DetectorFileError
+from propanom_detect.windows import WindowSpec
+
+if TYPE_CHECKING:
+    from propanom_detect.detector import MDistanceDetector
+
+FORMAT = "propanom-mdistance-detector"
+FORMAT_VERSION = 1
+
+
+def save_detector(det: MDistanceDetector, path: str | Path) -> None:
+    """Write a fitted detector (see the module docstring for the layout)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        pkg_version = version("propanom")
+    except PackageNotFoundError:  # pragma: no cover - not installed
+        pkg_version = "unknown"
+    header = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "channels": list(det.channels or ()),
+        **det.settings(),
+        "n_nominal": det.n_nominal,
+        "n_samples": det.n_samples,
+        "fingerprint": det.fingerprint,
+        "normalization": "per channel: (x - norm_mean) / norm_std over nominal trials and time",
+        "propanom_version": pkg_version,
+    }
+    arrays = {
+        "header": np.frombuffer(json.dumps(header).encode("utf-8"), dtype=np.uint8),
+        "norm_mean": det.norm_mean,
+        "norm_std": det.norm_std,
+    }
+    for k, fit in enumerate(det.fits):
+        iu = np.triu_indices(fit.spec.points)
+        arrays[f"w{k}_mu"] = fit.mu
+        arrays[f"w{k}_chol"] = fit.chol[..., iu[0], iu[1]]
+        arrays[f"w{k}_cutoff"] = fit.cutoff
+        arrays[f"w{k}_cutoff_channel"] = fit.cutoff_channel
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+def read_header(path: str | Path) -> dict:
+    """The JSON header of a detector file, without loading the arrays."""
+    with np.load(path, allow_pickle=False) as z:
+        return _header(z, path)
+
+
+def load_detector(path: str | Path) -> MDistanceDetector:
+    """Read a detector file; raises :class:`DetectorFileError` if it is not one."""
+    from propanom_detect.detector import MDistanceDetector, WindowFit
+
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise DetectorFileError(f"{path}: not a detector file ({exc})") from exc
+    with z:
+        h = _header(z, path)
+        det = MDistanceDetector(
+            h["windows"], h["strides"], h["theta"], h["p_star"], h["cutoff_folds"]
+        )
+        try:
+            det.channels = tuple(h["channels"])
+            det.n_samples = int(h["n_samples"])
+            det.n_nominal = int(h["n_nominal"])
+            det.fingerprint = h["fingerprint"]
+            det.norm_mean = z["norm_mean"]
+            det.norm_std = z["norm_std"]
+            fits = []
+            for k, spec in enumerate(det.specs):
+                fits.append(_window_fit(z, k, spec, det, WindowFit))
+        except KeyError as exc:
+            raise DetectorFileError(f"{path}: missing entry {exc}") from exc
+    det.fits = fits
+    return det
+
+
+def _header(z: np.lib.npyio.NpzFile, path: str | Path) -> dict:
+    if "header" not in z.files:
+        raise DetectorFileError(f"{path}: no header entry; not a detector file")
+    try:
+        h = json.loads(z["header"].tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DetectorFileError(f"{path}: unreadable header ({exc})") from exc
+    if h.get("format") != FORMAT:
+        raise DetectorFileError(f"{path}: format {h.get('format')!r}, expected {FORMAT!r}")
+    if h.get("format_version") != FORMAT_VERSION:
+        raise DetectorFileError(
+            f"{path}: format version {h.get('format_version')}, this code reads {FORMAT_VERSION}"
+        )
+    return h
+
+
+def _window_fit(z, k: int, spec: WindowSpec, det: MDistanceDetector, window_fit_cls):
+    m = spec.points
+    n_starts = spec.n_starts(det.n_samples)
+    n_channels = len(det.channels)
+    packed = z[f"w{k}_chol"]
+    mu = z[f"w{k}_mu"]
+    if mu.shape != (n_starts, n_channels, m) or packed.shape != (
+        n_starts,
+        n_channels,
+        m * (m + 1) // 2,
+    ):
+        raise DetectorFileError(f"window {spec.size}: arrays do not match the header")
+    chol = np.zeros((n_starts, n_channels, m, m))
+    iu = np.triu_indices(m)
+    chol[..., iu[0], iu[1]] = packed
+    return window_fit_cls(
+        spec, np.ascontiguousarray(mu), chol, z[f"w{k}_cutoff"], z[f"w{k}_cutoff_channel"]
+    )

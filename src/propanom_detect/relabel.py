@@ -1,0 +1,176 @@
+"""Relabeling the classifier's training labels with the detector (design.md, "Detector").
+
+Inside an anomalous trial, a sample gets the trial's class where the detector finds it
+anomalous at or after the anomaly's start (this extends labels over lasting residuals), and
+nominal elsewhere; nominal trials stay nominal. Array in, array out, vectorized over trials.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from propanom_sim.catalog import CLASSES, NOMINAL, SAMPLE_PERIOD
+
+
+def relabel(
+    class_id: np.ndarray,
+    anomalous: np.ndarray,
+    anomaly_start_index: np.ndarray,
+    nominal: int = NOMINAL,
+) -> np.ndarray:
+    """Detector-corrected per-sample labels.
+
+    Parameters
+    ----------
+    class_id
+        ``(M,)`` class of each trial.
+    anomalous
+        ``(M, n)`` bool, the detector's ``F_ovr > 1``.
+    anomaly_start_index
+        ``(M,)`` first sample of the injected anomaly (ignored for nominal trials; may be
+        ``n`` or more for an anomaly that starts after the run).
+    nominal
+        The nominal class id.
+
+    Returns
+    -------
+    ``(M, n)`` int16: ``class_id`` where anomalous at or after the start, ``nominal`` elsewhere.
+    """
+    class_id = np.asarray(class_id)
+    anomalous = np.asarray(anomalous, dtype=bool)
+    start = np.asarray(anomaly_start_index)
+    if anomalous.ndim != 2 or class_id.shape != (anomalous.shape[0],):
+        raise ValueError(
+            f"need class_id (M,) and anomalous (M, n); got {class_id.shape}, {anomalous.shape}"
+        )
+    if start.shape != class_id.shape:
+        raise ValueError(f"anomaly_start_index shape {start.shape} != class_id {class_id.shape}")
+    is_anom = class_id != nominal
+    if np.any(is_anom & (start < 0)):
+        raise ValueError("anomalous trials need anomaly_start_index >= 0")
+    t = np.arange(anomalous.shape[1])
+    keep = anomalous & (t[None, :] >= start[:, None]) & is_anom[:, None]
+    return np.where(keep, class_id[:, None], nominal).astype(np.int16)
+
+
+@dataclass
+class ClassRelabelStats:
+    """How relabeling changed one class's labels.
+
+    ``unseen_share``: share of the injected samples the detector did not see (relabeled
+    nominal). ``extended_samples`` / ``extended_seconds``: labeled samples outside the
+    injected window, total over the class and mean per trial. ``undetected_trials``: share of
+    the class's trials with no sample labeled at all.
+    """
+
+    class_id: int
+    name: str
+    n_trials: int
+    injected_samples: int
+    unseen_share: float
+    extended_samples: int
+    extended_samples_per_trial: float
+    extended_seconds_per_trial: float
+    undetected_trials: float
+
+
+@dataclass
+class RelabelReport:
+    """Per-class relabeling statistics (anomaly classes present in the data)."""
+
+    rows: list[ClassRelabelStats]
+    dt: float | None
+
+    def as_dicts(self) -> list[dict]:
+        return [asdict(r) for r in self.rows]
+
+    def to_table(self) -> str:
+        """A markdown table of the rows."""
+        head = (
+            "| id | class | trials | injected | unseen | extended | ext/trial | ext s/trial "
+            "| undetected trials |\n|---|---|---|---|---|---|---|---|---|"
+        )
+        lines = [head]
+        for r in self.rows:
+            lines.append(
+                f"| {r.class_id} | {r.name} | {r.n_trials} | {r.injected_samples} | "
+                f"{r.unseen_share:.1%} | {r.extended_samples} | "
+                f"{r.extended_samples_per_trial:.1f} | {r.extended_seconds_per_trial:.2f} | "
+                f"{r.undetected_trials:.1%} |"
+            )
+        return "\n".join(lines)
+
+
+def relabel_report(
+    truth: np.ndarray,
+    relabeled: np.ndarray,
+    class_id: np.ndarray,
+    dt: float | None = SAMPLE_PERIOD,
+    nominal: int = NOMINAL,
+) -> RelabelReport:
+    """Compare injected labels ``truth (M, n)`` with ``relabeled (M, n)``, per class.
+
+    The injected window of a trial is where ``truth`` is not nominal. ``dt`` (seconds per
+    sample, by default the twin's sample period) converts extensions to seconds (NaN if None).
+    """
+    truth = np.asarray(truth)
+    relabeled = np.asarray(relabeled)
+    class_id = np.asarray(class_id)
+    injected = truth != nominal
+    labeled = relabeled != nominal
+    rows = []
+    for c in np.unique(class_id[class_id != nominal]):
+        sel = class_id == c
+        inj = injected[sel]
+        lab = labeled[sel]
+        n_inj = int(inj.sum())
+        unseen = float((inj & ~lab).sum() / n_inj) if n_inj else float("nan")
+        ext = int((lab & ~inj).sum())
+        n_tr = int(sel.sum())
+        per_trial = ext / n_tr
+        rows.append(
+            ClassRelabelStats(
+                class_id=int(c),
+                name=CLASSES[int(c)] if 0 <= int(c) < len(CLASSES) else str(int(c)),
+                n_trials=n_tr,
+                injected_samples=n_inj,
+                unseen_share=unseen,
+                extended_samples=ext,
+                extended_samples_per_trial=per_trial,
+                extended_seconds_per_trial=per_trial * dt if dt is not None else float("nan"),
+                undetected_trials=float((~lab.any(axis=1)).mean()),
+            )
+        )
+    return RelabelReport(rows, dt)
+
+
+def detect_and_relabel(
+    detector,
+    sensors: np.ndarray,
+    class_id: np.ndarray,
+    anomaly_start_index: np.ndarray,
+    chunk_size: int = 256,
+    progress: Callable[[int], object] | None = None,
+) -> np.ndarray:
+    """Relabel trials straight from sensor data ``(M, n, P)``, chunk by chunk.
+
+    Only the anomalous trials are scored (nominal trials stay nominal whatever the detector
+    says). ``sensors`` may be a memmap: it is read one chunk at a time.
+    """
+    class_id = np.asarray(class_id)
+    start = np.asarray(anomaly_start_index)
+    n_trials, n = sensors.shape[0], sensors.shape[1]
+    labels = np.full((n_trials, n), NOMINAL, dtype=np.int16)
+    idx = np.flatnonzero(class_id != NOMINAL)
+    if progress is not None and len(idx) < n_trials:
+        progress(n_trials - len(idx))
+    for lo in range(0, len(idx), chunk_size):
+        sel = idx[lo : lo + chunk_size]
+        anom = detector.anomalous(np.asarray(sensors[sel]), chunk_size=64)
+        labels[sel] = relabel(class_id[sel], anom, start[sel])
+        if progress is not None:
+            progress(len(sel))
+    return labels
