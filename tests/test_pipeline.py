@@ -37,23 +37,23 @@ def model_file(tmp_path_factory):
     return path
 
 
-def test_graph_outputs_equal_batch_apis(ros_context, detector_file, model_file):
-    from propanom_classify.modelfile import load_model
+def _run(ros_context, detector_file, model_file, **kwargs):
     from propanom_classify.pipeline import Pipeline
-    from propanom_detect import MDistanceDetector
 
     pipeline = Pipeline(
         ros_context,
         detector_file=detector_file,
         model_file=model_file,
-        anomaly_class=8,
-        seed=21,
         real_time_factor=0.0,
+        **kwargs,
     )
     try:
-        result = pipeline.run(timeout_s=120)
+        return pipeline.run(timeout_s=120)
     finally:
         pipeline.close()
+
+
+def _assert_one_per_sample(result):
     n = catalog.N_SAMPLES
     for topic in (
         interfaces.SENSORS,
@@ -62,6 +62,17 @@ def test_graph_outputs_equal_batch_apis(ros_context, detector_file, model_file):
         interfaces.CLASSIFICATION,
     ):
         assert result.counts[topic.name] == n, f"{topic.name}: {result.counts[topic.name]} != {n}"
+
+
+def test_graph_outputs_equal_batch_apis_and_replay_reproduces_them(
+    ros_context, detector_file, model_file, tmp_path
+):
+    from propanom_classify.modelfile import load_model
+    from propanom_detect import MDistanceDetector
+
+    bag = tmp_path / "recorded"
+    result = _run(ros_context, detector_file, model_file, anomaly_class=8, seed=21, record=bag)
+    _assert_one_per_sample(result)
     trial = simulate(sample_settings(class_id=8, seed=21))
     np.testing.assert_array_equal(result.sensors, trial.sensors)
     np.testing.assert_array_equal(result.truth, trial.labels)
@@ -70,3 +81,23 @@ def test_graph_outputs_equal_batch_apis(ros_context, detector_file, model_file):
     np.testing.assert_array_equal(result.forward_backward, batch.forward_backward[0].T)
     live = load_model(model_file).predict_proba(trial.sensors[None], context="live")[0]
     np.testing.assert_allclose(result.probabilities, live, rtol=1e-5, atol=1e-6)
+
+    # The recorded bag, replayed through detector and classifier, gives the same outputs.
+    replayed = _run(ros_context, detector_file, model_file, replay=bag)
+    _assert_one_per_sample(replayed)
+    assert replayed.sensors.tobytes() == result.sensors.tobytes()
+    np.testing.assert_array_equal(replayed.overall, result.overall)
+    np.testing.assert_array_equal(replayed.probabilities, result.probabilities)
+    np.testing.assert_array_equal(replayed.truth, result.truth)
+
+
+def test_summary_reports_alarm_report_and_scores(ros_context, detector_file, model_file):
+    from propanom_classify.pipeline import summarize, summary_lines
+
+    result = _run(ros_context, detector_file, model_file, anomaly_class=20, seed=5)
+    summary = summarize(result)
+    assert summary["class_id"] == 20 and summary["samples"] == catalog.N_SAMPLES
+    assert summary["anomaly_start_s"] == pytest.approx(result.info.anomaly_start)
+    assert 0.0 <= summary["detector_vs_truth"]["f1"] <= 1.0
+    assert "latency_ms" in summary and summary["latency_ms"]["p99"] > 0
+    assert any(line.startswith("first alarm") for line in summary_lines(summary))

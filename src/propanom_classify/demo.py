@@ -1,17 +1,20 @@
 """propanom-demo: the main job, end to end on this machine in a few minutes.
 
-1. Generates nominal runs of the digital twin as rosbag2 (mcap) bags (cached).
-2. Fits the Mahalanobis-distance detector to them, reading the bags back (cached).
-3. Runs the ground-station graph in one process (sim -> detector -> classifier when a model
-   file exists) on an anomalous trial as fast as the graph allows, collecting every output.
-4. Checks the live finals against the batch detector, writes the Fig. 8-style figure and
-   prints a summary: injected window, first alarm, detection delay.
+1. Builds what is missing: nominal runs of the digital twin generated as rosbag2 (mcap) bags
+   and the Mahalanobis-distance detector fitted to them (both cached under ``--out``); the
+   shipped LSTM model (``models/``) when it is there.
+2. Runs the ground-station graph in one process on an anomalous trial as fast as the graph
+   allows (sim -> detector -> classifier), recording every topic into a bag.
+3. Replays that bag through the detector and classifier and checks that the replay gives
+   the same sensor values, detection fractions and class probabilities.
+4. Writes the Fig. 8-style figure and prints the summary.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
 import time
 from collections.abc import Sequence
@@ -19,9 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from propanom_classify import pipeline
 from propanom_sim import catalog
-
-DEFAULT_MODEL = Path("models") / "propanom-lstm.pt"
 
 
 def nominal_set(out: Path, n_trials: int, seed: int) -> list[Path]:
@@ -32,83 +34,26 @@ def nominal_set(out: Path, n_trials: int, seed: int) -> list[Path]:
     return generate.shard_paths(out)
 
 
-def fitted_detector(path: Path, bag_paths: Sequence[Path]):
+def fitted_detector(path: Path, bag_paths: Sequence[Path]) -> Path:
     """The detector fitted to the nominal bags, cached at ``path``."""
-    from propanom_detect import MDistanceDetector
-    from propanom_sim import bags
+    if not path.is_file():
+        from propanom_detect import MDistanceDetector
+        from propanom_sim import bags
 
-    if path.is_file():
-        return MDistanceDetector.load(path)
-    sensors = np.stack([run.sensors for p in bag_paths for run in bags.read_runs(p)])
-    print(f"fitting the detector on {len(sensors)} nominal runs read from {len(bag_paths)} bags")
-    det = MDistanceDetector().fit(sensors, catalog.CHANNELS)
-    det.save(path)
-    return det
+        sensors = np.stack([run.sensors for p in bag_paths for run in bags.read_runs(p)])
+        print(f"fitting the detector on {len(sensors)} nominal runs from {len(bag_paths)} bags")
+        MDistanceDetector().fit(sensors, catalog.CHANNELS).save(path)
+    return path
 
 
-def run_graph(detector_file: Path, model_file: Path | None, class_id: int, seed: int):
-    """One trial through sim, detector and classifier nodes in a private ROS context."""
-    import rclpy
-    from rclpy.context import Context
-
-    from propanom_classify.pipeline import Pipeline
-
-    context = Context()
-    rclpy.init(context=context)
-    try:
-        pipeline = Pipeline(
-            context,
-            detector_file=detector_file,
-            model_file=model_file,
-            anomaly_class=class_id,
-            seed=seed,
-            real_time_factor=0.0,
-            trial_id=f"demo-{class_id:02d}-{seed}",
-        )
-        try:
-            return pipeline.run()
-        finally:
-            pipeline.close()
-    finally:
-        rclpy.try_shutdown(context=context)
-
-
-def summarize(result, det) -> list[str]:
-    """Readable lines: counts, live vs batch, injected window, first alarm, delay."""
-    info = result.info
-    n = catalog.N_SAMPLES
-    lines = [
-        f"trial {result.trial_id}: class {info.class_id} ({info.class_name}), "
-        f"{n} samples through the graph in {result.wall_s:.1f} s "
-        f"({n / result.wall_s:.0f} samples/s, {1250.0 / result.wall_s:.0f}x real time)",
-        "messages: "
-        + ", ".join(f"{k} {v}" for k, v in result.counts.items() if v and k != "/diagnostics"),
-    ]
-    batch = det.fractions(result.sensors[None], per_channel=False).overall[0]
-    same = np.array_equal(batch, result.overall, equal_nan=True)
-    lines.append(f"live final F_ovr equals the batch detector on the same samples: {same}")
-    alarms = np.flatnonzero(result.overall > 1.0)
-    if info.class_id:
-        lines.append(f"injected: {info.anomaly_start:.2f} s to {info.anomaly_end:.2f} s")
-        after = alarms[result.elapsed[alarms] >= info.anomaly_start]
-        if len(after):
-            t = result.elapsed[after[0]]
-            lines.append(
-                f"first alarm at or after the injection: {t:.2f} s "
-                f"(delay {t - info.anomaly_start:.2f} s)"
-            )
-        else:
-            lines.append("the detector raised no alarm at or after the injection")
-    false_alarms = np.sum(result.overall[result.truth == 0] > 1.0)
-    lines.append(
-        f"alarms outside the injected window: {false_alarms} of {np.sum(result.truth == 0)} samples"
-    )
-    if result.probabilities is not None:
-        top = np.argmax(result.probabilities, axis=1)
-        reported = top[top > 0]
-        first = catalog.CLASSES[reported[0]] if len(reported) else "none"
-        lines.append(f"first anomaly class the classifier reported: {first}")
-    return lines
+def same_outputs(a: pipeline.PipelineResult, b: pipeline.PipelineResult) -> dict[str, bool]:
+    checks = {
+        "sensor values": a.sensors.tobytes() == b.sensors.tobytes(),
+        "detection fractions": np.array_equal(a.overall, b.overall, equal_nan=True),
+    }
+    if a.probabilities is not None and b.probabilities is not None:
+        checks["class probabilities"] = np.array_equal(a.probabilities, b.probabilities)
+    return checks
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -123,7 +68,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=7, help="seed of the live trial")
     parser.add_argument("--nominal", type=int, default=200, help="nominal runs to fit on")
     parser.add_argument("--out", type=Path, default=Path("bags") / "demo")
-    parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
+    parser.add_argument("--model", type=Path, default=pipeline.DEFAULT_MODEL)
     args = parser.parse_args(argv)
     try:
         catalog.class_by_id(args.class_id)
@@ -132,26 +77,32 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     start = time.monotonic()
     paths = nominal_set(args.out / "nominal", args.nominal, seed=1)
-    det_file = args.out / f"detector-{args.nominal}.npz"
-    det = fitted_detector(det_file, paths)
+    detector = fitted_detector(args.out / f"detector-{args.nominal}.npz", paths)
     model = args.model if args.model.is_file() else None
     if model is None:
         print(f"no model file at {args.model}: running without the classifier")
-    result = run_graph(det_file, model, args.class_id, args.seed)
-    from propanom_classify.trial_figure import plot_trial_outputs
 
-    panels = [("LSTM class probabilities (live)", result.probabilities)] if model else []
-    figure = plot_trial_outputs(
-        args.out / f"demo-class{args.class_id:02d}-seed{args.seed}.png",
-        result.elapsed,
-        result.sensors,
-        result.overall,
-        truth=result.truth,
-        probabilities=panels,
-        title=f"{result.trial_id}: {catalog.CLASSES[args.class_id]} (live graph output)",
+    recording = args.out / f"run-class{args.class_id:02d}-seed{args.seed}"
+    shutil.rmtree(recording, ignore_errors=True)
+    print(f"live graph: sim -> detector{' -> classifier' if model else ''}, recording {recording}")
+    live = pipeline.run_once(
+        detector,
+        model,
+        view=sys.stderr.isatty(),
+        anomaly_class=args.class_id,
+        seed=args.seed,
+        record=recording,
     )
-    for line in summarize(result, det):
-        print(line)
+    for line in pipeline.summary_lines(pipeline.summarize(live)):
+        print("  " + line)
+
+    print(f"replay of {recording} through the detector{' and classifier' if model else ''}")
+    replayed = pipeline.run_once(detector, model, replay=recording)
+    for what, same in same_outputs(live, replayed).items():
+        print(f"  replay reproduces the live {what}: {same}")
+    figure = pipeline.plot_result(
+        live, args.out / f"demo-class{args.class_id:02d}-seed{args.seed}.png"
+    )
     print(f"figure: {figure}")
     print(f"demo finished in {time.monotonic() - start:.0f} s")
     return 0

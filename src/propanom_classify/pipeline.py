@@ -1,13 +1,20 @@
-"""The ground-station graph in one process: sim, detector and classifier nodes on one executor.
+"""propanom-pipeline: the ground-station graph in one process.
 
-:class:`Pipeline` builds the nodes on one rclpy context, spins them until the simulated trial
-has been published and every sample has its final detection fraction and class
-probabilities, and hands back what a collector node heard on the output topics as arrays.
+sim (or replay of a bag), detector, classifier and optionally the recorder run as nodes on
+one executor. A collector node keeps what the output topics carry; a console view shows the
+phase, sample, F_ovr, top class and alarms while it runs; at the end the Fig. 8-style figure
+and a summary (first alarm, first reported class, detection delay, per-trial scores against
+the truth topic) are written. ``--rate 0`` runs as fast as the graph allows without dropping
+a message: every node consumes each sample before the source publishes the next.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,6 +24,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from propanom_sim import catalog, interfaces
+
+DEFAULT_MODEL = Path("models") / "propanom-lstm.pt"
 
 
 @dataclass
@@ -29,16 +38,21 @@ class PipelineResult:
     sensors: np.ndarray  # (n, 7)
     truth: np.ndarray  # (n,) class id, -1 where no truth message arrived
     overall: np.ndarray  # (n,) final F_ovr
-    forward_backward: np.ndarray  # (n, n_windows)
+    forward_backward: np.ndarray | None  # (n, n_windows)
     probabilities: np.ndarray | None  # (n, 25) or None without a classifier
     counts: dict[str, int] = field(default_factory=dict)
     wall_s: float = 0.0
+    latency_s: np.ndarray | None = None  # sensor stamp (wall) to classification received
+
+    @property
+    def n_samples(self) -> int:
+        return len(self.elapsed)
 
 
 class Collector(Node):
-    """Subscribes every output topic and keeps the messages of the current trial by sample."""
+    """Subscribes the output topics and keeps the messages of one trial by sample index."""
 
-    def __init__(self, n_samples: int, **kwargs) -> None:
+    def __init__(self, n_samples: int = catalog.N_SAMPLES, **kwargs) -> None:
         super().__init__("propanom_collector", **kwargs)
         self.n = n_samples
         self.info = None
@@ -48,7 +62,11 @@ class Collector(Node):
         self.overall = np.full(n_samples, np.nan)
         self.forward_backward: np.ndarray | None = None
         self.probabilities = np.full((n_samples, catalog.N_CLASSES), np.nan)
+        self.sent_at = np.full(n_samples, np.nan)  # wall time a sensor frame was seen
+        self.latency = np.full(n_samples, np.nan)
         self.counts = {t.name: 0 for t in interfaces.TOPICS}
+        self.last = {"sample": -1, "overall": np.nan, "top": 0, "confidence": np.nan}
+        self.alarms = 0
         topics = {
             interfaces.TRIAL: self._on_trial,
             interfaces.SENSORS: self._on_sensors,
@@ -72,24 +90,38 @@ class Collector(Node):
         self.info = msg
 
     def _on_sensors(self, msg) -> None:
-        self.sensors[msg.sample_index] = msg.values
-        self.elapsed[msg.sample_index] = msg.elapsed
+        i = msg.sample_index
+        if i < self.n:
+            self.sensors[i] = msg.values
+            self.elapsed[i] = msg.elapsed
+            self.sent_at[i] = time.perf_counter()
+            self.last["sample"] = i
 
     def _on_truth(self, msg) -> None:
-        self.truth[msg.sample_index] = msg.class_id
+        if msg.sample_index < self.n:
+            self.truth[msg.sample_index] = msg.class_id
 
     def _on_detection(self, msg) -> None:
+        if msg.sample_index >= self.n:
+            return
         if self.forward_backward is None:
             self.forward_backward = np.full((self.n, len(msg.window_sizes)), np.nan)
         self.overall[msg.sample_index] = msg.overall
         self.forward_backward[msg.sample_index] = msg.forward_backward
+        self.last["overall"] = msg.overall
+        self.alarms += bool(msg.anomalous)
 
     def _on_classification(self, msg) -> None:
-        self.probabilities[msg.sample_index] = msg.probabilities
+        i = msg.sample_index
+        if i < self.n:
+            self.probabilities[i] = msg.probabilities
+            self.latency[i] = time.perf_counter() - self.sent_at[i]
+            self.last["top"] = msg.predicted_class
+            self.last["confidence"] = msg.confidence
 
 
 class Pipeline:
-    """sim -> detector (-> classifier) -> collector on one context and one executor."""
+    """source (sim or replay) -> detector (-> classifier) (-> recorder) -> collector."""
 
     def __init__(
         self,
@@ -101,9 +133,11 @@ class Pipeline:
         seed: int = 0,
         real_time_factor: float = 0.0,
         trial_id: str = "",
+        replay: Path | None = None,
+        record: Path | None = None,
+        record_compression: str | None = None,
     ) -> None:
         from propanom_detect.node import DetectorNode
-        from propanom_sim.sim_node import SimNode
 
         self.context = context
         self.executor = SingleThreadedExecutor(context=context)
@@ -112,6 +146,10 @@ class Pipeline:
             context=context,
             parameter_overrides=[Parameter("detector_file", value=str(detector_file))],
         )
+        if self.detector.stream is None:
+            message = self.detector.diagnostics.message
+            self.detector.destroy_node()
+            raise ValueError(f"detector: {message}")
         self.classifier = None
         if model_file is not None:
             from propanom_classify.node import ClassifierNode
@@ -120,55 +158,326 @@ class Pipeline:
                 context=context,
                 parameter_overrides=[Parameter("model_file", value=str(model_file))],
             )
-        subscribers = 3 if self.classifier is not None else 2
-        self.sim = SimNode(
-            context=context,
-            parameter_overrides=[
-                Parameter("anomaly_class", value=int(anomaly_class)),
-                Parameter("seed", value=int(seed)),
-                Parameter("real_time_factor", value=float(real_time_factor)),
-                Parameter("wait_for_subscribers", value=subscribers),
-                Parameter("trial_id", value=trial_id),
-            ],
-        )
-        self.nodes = [n for n in (self.collector, self.detector, self.classifier, self.sim) if n]
+            if self.classifier.live is None:
+                message = self.classifier.diagnostics.message
+                for node in (self.detector, self.classifier):
+                    node.destroy_node()
+                raise ValueError(f"classifier: {message}")
+        self.recorder = None
+        self.writer = None
+        if record is not None:
+            from propanom_sim import bagwriter
+            from propanom_sim.record import RecorderNode
+
+            self.writer = bagwriter.BagWriter(record, compression=record_compression)
+        subscribers = 2 + (self.classifier is not None)
+        if replay is not None:
+            from propanom_sim.replay import ReplayNode
+
+            # Replay the telemetry only: the graph computes its outputs anew.
+            outputs = {t.name for t in interfaces.TOPICS} - {
+                t.name for t in interfaces.TELEMETRY_TOPICS
+            }
+            self.source = ReplayNode(
+                replay, rate=real_time_factor, exclude=sorted(outputs), context=context
+            )
+        else:
+            from propanom_sim.sim_node import SimNode
+
+            self.source = SimNode(
+                context=context,
+                parameter_overrides=[
+                    Parameter("anomaly_class", value=int(anomaly_class)),
+                    Parameter("seed", value=int(seed)),
+                    Parameter("real_time_factor", value=float(real_time_factor)),
+                    Parameter("wait_for_subscribers", value=subscribers + (record is not None)),
+                    Parameter("trial_id", value=trial_id),
+                ],
+            )
+        if self.writer is not None:
+            # The source exists, so the recorder discovers its topics at once.
+            self.recorder = RecorderNode(self.writer, context=context)
+        self.nodes = [
+            n
+            for n in (self.collector, self.detector, self.classifier, self.recorder, self.source)
+            if n is not None
+        ]
         for node in self.nodes:
             self.executor.add_node(node)
 
-    def _complete(self) -> bool:
+    @property
+    def n_expected(self) -> int:
+        info = self.collector.info
+        return int(info.n_samples) if info is not None else catalog.N_SAMPLES
+
+    def complete(self) -> bool:
         c = self.collector
-        n = catalog.N_SAMPLES
-        done = self.sim.done and c.counts[interfaces.DETECTION.name] >= n
+        n = self.n_expected
+        done = self.source.done and c.counts[interfaces.DETECTION.name] >= n
         if self.classifier is not None:
             done = done and c.counts[interfaces.CLASSIFICATION.name] >= n
+        if self.recorder is not None:
+            topic = self.writer.topics.get(interfaces.SENSORS.name)
+            done = done and topic is not None and topic.count >= n
         return done
 
-    def run(self, timeout_s: float = 600.0) -> PipelineResult:
+    def run(self, timeout_s: float = 600.0, view=None) -> PipelineResult:
         """Spin until the trial is through the graph; TimeoutError past ``timeout_s``."""
         start = time.monotonic()
         deadline = start + timeout_s
-        while not self._complete():
+        while not self.complete():
             if time.monotonic() > deadline:
                 raise TimeoutError(
                     f"pipeline incomplete after {timeout_s:.0f} s: {self.collector.counts}"
                 )
             self.executor.spin_once(timeout_sec=0.05)
+            if view is not None:
+                view.update(self.collector)
         c = self.collector
+        n = self.n_expected
         return PipelineResult(
             trial_id=c.info.trial_id if c.info is not None else "",
             info=c.info,
-            elapsed=c.elapsed,
-            sensors=c.sensors,
-            truth=c.truth,
-            overall=c.overall,
-            forward_backward=c.forward_backward,
-            probabilities=c.probabilities if self.classifier is not None else None,
+            elapsed=c.elapsed[:n],
+            sensors=c.sensors[:n],
+            truth=c.truth[:n],
+            overall=c.overall[:n],
+            forward_backward=None if c.forward_backward is None else c.forward_backward[:n],
+            probabilities=c.probabilities[:n] if self.classifier is not None else None,
             counts=dict(c.counts),
             wall_s=time.monotonic() - start,
+            latency_s=c.latency[:n] if self.classifier is not None else None,
         )
 
     def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
         for node in self.nodes:
             self.executor.remove_node(node)
             node.destroy_node()
         self.executor.shutdown(timeout_sec=1.0)
+
+
+def phase_at(elapsed: float) -> str:
+    for name, a, b in catalog.PHASES:
+        if a <= elapsed < b or (b == catalog.DURATION and elapsed == b):
+            return name
+    return "-"
+
+
+class ConsoleView:
+    """A live line (rich) with phase, sample, F_ovr, top class and alarms, 4 times a second."""
+
+    def __init__(self) -> None:
+        from rich.console import Console
+        from rich.live import Live
+
+        self.console = Console(stderr=True)
+        self.live = Live(console=self.console, refresh_per_second=4, transient=False)
+        self._next = 0.0
+
+    def __enter__(self) -> ConsoleView:
+        self.live.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.live.__exit__(*exc)
+
+    def update(self, c: Collector) -> None:
+        now = time.monotonic()
+        if now < self._next:
+            return
+        self._next = now + 0.25
+        i = c.last["sample"]
+        t = c.elapsed[i] if i >= 0 else 0.0
+        f = c.last["overall"]
+        alarm = "[bold red]ALARM[/]" if np.isfinite(f) and f > 1 else "[green]nominal[/]"
+        top = catalog.CLASSES[c.last["top"]]
+        conf = c.last["confidence"]
+        self.live.update(
+            f"{phase_at(t):<26} sample {i + 1:>5}/{c.n}  t={t:7.1f} s  F_ovr={f:7.3f} {alarm}  "
+            f"top: {top} ({conf:.2f})  alarms: {c.alarms}"
+        )
+
+
+def summarize(result: PipelineResult) -> dict:
+    """First alarm, first reported class, delay, and per-trial scores against the truth."""
+    from sklearn.metrics import precision_recall_fscore_support
+
+    info = result.info
+    alarms = np.flatnonzero(result.overall > 1.0)
+    out: dict = {
+        "trial_id": result.trial_id,
+        "class_id": int(info.class_id) if info is not None else None,
+        "class_name": info.class_name if info is not None else None,
+        "samples": result.n_samples,
+        "wall_s": result.wall_s,
+        "samples_per_s": result.n_samples / result.wall_s,
+        "messages": {k: v for k, v in result.counts.items() if v},
+        "first_alarm_s": float(result.elapsed[alarms[0]]) if len(alarms) else None,
+    }
+    start = info.anomaly_start if info is not None and info.class_id not in (0, 255) else None
+    out["anomaly_start_s"] = start
+    out["anomaly_end_s"] = info.anomaly_end if start is not None else None
+    if start is not None:
+        after = alarms[result.elapsed[alarms] >= start]
+        out["detection_delay_s"] = float(result.elapsed[after[0]] - start) if len(after) else None
+    has_truth = bool(np.all(result.truth >= 0))
+    if has_truth:
+        truth_anom = result.truth > 0
+        p, r, f, _ = precision_recall_fscore_support(
+            truth_anom, result.overall > 1.0, average="binary", zero_division=0
+        )
+        out["detector_vs_truth"] = {"precision": p, "recall": r, "f1": f}
+    if result.probabilities is not None:
+        from propanom_classify.metrics import first_reports
+
+        pred = np.argmax(result.probabilities, axis=1)
+        cls, at = first_reports(pred[None], debounce=3)
+        out["first_reported_class"] = catalog.CLASSES[cls[0]] if cls[0] >= 0 else None
+        out["first_report_s"] = float(result.elapsed[at[0]]) if at[0] >= 0 else None
+        if start is not None and at[0] >= 0:
+            out["report_delay_s"] = float(result.elapsed[at[0]] - start)
+        if has_truth:
+            labels = sorted(set(result.truth.tolist()) | set(pred.tolist()))
+            p, r, f, _ = precision_recall_fscore_support(
+                result.truth, pred, labels=labels, average="macro", zero_division=0
+            )
+            out["classifier_vs_truth_macro"] = {"precision": p, "recall": r, "f1": f}
+        lat = result.latency_s[np.isfinite(result.latency_s)] * 1e3
+        if len(lat):
+            out["latency_ms"] = {
+                "p50": float(np.percentile(lat, 50)),
+                "p99": float(np.percentile(lat, 99)),
+            }
+    return out
+
+
+def summary_lines(summary: dict) -> list[str]:
+    lines = [
+        f"trial {summary['trial_id']}: class {summary['class_id']} ({summary['class_name']}), "
+        f"{summary['samples']} samples in {summary['wall_s']:.1f} s "
+        f"({summary['samples_per_s']:.0f} samples/s)",
+        "messages: "
+        + ", ".join(
+            f"{k} {v}" for k, v in summary["messages"].items() if k != interfaces.DIAGNOSTICS.name
+        ),
+    ]
+    if summary.get("anomaly_start_s") is not None:
+        lines.append(
+            f"injected: {summary['anomaly_start_s']:.2f} s to {summary['anomaly_end_s']:.2f} s"
+        )
+    first = summary["first_alarm_s"]
+    lines.append(f"first alarm: {'none' if first is None else f'{first:.2f} s'}")
+    if "detection_delay_s" in summary:
+        d = summary["detection_delay_s"]
+        lines.append(f"detection delay: {'not detected' if d is None else f'{d:.2f} s'}")
+    if "first_reported_class" in summary:
+        lines.append(
+            f"first reported class: {summary['first_reported_class']} "
+            f"at {summary['first_report_s']}"
+        )
+    for key in ("detector_vs_truth", "classifier_vs_truth_macro"):
+        if key in summary:
+            s = summary[key]
+            lines.append(
+                f"{key.replace('_', ' ')}: precision {s['precision']:.3f} "
+                f"recall {s['recall']:.3f} F1 {s['f1']:.3f}"
+            )
+    if "latency_ms" in summary:
+        lines.append(
+            f"sensor-to-classification latency: p50 {summary['latency_ms']['p50']:.2f} ms"
+            f", p99 {summary['latency_ms']['p99']:.2f} ms"
+        )
+    return lines
+
+
+def run_once(
+    detector_file: Path,
+    model_file: Path | None,
+    *,
+    view: bool = False,
+    timeout_s: float = 600.0,
+    **kwargs,
+) -> PipelineResult:
+    """Run one trial through the graph in a private rclpy context."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        pipeline = Pipeline(context, detector_file=detector_file, model_file=model_file, **kwargs)
+        try:
+            if view:
+                with ConsoleView() as console:
+                    return pipeline.run(timeout_s, view=console)
+            return pipeline.run(timeout_s)
+        finally:
+            pipeline.close()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def plot_result(result: PipelineResult, path: Path) -> Path:
+    from propanom_classify.trial_figure import plot_trial_outputs
+
+    panels = []
+    if result.probabilities is not None:
+        panels.append(("LSTM class probabilities (live)", result.probabilities))
+    truth = result.truth if np.all(result.truth >= 0) else None
+    name = result.info.class_name if result.info is not None else ""
+    return plot_trial_outputs(
+        path,
+        result.elapsed,
+        result.sensors,
+        result.overall,
+        truth=truth,
+        probabilities=panels,
+        title=f"{result.trial_id}: {name} (live graph output)",
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from rclpy.utilities import remove_ros_args
+
+    argv = list(sys.argv if argv is None else argv)
+    parser = argparse.ArgumentParser(prog="propanom-pipeline", description=__doc__.split("\n")[0])
+    parser.add_argument("--class", dest="class_id", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--rate", type=float, default=0.0, help="real-time factor, 0 = max")
+    parser.add_argument("--replay", type=Path, help="replay this bag instead of simulating")
+    parser.add_argument("--record", type=Path, help="record the graph into this new bag")
+    parser.add_argument("--detector", type=Path, required=True, help="detector file")
+    parser.add_argument("--model", type=Path, default=None, help="model file (optional)")
+    parser.add_argument("--plot", type=Path, help="write the Fig. 8-style figure here")
+    parser.add_argument("--summary", type=Path, help="write the summary as JSON here")
+    parser.add_argument("--no-view", action="store_true", help="no live console view")
+    args = parser.parse_args(remove_ros_args(argv)[1:])
+    try:
+        catalog.class_by_id(args.class_id)
+        result = run_once(
+            args.detector,
+            args.model,
+            view=not args.no_view and sys.stderr.isatty(),
+            anomaly_class=args.class_id,
+            seed=args.seed,
+            real_time_factor=args.rate,
+            replay=args.replay,
+            record=args.record,
+        )
+    except (ValueError, OSError, TimeoutError) as exc:
+        print(f"propanom-pipeline: error: {exc}", file=sys.stderr)
+        return 1
+    summary = summarize(result)
+    for line in summary_lines(summary):
+        print(line)
+    if args.plot:
+        print(f"figure: {plot_result(result, args.plot)}")
+    if args.summary:
+        args.summary.write_text(json.dumps(summary, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

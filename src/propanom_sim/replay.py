@@ -65,6 +65,7 @@ class ReplayNode(Node):
         loop: bool = False,
         start_offset: float = 0.0,
         topics: Sequence[str] | None = None,
+        exclude: Sequence[str] = (),
         clock: bool = False,
         map_file: Path | None = None,
         **kwargs,
@@ -87,7 +88,7 @@ class ReplayNode(Node):
             if map_file is not None:
                 self.map = channel_map.load_map(map_file, self.bag.name)
                 self._check_map()
-            self._connections = self._select(topics)
+            self._connections = self._select(topics, set(exclude))
             self._topic_pubs = self._make_publishers()
             self._clock_pub = None
             if clock:
@@ -118,8 +119,8 @@ class ReplayNode(Node):
             store.register(extra)
         return store
 
-    def _select(self, topics: Sequence[str] | None):
-        conns = list(self._reader.connections)
+    def _select(self, topics: Sequence[str] | None, exclude: set[str]):
+        conns = [c for c in self._reader.connections if c.topic not in exclude]
         if self.map is not None:
             conns = [c for c in conns if c.topic in self.map.topics]
         elif topics:
