@@ -1,0 +1,125 @@
+"""The graph as separate processes (console scripts), as an operator would start it."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from propanom_sim import catalog, interfaces, sample_settings, simulate
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope="module")
+def detector_file(tmp_path_factory):
+    from propanom_detect import MDistanceDetector
+
+    nominal = np.stack([simulate(sample_settings(class_id=0, seed=s)).sensors for s in range(12)])
+    path = tmp_path_factory.mktemp("mp") / "detector.npz"
+    MDistanceDetector(cutoff_folds=0).fit(nominal, catalog.CHANNELS).save(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def model_file(tmp_path_factory):
+    import torch
+
+    from propanom_classify.model import LSTMNet
+    from propanom_classify.modelfile import build_header, save_model
+    from propanom_classify.windows import WindowScheme
+
+    torch.manual_seed(2)
+    net = LSTMNet(len(catalog.CHANNELS), (6,), catalog.N_CLASSES)
+    sensors = simulate(sample_settings(class_id=0, seed=98)).sensors
+    net.set_normalization(sensors.mean(axis=0), sensors.std(axis=0))
+    path = tmp_path_factory.mktemp("mpm") / "model.pt"
+    save_model(path, net, build_header(net, WindowScheme(length=20, stride=10)))
+    return path
+
+
+def _script(name: str) -> str:
+    path = shutil.which(name) or os.path.join(os.path.dirname(os.sys.executable), name)
+    assert os.path.exists(path), f"console script {name} is not installed"
+    return path
+
+
+def test_separate_processes_give_one_final_per_sample_equal_to_batch(
+    ros_context, ros_domain_id, executor, spin_until, detector_file, model_file, tmp_path
+):
+    from propanom_classify.pipeline import Collector
+    from propanom_detect import MDistanceDetector
+
+    collector = Collector(catalog.N_SAMPLES, context=ros_context)
+    executor.add_node(collector)
+    env = {**os.environ, "ROS_DOMAIN_ID": str(ros_domain_id)}
+    log = (tmp_path / "graph.log").open("w")
+    detector = subprocess.Popen(
+        [_script("propanom-detect"), "--ros-args", "-p", f"detector_file:={detector_file}"],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    classifier = subprocess.Popen(
+        [_script("propanom-classify"), "--ros-args", "-p", f"model_file:={model_file}"],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    sim = subprocess.Popen(
+        [
+            _script("propanom-sim"),
+            "--ros-args",
+            "-p",
+            "anomaly_class:=12",
+            "-p",
+            "seed:=4",
+            "-p",
+            "real_time_factor:=100.0",
+            "-p",
+            "wait_for_subscribers:=3",
+            "-p",
+            "shutdown_when_done:=true",
+        ],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    try:
+        n = catalog.N_SAMPLES
+        spin_until(
+            lambda: (
+                collector.counts[interfaces.DETECTION.name] >= n
+                and collector.counts[interfaces.CLASSIFICATION.name] >= n
+            ),
+            timeout=120,
+            what=f"{n} final detection fractions and {n} class probabilities",
+        )
+        assert sim.wait(timeout=30) == 0, (tmp_path / "graph.log").read_text()
+        executor.spin_once(timeout_sec=0.5)
+    finally:
+        for proc in (sim, detector, classifier):
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+        log.close()
+    assert collector.counts[interfaces.DETECTION.name] == n
+    assert collector.counts[interfaces.CLASSIFICATION.name] == n
+    assert collector.counts[interfaces.SENSORS.name] == n
+    trial = simulate(sample_settings(class_id=12, seed=4))
+    np.testing.assert_array_equal(collector.sensors, trial.sensors)
+    batch = MDistanceDetector.load(detector_file).fractions(trial.sensors[None]).overall[0]
+    np.testing.assert_array_equal(collector.overall, batch)
+    assert detector.returncode == 0, "the detector exits cleanly on SIGTERM"
+    assert classifier.returncode == 0, "the classifier exits cleanly on SIGTERM"
+    from propanom_classify.modelfile import load_model
+
+    live = load_model(model_file).predict_proba(trial.sensors[None], context="live")[0]
+    np.testing.assert_allclose(collector.probabilities, live, rtol=1e-5, atol=1e-6)
