@@ -147,3 +147,23 @@ def test_missing_detector_file_is_an_error_diagnostic(ros_context, executor, spi
         lambda: any("no detector loaded" in s.message for s in got["diag"]),
         what="an ERROR diagnostic about the detector file",
     )
+
+
+def test_stalled_input_raises_a_warning(ros_context, executor, spin_until, detector_file):
+    path, _det, base = detector_file
+    node, pubs, got = _graph(ros_context, executor, path)
+    node.health.stall_periods = 2
+    spin_until(lambda: pubs[interfaces.SENSORS.name].get_subscription_count() >= 1, what="match")
+    info = _info("t3", N_SAMPLES)
+    info.sample_period = 0.2
+    pubs[interfaces.TRIAL.name].publish(info)
+    for i in range(5):
+        pubs[interfaces.SENSORS.name].publish(_frame("t3", i, base[0, i].repeat(len(CHANNELS))))
+        executor.spin_once(timeout_sec=0.02)
+    spin_until(
+        lambda: any(
+            s.level == bytes([rosnode.WARN]) and "stalled" in s.message for s in got["diag"]
+        ),
+        timeout=5,
+        what="a WARN diagnostic about the stalled input",
+    )
