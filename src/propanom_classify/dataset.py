@@ -34,7 +34,15 @@ from typing import Any
 import numpy as np
 from numpy.lib.format import open_memmap
 
-from propanom_sim.catalog import CHANNELS, CLASSES, N_CLASSES, VALVES
+from propanom_sim.catalog import (
+    CHANNELS,
+    CLASSES,
+    DURATION,
+    N_CLASSES,
+    N_SAMPLES,
+    VALVES,
+    sample_times,
+)
 
 FORMAT = "propanom-dataset"
 VERSION = 1
@@ -162,14 +170,20 @@ class DatasetWriter:
             raise DatasetError(f"{self.path}: exists and is not empty (pass overwrite=True)")
         self.path.mkdir(parents=True, exist_ok=True)
         (self.path / HEADER).unlink(missing_ok=True)
+        (self.path / "labels_relabeled.npy").unlink(missing_ok=True)  # stale from an overwrite
         self.n_trials = int(n_trials)
         self.n_samples = int(n_samples)
         if times is None:
-            times = np.linspace(0.0, 1250.0, self.n_samples) if self.n_samples > 1 else np.zeros(1)
+            times = (
+                sample_times()
+                if self.n_samples == N_SAMPLES
+                else np.linspace(0.0, DURATION, self.n_samples)
+            )
         times = np.asarray(times, dtype=np.float64)
         if times.shape != (self.n_samples,):
             raise DatasetError(f"times has shape {times.shape}, expected ({self.n_samples},)")
         np.save(self.path / "times.npy", times)
+        self.times = times
         self._arrays = {
             name: open_memmap(
                 self.path / f"{name}.npy",
@@ -204,11 +218,13 @@ class DatasetWriter:
         seed: int | None = None,
         settings: Mapping[str, Any] | None = None,
         source: str | None = None,
+        times: np.ndarray | None = None,
     ) -> int:
         """Validate one trial and write it at the next index; returns that index.
 
         Refuses (DatasetError naming the trial and field) a wrong shape, non-finite sensors,
-        a class id out of range, a duplicate trial id, or a full writer. Nothing is padded.
+        a class id out of range, sample times off the dataset's grid (when ``times`` is
+        given), a duplicate trial id, or a full writer. Nothing is padded.
         """
         if self._closed:
             raise DatasetError(f"{self.path}: writer is closed")
@@ -240,6 +256,10 @@ class DatasetWriter:
                     raise DatasetError(f"{where}: field 'labels' must be integer, got {a.dtype}")
                 _check_labels(field, a, where)
             checked[name] = a.astype(dtype, copy=False)
+        if times is not None:
+            t = np.asarray(times, dtype=np.float64)
+            if t.shape != self.times.shape or not np.allclose(t, self.times, rtol=0, atol=1e-6):
+                raise DatasetError(f"{where}: field 'times' is not the dataset's sample grid")
         if not 0 <= int(class_id) < N_CLASSES:
             raise DatasetError(f"{where}: class_id {class_id} not in 0..{N_CLASSES - 1}")
         for name, a in checked.items():
@@ -250,8 +270,8 @@ class DatasetWriter:
                 "trial_id": str(trial_id),
                 "class_id": int(class_id),
                 "seed": None if seed is None else int(seed),
-                "anomaly_start": None if anomaly_start is None else float(anomaly_start),
-                "anomaly_end": None if anomaly_end is None else float(anomaly_end),
+                "anomaly_start": _none_if_nan(anomaly_start),
+                "anomaly_end": _none_if_nan(anomaly_end),
                 "settings": _jsonable(dict(settings or {})),
                 "source": source,
             }
@@ -278,10 +298,11 @@ class DatasetWriter:
             valve_command=trial.valve_command,
             lrv_lockup=trial.lrv_lockup,
             class_id=int(trial.class_id),
-            anomaly_start=_none_if_nan(getattr(trial, "anomaly_start", None)),
-            anomaly_end=_none_if_nan(getattr(trial, "anomaly_end", None)),
+            anomaly_start=getattr(trial, "anomaly_start", None),
+            anomaly_end=getattr(trial, "anomaly_end", None),
             seed=seed,
             settings=settings,
+            times=getattr(trial, "time", None),
             **info,
         )
 
@@ -400,7 +421,9 @@ class Dataset:
         split = {s: np.asarray(split_raw[s], dtype=np.int64) for s in SPLITS}
         trials = json.loads((path / "trials.json").read_text())
         if len(trials) != header["n_trials"]:
-            raise DatasetError(f"{path}: trials.json has {len(trials)} trials, header says {header['n_trials']}")
+            raise DatasetError(
+                f"{path}: trials.json has {len(trials)} trials, header says {header['n_trials']}"
+            )
         relabeled = arrays.pop("labels_relabeled", None)
         return cls(
             path=path,
@@ -428,8 +451,12 @@ class Dataset:
 
     def anomaly_window(self) -> tuple[np.ndarray, np.ndarray]:
         """(N,) anomaly start and end times [s]; NaN for nominal trials."""
-        start = np.array([np.nan if t["anomaly_start"] is None else t["anomaly_start"] for t in self.trials])
-        end = np.array([np.nan if t["anomaly_end"] is None else t["anomaly_end"] for t in self.trials])
+        start = np.array(
+            [np.nan if t["anomaly_start"] is None else t["anomaly_start"] for t in self.trials]
+        )
+        end = np.array(
+            [np.nan if t["anomaly_end"] is None else t["anomaly_end"] for t in self.trials]
+        )
         return start, end
 
     def labels(self, which: str = "truth") -> np.ndarray:
@@ -508,7 +535,9 @@ def _jsonable(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     if isinstance(obj, np.generic):
-        return obj.item()
+        obj = obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None  # strict JSON has no NaN/inf
     if hasattr(obj, "value") and not isinstance(obj, int | float | str | bool):
         return _jsonable(obj.value)
     return obj
@@ -516,5 +545,5 @@ def _jsonable(obj: Any) -> Any:
 
 def _write_json(path: Path, obj: Any) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1))
+    tmp.write_text(json.dumps(obj, indent=1, allow_nan=False))
     os.replace(tmp, path)

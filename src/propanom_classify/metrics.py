@@ -71,7 +71,9 @@ def correct_post_failure(
     class_ids = np.asarray(class_ids)
     end = np.asarray(anomaly_end, dtype=np.float64)
     if y_true.shape != y_pred.shape or y_true.ndim != 2:
-        raise ValueError(f"y_true and y_pred must both be (M, T), got {y_true.shape}, {y_pred.shape}")
+        raise ValueError(
+            f"y_true and y_pred must both be (M, T), got {y_true.shape}, {y_pred.shape}"
+        )
     m, t = y_true.shape
     if class_ids.shape != (m,) or end.shape != (m,) or np.shape(times) != (t,):
         raise ValueError("class_ids and anomaly_end must be (M,), times (T,)")
@@ -147,7 +149,10 @@ def trial_reports(
     delay = np.where(detected & anomalous, times[np.maximum(at, 0)] - start, np.nan)
     exact = anomalous & (cls == class_ids)
     confusable = np.array(
-        [a and c in confusable_set(int(k)) for a, c, k in zip(anomalous, cls, class_ids, strict=True)],
+        [
+            a and c in confusable_set(int(k))
+            for a, c, k in zip(anomalous, cls, class_ids, strict=True)
+        ],
         dtype=bool,
     )
     n_anom = int(anomalous.sum())

@@ -51,6 +51,26 @@ class LSTMNet(nn.Module):
             nn.LSTM(sizes[i], sizes[i + 1], batch_first=True) for i in range(len(self.hidden))
         )
         self.head = nn.Linear(sizes[-1], n_classes)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Keras defaults, as the paper's TensorFlow model had (not PyTorch's uniform init).
+
+        Input kernels Glorot-uniform, recurrent kernels orthogonal, biases zero with the
+        forget-gate bias 1 ("unit forget bias"), dense layer Glorot-uniform. With PyTorch's
+        default init this 3-layer stack sits on the class-prior plateau for hundreds of
+        steps; with these it learns at once (docs/classifier.md).
+        """
+        for lstm in self.lstms:
+            h = lstm.hidden_size
+            nn.init.xavier_uniform_(lstm.weight_ih_l0)
+            nn.init.orthogonal_(lstm.weight_hh_l0)
+            nn.init.zeros_(lstm.bias_ih_l0)
+            nn.init.zeros_(lstm.bias_hh_l0)
+            with torch.no_grad():
+                lstm.bias_ih_l0[h : 2 * h] = 1.0  # gate order i, f, g, o
+        nn.init.xavier_uniform_(self.head.weight)
+        nn.init.zeros_(self.head.bias)
 
     def set_normalization(self, mean: np.ndarray, std: np.ndarray) -> None:
         """Store per-channel statistics (a zero std is stored as 1: a constant channel)."""
@@ -65,7 +85,9 @@ class LSTMNet(nn.Module):
         return self.head(z)
 
 
-def channel_stats(sensors: np.ndarray, indices: np.ndarray, chunk: int = 64) -> tuple[np.ndarray, np.ndarray]:
+def channel_stats(
+    sensors: np.ndarray, indices: np.ndarray, chunk: int = 64
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-channel mean and std over the trials ``indices`` of a (N, T, C) (memmapped) array.
 
     Accumulated in float64 over chunks of trials, so a memmapped set is never read whole.
@@ -135,12 +157,14 @@ class Classifier:
         if x.ndim == 2:
             x = x[None]
         if x.ndim != 3 or x.shape[-1] != self.net.n_channels:
-            raise ValueError(f"sensors must be (M, T, {self.net.n_channels}), got {np.shape(sensors)}")
+            raise ValueError(
+                f"sensors must be (M, T, {self.net.n_channels}), got {np.shape(sensors)}"
+            )
         if context not in ("window", "live"):
             raise ValueError(f"context must be 'window' or 'live', got {context!r}")
         out = np.empty((*x.shape[:2], self.n_classes), dtype=np.float32)
         for i in range(0, x.shape[0], batch_size):
-            xb = torch.as_tensor(np.asarray(x[i : i + batch_size], dtype=np.float32), device=self.device)
+            xb = torch.from_numpy(np.array(x[i : i + batch_size], dtype=np.float32)).to(self.device)
             if context == "window":
                 logits = predict_logits(self.net, xb, self.scheme)
             else:
@@ -169,10 +193,10 @@ class Classifier:
 
         Runs from a zero state over ``recent[-length:]``: the live node's per-sample call.
         """
-        r = np.asarray(recent, dtype=np.float32)
+        r = np.array(recent, dtype=np.float32)
         if r.ndim != 2 or r.shape[1] != self.net.n_channels or r.shape[0] < 1:
             raise ValueError(f"recent must be (n >= 1, {self.net.n_channels}), got {r.shape}")
-        xb = torch.as_tensor(r[-self.scheme.length :], device=self.device)[None]
+        xb = torch.from_numpy(r[-self.scheme.length :]).to(self.device)[None]
         return torch.softmax(self.net(xb)[0, -1].float(), -1).cpu().numpy()
 
     def live(self) -> LiveClassifier:

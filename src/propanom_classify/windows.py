@@ -52,7 +52,7 @@ class WindowScheme:
         return _plan(self.length, self.stride, self.score_first, int(n_samples))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class WindowPlan:
     """``index`` (K, L): sample index of each window position; masks (K, L) bool."""
 
@@ -72,6 +72,21 @@ class WindowPlan:
     def scored_samples(self) -> np.ndarray:
         """Sample indices that enter the loss, in time order."""
         return self.index[self.score_mask]
+
+    def tensors(self, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+        """index, score_mask, predict_mask and scored_samples as tensors on ``device``."""
+        return _tensors(self, str(device))
+
+
+@lru_cache(maxsize=64)
+def _tensors(plan: WindowPlan, device: str) -> dict[str, torch.Tensor]:
+    arrays = {
+        "index": plan.index,
+        "score_mask": plan.score_mask,
+        "predict_mask": plan.predict_mask,
+        "scored_samples": plan.scored_samples,
+    }
+    return {k: torch.from_numpy(np.array(v)).to(device) for k, v in arrays.items()}
 
 
 @lru_cache(maxsize=32)
@@ -102,13 +117,12 @@ def _plan(length: int, stride: int, score_first: bool, n: int) -> WindowPlan:
 
 def to_windows(x: torch.Tensor, plan: WindowPlan) -> torch.Tensor:
     """(B, T, ...) -> (B * K, L, ...): the overlapping windows of each run, batched."""
-    idx = torch.as_tensor(plan.index, device=x.device)
-    w = x[:, idx]  # (B, K, L, ...)
+    w = x[:, plan.tensors(x.device)["index"]]  # (B, K, L, ...)
     return w.reshape(-1, *w.shape[2:])
 
 
 def from_windows(y: torch.Tensor, plan: WindowPlan, n_runs: int, *, scored: bool) -> torch.Tensor:
     """(B * K, L, ...) -> (B, T', ...): the scored (or predicted) positions in time order."""
     y = y.reshape(n_runs, plan.n_windows, plan.window_length, *y.shape[2:])
-    mask = plan.score_mask if scored else plan.predict_mask
-    return y[:, torch.as_tensor(mask, device=y.device)]
+    mask = plan.tensors(y.device)["score_mask" if scored else "predict_mask"]
+    return y[:, mask]

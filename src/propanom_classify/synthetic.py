@@ -1,0 +1,85 @@
+"""Synthetic trials with the twin's array shapes, for tests and benchmarks (no physics).
+
+Each class k > 0 adds a bump of its own shape to one channel between anomaly start and end;
+labels are the class inside that interval, nominal elsewhere. Sensor magnitudes are in the
+twin's SI ranges (MPa pressures, ~300 K temperatures, a metre-scale level) so normalization
+is exercised. Not a substitute for ``propanom_sim``; only for code paths that need arrays.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from propanom_classify.dataset import Dataset, DatasetWriter
+from propanom_sim.catalog import CHANNELS, N_CLASSES, VALVES
+
+_SCALE = np.array([2.0e7, 300.0, 3.0e7, 290.0, 4.0e5, 95.0, 1.5])
+
+
+@dataclass
+class SyntheticTrial:
+    sensors: np.ndarray
+    labels: np.ndarray
+    valve_position: np.ndarray
+    valve_command: np.ndarray
+    lrv_lockup: np.ndarray
+    class_id: int
+    anomaly_start: float
+    anomaly_end: float
+
+
+def synthetic_trial(
+    class_id: int, seed: int, n_samples: int = 2721, duration: float = 1250.0
+) -> SyntheticTrial:
+    """One trial of ``class_id``: smooth nominal channels + noise + a class-specific bump."""
+    rng = np.random.default_rng([seed, class_id])
+    t = np.linspace(0.0, duration, n_samples)
+    phase = rng.uniform(0, 2 * np.pi, len(CHANNELS))
+    x = _SCALE * (1.0 + 0.05 * np.sin(2 * np.pi * t[:, None] / duration * 3 + phase))
+    x += _SCALE * 0.01 * rng.standard_normal(x.shape)
+    labels = np.zeros(n_samples, dtype=np.int16)
+    start = end = float("nan")
+    if class_id:
+        start = float(rng.uniform(0.2, 0.6) * duration)
+        end = float(start + rng.uniform(0.1, 0.3) * duration)
+        inside = (t >= start) & (t < end)
+        ch = class_id % len(CHANNELS)
+        sign = 1.0 if (class_id // len(CHANNELS)) % 2 == 0 else -1.0
+        shape = 0.15 + 0.05 * (class_id // (2 * len(CHANNELS)))
+        x[inside, ch] += sign * shape * _SCALE[ch]
+        labels[inside] = class_id
+    n_v = len(VALVES)
+    return SyntheticTrial(
+        sensors=x,
+        labels=labels,
+        valve_position=rng.uniform(0, 1, (n_samples, n_v)),
+        valve_command=rng.uniform(0, 1, (n_samples, n_v)) > 0.5,
+        lrv_lockup=np.zeros(n_samples, dtype=bool),
+        class_id=int(class_id),
+        anomaly_start=start,
+        anomaly_end=end,
+    )
+
+
+def write_synthetic_dataset(
+    path: str | os.PathLike[str],
+    trials_per_class: int = 4,
+    n_samples: int = 2721,
+    classes: tuple[int, ...] | None = None,
+    seed: int = 0,
+) -> Dataset:
+    """A complete synthetic dataset directory (all 25 classes unless ``classes`` is given)."""
+    classes = tuple(range(N_CLASSES)) if classes is None else classes
+    n = trials_per_class * len(classes)
+    duration = 1250.0
+    times = np.linspace(0.0, duration, n_samples)
+    with DatasetWriter(path, n, n_samples, times=times, overwrite=True) as w:
+        for j in range(trials_per_class):
+            for c in classes:
+                s = seed * 100_000 + j
+                tr = synthetic_trial(c, s, n_samples, duration)
+                w.add_trial(tr, trial_id=f"syn-{c:02d}-{j:04d}", seed=s, source="synthetic")
+        return w.close(split_seed=seed)

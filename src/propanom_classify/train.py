@@ -1,0 +1,421 @@
+"""Training: the staggered-window LSTM on a dataset's training split, with validation each epoch.
+
+``propanom-train DATASET --labels truth|relabeled --epochs E --out MODEL`` writes:
+
+- ``MODEL``: the best model so far (lowest validation loss), rewritten at each improvement;
+- ``MODEL-stem.ckpt.pt``: the resume checkpoint after every epoch (weights, Adam state, epoch,
+  best-so-far, early-stopping counter, history, torch RNG state);
+- ``MODEL-stem.log.csv``: one row per epoch (epoch, train_loss, val_loss, val_macro_f1,
+  seconds, samples_per_s, lr).
+
+A batch is ``--batch-size`` whole trials, cut into their overlapping windows (windows.py);
+the loss is the mean cross-entropy over each window's scored samples only. Shuffling uses
+``numpy.random.default_rng([seed, epoch])``, so an epoch's order does not depend on the
+epochs before it and ``--resume`` continues exactly; on CPU, a run is deterministic given
+the seed and the thread count.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shlex
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from propanom_classify._cli import CliError, Parser, run_main, setup_torch
+from propanom_classify.dataset import LABEL_SETS, Dataset
+from propanom_classify.metrics import timestep_scores
+from propanom_classify.model import HIDDEN, LSTMNet, channel_stats, predict_logits
+from propanom_classify.modelfile import build_header, save_model
+from propanom_classify.windows import WindowScheme
+from propanom_sim.catalog import CHANNELS, N_CLASSES
+
+CKPT_FORMAT = "propanom-train-checkpoint"
+PRECISIONS = ("auto", "fp32", "bf16")
+LOG_FIELDS = ("epoch", "train_loss", "val_loss", "val_macro_f1", "seconds", "samples_per_s", "lr")
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run depends on (stored in the checkpoint and the model header)."""
+
+    dataset: str
+    out: str
+    labels: str = "truth"
+    epochs: int = 100
+    batch_size: int = 8
+    device: str = "cpu"
+    threads: int | None = None
+    patience: int = 10
+    resume: bool = False
+    max_trials: int | None = None
+    seed: int = 0
+    lr: float = 3e-4
+    hidden: tuple[int, ...] = HIDDEN
+    window: int = 100
+    stride: int = 50
+    score_first: bool = True
+    precision: str = "auto"  # auto | fp32 | bf16 (auto: bf16 on CPUs with native bf16)
+    progress: bool = True
+    command: str | None = None
+
+    def identity(self) -> dict[str, Any]:
+        """The fields a resumed run must share with the checkpoint."""
+        keys = ("labels", "batch_size", "max_trials", "seed", "lr", "hidden", "window", "stride")
+        d = asdict(self)
+        return {
+            k: list(d[k]) if isinstance(d[k], tuple) else d[k]
+            for k in (*keys, "score_first", "precision")
+        }
+
+
+@dataclass
+class TrainResult:
+    """What a run produced: per-epoch history, the best epoch and the files."""
+
+    history: list[dict[str, float]] = field(default_factory=list)
+    best_epoch: int = -1
+    best_val_loss: float = float("inf")
+    model_path: Path | None = None
+    checkpoint_path: Path | None = None
+    log_path: Path | None = None
+    stopped_early: bool = False
+
+
+def resolve_precision(precision: str, device: str) -> str:
+    """``fp32`` or ``bf16``; ``auto`` is bf16 on a CPU with native bf16, fp32 elsewhere.
+
+    Measured on this project's CPU (docs/classifier.md): bf16 autocast trains faster with
+    losses equal to fp32 to 3-4 digits. On GPU the paper's fp32 is kept (not measured).
+    """
+    if precision not in PRECISIONS:
+        raise CliError(f"--precision must be one of {PRECISIONS}, got {precision!r}")
+    if precision != "auto":
+        return precision
+    if device == "cpu" and torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        return "bf16"
+    return "fp32"
+
+
+def run_paths(out: str | Path) -> tuple[Path, Path, Path]:
+    """(model, checkpoint, CSV log) paths for ``--out``."""
+    out = Path(out)
+    return out, out.with_name(out.stem + ".ckpt.pt"), out.with_name(out.stem + ".log.csv")
+
+
+def select_trials(ds: Dataset, max_trials: int | None, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Training and validation trial indices; ``max_trials`` caps training (val at 1/8 of it)."""
+    train, val = ds.split["train"], ds.split["val"]
+    if max_trials is not None:
+        if max_trials < 1:
+            raise CliError(f"--max-trials must be >= 1, got {max_trials}")
+        rng = np.random.default_rng([seed, 1_000_003])
+        if len(train) > max_trials:
+            train = np.sort(rng.choice(train, max_trials, replace=False))
+        n_val = max(1, max_trials // 8)
+        if len(val) > n_val:
+            val = np.sort(rng.choice(val, n_val, replace=False))
+    if len(train) == 0 or len(val) == 0:
+        raise CliError(
+            f"{ds.path}: needs training and validation trials, has {len(train)}, {len(val)}"
+        )
+    return train, val
+
+
+def _batches(
+    indices: np.ndarray, batch_size: int, rng: np.random.Generator | None
+) -> list[np.ndarray]:
+    order = indices if rng is None else rng.permutation(indices)
+    # Sorted within a batch: memmap reads go forward through the file.
+    return [np.sort(order[i : i + batch_size]) for i in range(0, len(order), batch_size)]
+
+
+def _load(
+    ds: Dataset, labels: np.ndarray, idx: np.ndarray, device: str
+) -> tuple[torch.Tensor, torch.Tensor]:
+    x = torch.from_numpy(np.array(ds.sensors[idx], dtype=np.float32)).to(device)
+    y = torch.from_numpy(np.array(labels[idx], dtype=np.int64)).to(device)
+    return x, y
+
+
+def scored_loss(
+    net: LSTMNet, x: torch.Tensor, y: torch.Tensor, scheme: WindowScheme, *, bf16: bool = False
+) -> tuple[torch.Tensor, int]:
+    """Mean cross-entropy over the scored samples of every window; (loss, n scored samples).
+
+    Unscored samples (the first ``length - stride`` of each window, except per
+    ``score_first``) never reach the loss, so their labels have no effect on it.
+    """
+    plan = scheme.plan(x.shape[1])
+    with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=bf16):
+        logits = predict_logits(net, x, scheme, scored=True)
+    target = y[:, plan.tensors(y.device)["scored_samples"]]
+    loss = F.cross_entropy(logits.float().reshape(-1, logits.shape[-1]), target.reshape(-1))
+    return loss, target.numel()
+
+
+@torch.no_grad()
+def validate(
+    net: LSTMNet,
+    ds: Dataset,
+    labels: np.ndarray,
+    indices: np.ndarray,
+    scheme: WindowScheme,
+    *,
+    batch_size: int,
+    device: str,
+    bf16: bool = False,
+) -> tuple[float, float]:
+    """Validation (mean scored loss, per-timestep macro F1 over all samples)."""
+    net.eval()
+    total, count = 0.0, 0
+    preds, trues = [], []
+    plan = scheme.plan(ds.n_samples)
+    scored = plan.tensors(device)["scored_samples"]
+    for idx in _batches(indices, batch_size, None):
+        x, y = _load(ds, labels, idx, device)
+        with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=bf16):
+            logits = predict_logits(net, x, scheme).float()
+        ls = logits[:, scored]
+        loss = F.cross_entropy(ls.reshape(-1, N_CLASSES), y[:, scored].reshape(-1), reduction="sum")
+        total += loss.item()
+        count += ls.shape[0] * ls.shape[1]
+        preds.append(logits.argmax(-1).cpu().numpy())
+        trues.append(y.cpu().numpy())
+    f1 = timestep_scores(np.concatenate(trues), np.concatenate(preds))["macro"]["f1"]
+    return total / count, f1
+
+
+def _write_log(path: Path, history: Sequence[dict[str, float]]) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=LOG_FIELDS)
+        w.writeheader()
+        for row in history:
+            w.writerow({k: row[k] for k in LOG_FIELDS})
+
+
+def train(cfg: TrainConfig) -> TrainResult:
+    """Train per ``cfg``; returns the history and where the model, checkpoint and log are."""
+    if cfg.labels not in LABEL_SETS:
+        raise CliError(f"--labels must be one of {LABEL_SETS}, got {cfg.labels!r}")
+    for name in ("epochs", "batch_size", "patience"):
+        if getattr(cfg, name) < 1:
+            raise CliError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
+    device = setup_torch(cfg.device, cfg.threads)
+    cfg = replace(cfg, precision=resolve_precision(cfg.precision, device))
+    bf16 = cfg.precision == "bf16"
+    ds = Dataset.open(cfg.dataset)
+    labels = ds.labels(cfg.labels)
+    train_idx, val_idx = select_trials(ds, cfg.max_trials, cfg.seed)
+    scheme = WindowScheme(cfg.window, cfg.stride, cfg.score_first)
+    model_path, ckpt_path, log_path = run_paths(cfg.out)
+    fingerprint = ds.fingerprint(cfg.labels)
+    model_path.parent.mkdir(parents=True, exist_ok=True)
+
+    torch.manual_seed(cfg.seed)
+    net = LSTMNet(len(CHANNELS), cfg.hidden, N_CLASSES)
+    net.set_normalization(*channel_stats(ds.sensors, train_idx))
+    net.to(device)
+    optim = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    res = TrainResult(model_path=model_path, checkpoint_path=ckpt_path, log_path=log_path)
+    start_epoch, bad_epochs, elapsed = 1, 0, 0.0
+    best_state: dict[str, torch.Tensor] | None = None
+
+    if cfg.resume:
+        if not ckpt_path.is_file():
+            raise CliError(f"--resume: no checkpoint at {ckpt_path}")
+        ck = torch.load(ckpt_path, map_location=device, weights_only=True)
+        if ck.get("format") != CKPT_FORMAT:
+            raise CliError(f"{ckpt_path}: not a training checkpoint")
+        saved = json.loads(ck["identity"])
+        if saved != cfg.identity() or ck["fingerprint"] != fingerprint:
+            raise CliError(f"{ckpt_path}: was made with other settings or data; cannot resume")
+        net.load_state_dict(ck["net"])
+        optim.load_state_dict(ck["optim"])
+        torch.set_rng_state(ck["torch_rng"])
+        best_state = ck["best_state"]
+        res.history = json.loads(ck["history"])
+        res.best_epoch, res.best_val_loss = int(ck["best_epoch"]), float(ck["best_val_loss"])
+        bad_epochs, elapsed = int(ck["bad_epochs"]), float(ck["elapsed"])
+        start_epoch = int(ck["epoch"]) + 1
+        if bad_epochs >= cfg.patience:
+            res.stopped_early = True
+            start_epoch = cfg.epochs + 1
+
+    header_extra = {
+        "training": {
+            "dataset": str(Path(cfg.dataset).resolve()),
+            "fingerprint": fingerprint,
+            "labels": cfg.labels,
+            "n_train_trials": len(train_idx),
+            "n_val_trials": len(val_idx),
+            "split_seed": ds.split_info.get("seed"),
+            "config": cfg.identity()
+            | {"epochs": cfg.epochs, "patience": cfg.patience, "device": device},
+        },
+        "command": cfg.command,
+    }
+    for epoch in range(start_epoch, cfg.epochs + 1):
+        net.train()
+        t0 = time.perf_counter()
+        tot, n_scored = 0.0, 0
+        batches = _batches(train_idx, cfg.batch_size, np.random.default_rng([cfg.seed, epoch]))
+        bar = tqdm(
+            batches,
+            desc=f"epoch {epoch}/{cfg.epochs}",
+            leave=False,
+            disable=not cfg.progress,
+            dynamic_ncols=True,
+        )
+        for idx in bar:
+            x, y = _load(ds, labels, idx, device)
+            loss, n = scored_loss(net, x, y, scheme, bf16=bf16)
+            optim.zero_grad(set_to_none=True)
+            loss.backward()
+            optim.step()
+            tot += loss.item() * n
+            n_scored += n
+            bar.set_postfix(loss=f"{tot / n_scored:.4f}")
+        train_s = time.perf_counter() - t0
+        val_loss, val_f1 = validate(
+            net,
+            ds,
+            labels,
+            val_idx,
+            scheme,
+            batch_size=cfg.batch_size,
+            device=device,
+            bf16=bf16,
+        )
+        seconds = time.perf_counter() - t0
+        elapsed += seconds
+        row = {
+            "epoch": epoch,
+            "train_loss": tot / n_scored,
+            "val_loss": val_loss,
+            "val_macro_f1": val_f1,
+            "seconds": seconds,
+            "samples_per_s": n_scored / train_s,
+            "lr": cfg.lr,
+        }
+        res.history.append(row)
+        _write_log(log_path, res.history)
+        improved = val_loss < res.best_val_loss
+        if improved:
+            res.best_val_loss, res.best_epoch, bad_epochs = val_loss, epoch, 0
+            best_state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
+            metrics = {
+                "best_epoch": epoch,
+                "train_loss": row["train_loss"],
+                "val_loss": val_loss,
+                "val_macro_f1": val_f1,
+            }
+            header_extra["training"]["seconds"] = elapsed
+            save_model(model_path, net, build_header(net, scheme, metrics=metrics, **header_extra))
+        else:
+            bad_epochs += 1
+        if cfg.progress:
+            mark = " *" if improved else ""
+            print(
+                f"epoch {epoch}: train {row['train_loss']:.4f}  val {val_loss:.4f}  "
+                f"macroF1 {val_f1:.3f}  {seconds:.1f}s  {row['samples_per_s']:.0f} samples/s{mark}",
+                file=sys.stderr,
+            )
+        torch.save(
+            {
+                "format": CKPT_FORMAT,
+                "identity": json.dumps(cfg.identity()),
+                "fingerprint": fingerprint,
+                "epoch": epoch,
+                "net": net.state_dict(),
+                "optim": optim.state_dict(),
+                "torch_rng": torch.get_rng_state(),
+                "best_state": best_state,
+                "best_epoch": res.best_epoch,
+                "best_val_loss": res.best_val_loss,
+                "bad_epochs": bad_epochs,
+                "elapsed": elapsed,
+                "history": json.dumps(res.history),
+            },
+            ckpt_path.with_name(ckpt_path.name + ".tmp"),
+        )
+        ckpt_path.with_name(ckpt_path.name + ".tmp").replace(ckpt_path)
+        if bad_epochs >= cfg.patience:
+            res.stopped_early = True
+            break
+    return res
+
+
+def build_parser() -> Parser:
+    p = Parser(prog="propanom-train", description="Train the LSTM classifier on a dataset.")
+    p.add_argument("dataset", help="dataset directory (propanom-bag2data or the generator)")
+    p.add_argument("--labels", choices=LABEL_SETS, default="truth")
+    p.add_argument("--epochs", type=int, default=100)
+    p.add_argument("--out", required=True, help="model file to write (best validation loss)")
+    p.add_argument("--batch-size", type=int, default=8, help="trials per step (default 8)")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
+    p.add_argument("--patience", type=int, default=10, help="epochs without val improvement")
+    p.add_argument(
+        "--resume", action="store_true", help="continue from the checkpoint beside --out"
+    )
+    p.add_argument("--max-trials", type=int, default=None, help="cap training trials (val: 1/8)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="auto",
+        help="auto: bf16 autocast on CPUs with native bf16 (AMX/AVX512-BF16), else fp32",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar or epoch lines")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console entry point ``propanom-train``."""
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # --help, or bad input already reported in one line
+        return int(e.code or 0)
+
+    def body() -> int:
+        cfg = TrainConfig(
+            dataset=args.dataset,
+            out=args.out,
+            labels=args.labels,
+            epochs=args.epochs,
+            batch_size=args.batch_size,
+            device=args.device,
+            threads=args.threads,
+            patience=args.patience,
+            resume=args.resume,
+            max_trials=args.max_trials,
+            seed=args.seed,
+            lr=args.lr,
+            precision=args.precision,
+            progress=not args.no_progress,
+            command=shlex.join(["propanom-train", *(sys.argv[1:] if argv is None else argv)]),
+        )
+        res = train(cfg)
+        print(
+            f"best epoch {res.best_epoch} (val loss {res.best_val_loss:.4f}) -> {res.model_path}"
+            + ("  [early stop]" if res.stopped_early else "")
+        )
+        return 0
+
+    return run_main("propanom-train", body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
