@@ -82,7 +82,8 @@ def test_anomaly_draws_follow_table_a1(drawn):
             lo, hi = st.FAIL_OPEN_FRACTION[comp]
             assert lo <= s.fail_open_fraction <= hi
         if cls.mode is FailureMode.INTERNAL_LEAKAGE:
-            lo, hi = st.leak_log10_bounds(comp, s.anomaly_start_s)
+            # Table A.1 raised to the measured detectable leak (docs/detectability.md).
+            lo, hi = st.generator_leak_log10_bounds(comp, s.anomaly_start_s)
             assert lo <= math.log10(s.leak_area_fraction) <= hi
 
 

@@ -10,12 +10,18 @@ Nothing depends on how many workers draw trials.
 Start times are drawn where the fault is exercised (see docs/plant.md): the dispersed plant is
 first run without a fault, and the draw uses that run's valve events (e.g. a fail closed starts
 while its valve opens; a slow closing starts before a close command).
+
+Internal-leak fractions are drawn from Table A.1 raised to the twin's measured minimum
+detectable leak (``leak_bounds="detectable"``, the default; ``"table-a1"`` draws the paper's
+bounds as printed): see :func:`generator_leak_log10_bounds` and docs/detectability.md.
+``overrides`` sets anomaly fields for studies (e.g. a given leak at a given start).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -121,6 +127,52 @@ MEDIUM_DURATION_S = (40.0, 100.0)
 LEAK_SWITCH_S = 1000.0
 #: Seconds kept clear at both ends of the run for start times.
 START_MARGIN_S = 5.0
+
+
+#: Physical envelope of log10(leak area fraction) that validation accepts (any version of the
+#: generator bounds, and the detectability sweep of docs/detectability.md, lie inside it).
+LEAK_LOG10_LIMITS = (-6.0, -1.0)
+
+#: Which internal-leak bounds ``sample_settings`` draws from: "table-a1" (the paper's Table A.1
+#: as printed, the "before" of docs/detectability.md) or "detectable" (Table A.1 raised to the
+#: twin's measured minimum detectable leak, :data:`DETECTABLE_LEAK_LOG10_LOWER`).
+LEAK_BOUND_VERSIONS = ("table-a1", "detectable")
+DEFAULT_LEAK_BOUNDS = "detectable"
+
+#: log10 width kept above a raised lower bound (Table A.1's widths are 0.3-1.0) ...
+MIN_LEAK_LOG10_WIDTH = 0.5
+#: ... except at the cap LEAK_LOG10_LIMITS[1], where a raised lower bound stops this far below.
+LEAK_CAP_LOG10_WIDTH = 0.2
+
+#: Measured minimum detectable log10(leak area fraction) + margin as a step table in start
+#: time: (edges s, lower bounds), lower[i] on [edges[i], edges[i+1]) (docs/detectability.md).
+#: Produced by (detector fitted on 300 nominal runs, seeds 300000-300299, 5-fold cutoffs):
+#:   propanom-detectability sweep --detector det300.npz --seeds 10 --out sweep.npz \
+#:       --log10-fractions=-4.5,-4.25,...,-1   (15 values, step 0.25)
+#:   propanom-detectability table --sweep sweep.npz --margin 0.25
+# fmt: off
+_LEAK_TABLE_EDGES_S = (
+    0, 50, 100, 150, 200, 250, 300, 350, 400, 450, 500, 550, 600, 650, 700, 750, 800, 850,
+    900, 950, 1000, 1050, 1100, 1125, 1150, 1175, 1205, 1250,
+)
+DETECTABLE_LEAK_LOG10_LOWER: dict[Component, tuple[tuple[float, ...], tuple[float, ...]]] = {
+    Component.SOV_TOW: (_LEAK_TABLE_EDGES_S, (
+        -1.25, -1.25, -1.25, -1.29, -1.37, -1.62, -1.80, -1.83, -2.27, -2.30, -2.28,
+        -2.25, -2.25, -2.27, -2.29, -2.37, -2.50, -2.50, -2.56, -2.27, -2.04, -2.03,
+        -2.03, -2.04, -2.04, -1.28, -1.28,
+    )),
+    Component.SOV_HB: (_LEAK_TABLE_EDGES_S, (
+        -1.25, -1.25, -1.28, -1.37, -1.75, -1.87, -2.02, -2.03, -2.28, -2.52, -2.27,
+        -2.27, -2.27, -2.27, -2.31, -2.50, -2.52, -2.53, -2.62, -2.28, -2.12, -2.12,
+        -2.25, -2.27, -2.27, -1.30, -1.30,
+    )),
+    Component.SOV_PT: (_LEAK_TABLE_EDGES_S, (
+        -1.05, -0.77, -0.75, -0.75, -1.28, -1.54, -1.55, -1.58, -1.87, -2.04, -1.81,
+        -1.81, -1.79, -1.79, -1.87, -2.03, -2.03, -2.06, -2.28, -2.03, -2.03, -2.12,
+        -2.33, -2.52, -2.54, -1.87, -1.87,
+    )),
+}
+# fmt: on
 
 
 def leak_log10_bounds(component: Component, start_s: float) -> tuple[float, float]:
@@ -356,11 +408,10 @@ def _validate(s: TrialSettings) -> None:
         _check_float(param, v, -math.inf, math.inf)
         if v <= 0.0:
             raise ValueError(f"leak_area_fraction must be positive (a leak area), got {v:g}")
-        lo, hi = leak_log10_bounds(comp, s.anomaly_start_s)
-        if not lo - 1e-12 <= math.log10(v) <= hi + 1e-12:
+        lo, hi = LEAK_LOG10_LIMITS
+        if not lo <= math.log10(v) <= hi:
             raise ValueError(
-                f"leak_area_fraction must have log10 in [{lo:g}, {hi:g}] for a start at "
-                f"{s.anomaly_start_s:g} s, got {math.log10(v):g}"
+                f"leak_area_fraction must have log10 in [{lo:g}, {hi:g}], got {math.log10(v):g}"
             )
     elif param == "lrv_anomalous_crack_pa":
         width = s.lrv_crack_pa - s.lrv_reseat_pa
@@ -516,8 +567,79 @@ def _draw_start(rng, cls: catalog.AnomalyClass, events, duration: float) -> floa
     return float(rng.uniform(lo, hi))
 
 
-def sample_settings(class_id: int, seed: int) -> TrialSettings:
-    """Draw the settings of one trial of ``class_id`` (0..24) for ``seed`` (>= 0)."""
+def sample_settings(
+    class_id: int,
+    seed: int,
+    *,
+    leak_bounds: str = DEFAULT_LEAK_BOUNDS,
+    overrides: Mapping[str, float] | None = None,
+) -> TrialSettings:
+    """Draw the settings of one trial of ``class_id`` (0..24) for ``seed`` (>= 0).
+
+    ``leak_bounds`` picks the internal-leak bounds (:data:`LEAK_BOUND_VERSIONS`); it changes
+    only the leak fraction, never the random stream, so both versions share start times.
+    ``overrides`` replaces anomaly fields after the draw (a study, not the generator): any of
+    ``anomaly_start_s``, ``anomaly_end_s`` and the class's parameter field (e.g.
+    ``leak_area_fraction``). Moving ``anomaly_start_s`` alone keeps the drawn duration.
+    The result is validated as usual (leaks: :data:`LEAK_LOG10_LIMITS`).
+    """
+    if leak_bounds not in LEAK_BOUND_VERSIONS:
+        raise ValueError(f"leak_bounds must be one of {LEAK_BOUND_VERSIONS}, got {leak_bounds!r}")
+    drawn = _sample_settings(class_id, seed, leak_bounds)
+    if not overrides:
+        return drawn
+    return _apply_overrides(drawn, overrides)
+
+
+def _apply_overrides(s: TrialSettings, overrides: Mapping[str, float]) -> TrialSettings:
+    cls = s.anomaly
+    allowed = {"anomaly_start_s", "anomaly_end_s"}
+    if MODE_PARAMETER[cls.mode] is not None:
+        allowed.add(str(MODE_PARAMETER[cls.mode]))
+    if cls.mode is FailureMode.NOMINAL:
+        allowed = set()
+    bad = sorted(set(overrides) - allowed)
+    if bad:
+        raise ValueError(
+            f"cannot override {', '.join(bad)} for class {cls.id} ({cls.name}); "
+            f"allowed: {', '.join(sorted(allowed)) or 'nothing'}"
+        )
+    kw = {k: float(v) for k, v in overrides.items()}
+    if (
+        "anomaly_start_s" in kw
+        and "anomaly_end_s" not in kw
+        and cls.duration is not Duration.TO_END
+    ):
+        kw["anomaly_end_s"] = kw["anomaly_start_s"] + (s.anomaly_end_s - s.anomaly_start_s)
+    return dataclasses.replace(s, **kw)
+
+
+def generator_leak_log10_bounds(
+    component: Component, start_s: float, version: str = DEFAULT_LEAK_BOUNDS
+) -> tuple[float, float]:
+    """Bounds ``sample_settings`` draws log10(leak area fraction) from, for ``version``.
+
+    "table-a1": :func:`leak_log10_bounds`. "detectable": the lower bound raised to the
+    measured minimum detectable leak plus a margin (:data:`DETECTABLE_LEAK_LOG10_LOWER`, a
+    step function of start time), at most :data:`LEAK_CAP_LOG10_WIDTH` below the cap
+    ``LEAK_LOG10_LIMITS[1]``; where it is raised, the upper bound is raised to keep
+    :data:`MIN_LEAK_LOG10_WIDTH` above it (capped). Elsewhere Table A.1 is unchanged.
+    """
+    lo, hi = leak_log10_bounds(component, start_s)
+    if version == "table-a1":
+        return lo, hi
+    if version != "detectable":
+        raise ValueError(f"version must be one of {LEAK_BOUND_VERSIONS}, got {version!r}")
+    edges, lower = DETECTABLE_LEAK_LOG10_LOWER[component]
+    i = min(max(int(np.searchsorted(edges, start_s, side="right")) - 1, 0), len(lower) - 1)
+    cap = LEAK_LOG10_LIMITS[1]
+    raised = min(lower[i], cap - LEAK_CAP_LOG10_WIDTH)
+    if raised <= lo:
+        return lo, hi
+    return raised, min(max(hi, raised + MIN_LEAK_LOG10_WIDTH), cap)
+
+
+def _sample_settings(class_id: int, seed: int, leak_bounds: str) -> TrialSettings:
     cls = catalog.class_by_id(class_id)
     base = nominal_settings(seed)
     if cls.mode is FailureMode.NOMINAL:
@@ -533,9 +655,10 @@ def sample_settings(class_id: int, seed: int) -> TrialSettings:
         duration = bounded_normal(rng, *MEDIUM_DURATION_S)
     else:
         duration = math.nan
-    start = _draw_start(
-        rng, cls, fault_free_events(base), 0.0 if math.isnan(duration) else duration
-    )
+    # Leak and lockup-failure starts do not depend on the valve events: skip that run.
+    uses_events = cls.mode not in (FailureMode.INTERNAL_LEAKAGE, FailureMode.LOCKUP_FAILURE)
+    events = fault_free_events(base) if uses_events else []
+    start = _draw_start(rng, cls, events, 0.0 if math.isnan(duration) else duration)
     end = catalog.DURATION if cls.duration is Duration.TO_END else start + duration
     extra: dict[str, float] = {}
     width = base.lrv_crack_pa - base.lrv_reseat_pa
@@ -547,7 +670,8 @@ def sample_settings(class_id: int, seed: int) -> TrialSettings:
     elif mode is FailureMode.SLOW_CLOSING:
         extra["slow_closing_delay_s"] = bounded_normal(rng, *SLOW_CLOSING_DELAY_S[comp])
     elif mode is FailureMode.INTERNAL_LEAKAGE:
-        extra["leak_area_fraction"] = 10.0 ** bounded_normal(rng, *leak_log10_bounds(comp, start))
+        bounds = generator_leak_log10_bounds(comp, start, leak_bounds)
+        extra["leak_area_fraction"] = 10.0 ** bounded_normal(rng, *bounds)
     elif mode is FailureMode.HIGH_CRACK:
         extra["lrv_anomalous_crack_pa"] = base.lrv_crack_pa + width * bounded_normal(
             rng, *HIGH_CRACK_SHIFT
