@@ -130,3 +130,54 @@ def test_model_file_errors(tmp_path):
     torch.save({"format": "other"}, tmp_path / "other.pt")
     with pytest.raises(ModelFileError, match="not a propanom-lstm file"):
         load_model(tmp_path / "other.pt")
+
+
+@pytest.fixture(scope="module")
+def per_sample_clf(sensors):
+    from propanom_classify.model import sample_stats
+
+    torch.manual_seed(3)
+    net = LSTMNet(hidden=(16, 8), norm_samples=T)
+    net.set_normalization(*sample_stats(sensors, np.arange(len(sensors))))
+    return Classifier(net, WindowScheme(length=40, stride=20))
+
+
+def test_per_sample_normalization_uses_the_statistics_of_each_sample_index(per_sample_clf, sensors):
+    from propanom_classify.model import sample_stats
+
+    net = per_sample_clf.net
+    mean, std = sample_stats(sensors, np.arange(len(sensors)))
+    assert net.mean.shape == (T, 7)
+    x = torch.tensor(sensors[1:2, 50:60], dtype=torch.float32)
+    z = net.normalize(x, start=50).numpy()
+    expected = np.arcsinh((sensors[1, 50:60] - mean[50:60]) / std[50:60])
+    np.testing.assert_allclose(z[0], expected, rtol=1e-4, atol=1e-4)
+    # the floor keeps a sample where all runs agree from turning noise into huge z-scores
+    overall = sensors.reshape(-1, 7).std(0)
+    assert np.all(std >= 0.05 * overall * (1 - 1e-9))
+
+
+def test_per_sample_live_push_equals_batch_live_and_survives_save_load(
+    per_sample_clf, sensors, tmp_path
+):
+    x = sensors[2]
+    batch = per_sample_clf.predict_proba(x[None], context="live")[0]
+    live = per_sample_clf.live()
+    pushed = np.stack([live.push(x[t], t) for t in range(T)])
+    np.testing.assert_allclose(pushed, batch, rtol=1e-5, atol=1e-6)
+    path = tmp_path / "m.pt"
+    save_model(path, per_sample_clf.net, build_header(per_sample_clf.net, per_sample_clf.scheme))
+    loaded = load_model(path)
+    assert loaded.net.norm_samples == T
+    assert read_header(path)["normalization"] == {"kind": "per-sample", "samples": T}
+    np.testing.assert_array_equal(
+        loaded.predict_proba(x[None]), per_sample_clf.predict_proba(x[None])
+    )
+    # a jump in sample index restarts the window at the right place on the grid
+    live.reset()
+    live.push(x[0], 0)
+    after_gap = live.push(x[100], 100)
+    assert len(live) == 1
+    np.testing.assert_allclose(
+        after_gap, per_sample_clf.proba_latest(x[100:101], last_index=100), rtol=1e-6
+    )

@@ -39,13 +39,18 @@ class LSTMNet(nn.Module):
         n_channels: int = len(CHANNELS),
         hidden: Sequence[int] = HIDDEN,
         n_classes: int = N_CLASSES,
+        norm_samples: int = 0,
     ) -> None:
         super().__init__()
         self.n_channels = int(n_channels)
         self.hidden = tuple(int(h) for h in hidden)
         self.n_classes = int(n_classes)
-        self.register_buffer("mean", torch.zeros(n_channels))
-        self.register_buffer("std", torch.ones(n_channels))
+        #: 0: one mean/std per channel (the paper). n > 0: one per sample index and channel
+        #: over a run of n samples, from the nominal training trials (see :meth:`normalize`).
+        self.norm_samples = int(norm_samples)
+        shape = (self.norm_samples, n_channels) if self.norm_samples else (n_channels,)
+        self.register_buffer("mean", torch.zeros(shape))
+        self.register_buffer("std", torch.ones(shape))
         sizes = (n_channels, *self.hidden)
         self.lstms = nn.ModuleList(
             nn.LSTM(sizes[i], sizes[i + 1], batch_first=True) for i in range(len(self.hidden))
@@ -73,16 +78,38 @@ class LSTMNet(nn.Module):
         nn.init.zeros_(self.head.bias)
 
     def set_normalization(self, mean: np.ndarray, std: np.ndarray) -> None:
-        """Store per-channel statistics (a zero std is stored as 1: a constant channel)."""
-        std = np.where(np.asarray(std) > 0, std, 1.0)
-        self.mean.copy_(torch.as_tensor(np.asarray(mean), dtype=torch.float32))
+        """Store the statistics (a zero std is stored as 1: a constant channel)."""
+        mean, std = np.asarray(mean), np.asarray(std)
+        if mean.shape != tuple(self.mean.shape) or std.shape != tuple(self.std.shape):
+            raise ValueError(
+                f"normalization must have shape {tuple(self.mean.shape)}, got {mean.shape}"
+            )
+        std = np.where(std > 0, std, 1.0)
+        self.mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
         self.std.copy_(torch.as_tensor(std, dtype=torch.float32))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        z = (x - self.mean) / self.std
+    def normalize(self, x: torch.Tensor, start: int = 0) -> torch.Tensor:
+        """Normalized inputs of (B, L, C) SI samples whose first one has index ``start``.
+
+        Per-channel mode: (x - mean) / std. Per-sample mode: the z-score against the nominal
+        ensemble at the same sample index (what the detector's one-sample window sees),
+        compressed with asinh so a large residual stays finite and ordered; indices past the
+        fitted run length use its last statistics.
+        """
+        if not self.norm_samples:
+            return (x - self.mean) / self.std
+        index = torch.arange(start, start + x.shape[1], device=x.device)
+        index = index.clamp_(max=self.norm_samples - 1)
+        return torch.asinh((x - self.mean[index]) / self.std[index])
+
+    def core(self, z: torch.Tensor) -> torch.Tensor:
+        """Stacked LSTMs and the per-timestep head on normalized inputs."""
         for lstm in self.lstms:
             z, _ = lstm(z)
         return self.head(z)
+
+    def forward(self, x: torch.Tensor, start: int = 0) -> torch.Tensor:
+        return self.core(self.normalize(x, start))
 
 
 def channel_stats(
@@ -107,6 +134,32 @@ def channel_stats(
     return mean, np.sqrt(var)
 
 
+def sample_stats(
+    sensors: np.ndarray, indices: np.ndarray, floor: float = 0.05, chunk: int = 64
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-sample, per-channel mean and std (T, C) over the (nominal) trials ``indices``.
+
+    The std is floored at ``floor`` times the channel's std over all samples, so a time
+    where the nominal runs barely differ (every run starts from the same LO2 level) does not
+    turn sensor noise into huge z-scores.
+    """
+    indices = np.sort(np.asarray(indices))
+    if len(indices) < 2:
+        raise ValueError(f"per-sample normalization needs >= 2 nominal trials, got {len(indices)}")
+    t, c = sensors.shape[1:]
+    s1 = np.zeros((t, c))
+    s2 = np.zeros((t, c))
+    for i in range(0, len(indices), chunk):
+        block = np.asarray(sensors[indices[i : i + chunk]], dtype=np.float64)
+        s1 += block.sum(0)
+        s2 += np.square(block).sum(0)
+    n = len(indices)
+    mean = s1 / n
+    var = np.maximum(s2 / n - mean**2, 0.0)
+    overall = np.sqrt(np.maximum(np.mean(s2, 0) / n - np.mean(mean, 0) ** 2, 0.0))
+    return mean, np.maximum(np.sqrt(var), floor * np.where(overall > 0, overall, 1.0))
+
+
 def predict_logits(
     net: LSTMNet,
     sensors: torch.Tensor,
@@ -116,7 +169,7 @@ def predict_logits(
 ) -> torch.Tensor:
     """(B, T, C) -> (B, T', classes) logits by the window scheme (T' = T unless ``scored``)."""
     plan = scheme.plan(sensors.shape[1])
-    out = net(to_windows(sensors, plan))
+    out = net.core(to_windows(net.normalize(sensors), plan))
     return from_windows(out, plan, sensors.shape[0], scored=scored)
 
 
@@ -176,7 +229,8 @@ class Classifier:
         """Batch equivalent of the live path: the window ending at every sample."""
         b, t, c = x.shape
         length = min(self.scheme.length, t)
-        head = self.net(x[:, :length])  # samples 0..length-1 from the first window
+        x = self.net.normalize(x)
+        head = self.net.core(x[:, :length])  # samples 0..length-1 from the first window
         if t == length:
             return head
         ends = torch.arange(length, t, device=x.device)
@@ -184,20 +238,25 @@ class Classifier:
         tails = []
         for j in range(0, len(ends), chunk):
             w = x[:, idx[j : j + chunk]].reshape(-1, length, c)
-            tails.append(self.net(w)[:, -1].reshape(b, -1, self.n_classes))
+            tails.append(self.net.core(w)[:, -1].reshape(b, -1, self.n_classes))
         return torch.cat([head, *tails], dim=1)
 
     @torch.inference_mode()
-    def proba_latest(self, recent: np.ndarray) -> np.ndarray:
+    def proba_latest(self, recent: np.ndarray, last_index: int | None = None) -> np.ndarray:
         """Probabilities (25,) of the newest sample given the last <= 100 samples (n, 7) SI.
 
         Runs from a zero state over ``recent[-length:]``: the live node's per-sample call.
+        ``last_index`` is the sample index of the newest sample (default: the run started
+        with ``recent[0]``); per-sample normalization needs it.
         """
         r = np.array(recent, dtype=np.float32)
         if r.ndim != 2 or r.shape[1] != self.net.n_channels or r.shape[0] < 1:
             raise ValueError(f"recent must be (n >= 1, {self.net.n_channels}), got {r.shape}")
-        xb = torch.from_numpy(r[-self.scheme.length :]).to(self.device)[None]
-        return torch.softmax(self.net(xb)[0, -1].float(), -1).cpu().numpy()
+        r = r[-self.scheme.length :]
+        last = len(recent) - 1 if last_index is None else int(last_index)
+        xb = torch.from_numpy(r).to(self.device)[None]
+        logits = self.net(xb, start=last - len(r) + 1)
+        return torch.softmax(logits[0, -1].float(), -1).cpu().numpy()
 
     def live(self) -> LiveClassifier:
         """A per-sample streaming wrapper (ring buffer of the last 100 samples)."""
@@ -210,19 +269,29 @@ class LiveClassifier:
     def __init__(self, classifier: Classifier) -> None:
         self.classifier = classifier
         self._buf: deque[np.ndarray] = deque(maxlen=classifier.scheme.length)
+        self._last = -1
 
     def reset(self) -> None:
         self._buf.clear()
+        self._last = -1
 
     def __len__(self) -> int:
         return len(self._buf)
 
-    def push(self, sample: np.ndarray) -> np.ndarray:
-        """Append one (7,) SI sample; returns its (25,) probabilities. Refuses non-finite input."""
+    def push(self, sample: np.ndarray, sample_index: int | None = None) -> np.ndarray:
+        """Append one (7,) SI sample; returns its (25,) probabilities. Refuses non-finite input.
+
+        ``sample_index`` (default: one after the previous sample) places the sample on the
+        run's grid for per-sample normalization; a jump restarts the window.
+        """
         s = np.asarray(sample, dtype=np.float32)
         if s.shape != (self.classifier.net.n_channels,):
             raise ValueError(f"sample must be ({self.classifier.net.n_channels},), got {s.shape}")
         if not np.isfinite(s).all():
             raise ValueError("sample is not finite")
+        index = self._last + 1 if sample_index is None else int(sample_index)
+        if index != self._last + 1:
+            self._buf.clear()
         self._buf.append(s)
-        return self.classifier.proba_latest(np.stack(self._buf))
+        self._last = index
+        return self.classifier.proba_latest(np.stack(self._buf), last_index=index)

@@ -35,7 +35,11 @@ def build_header(net: LSTMNet, scheme: WindowScheme, **extra: Any) -> dict[str, 
         "channels": list(CHANNELS),
         "classes": list(CLASSES),
         "hidden": list(net.hidden),
-        "normalization": {"mean": net.mean.tolist(), "std": net.std.tolist()},
+        "normalization": (
+            {"kind": "per-sample", "samples": net.norm_samples}  # statistics in the weights
+            if net.norm_samples
+            else {"kind": "per-channel", "mean": net.mean.tolist(), "std": net.std.tolist()}
+        ),
         "window": scheme.to_json(),
         "torch_version": torch.__version__,
         **extra,
@@ -61,7 +65,8 @@ def read_header(path: str | os.PathLike[str]) -> dict[str, Any]:
 def load_model(path: str | os.PathLike[str], device: str = "cpu") -> Classifier:
     """Load a model file into a :class:`Classifier` ready for ``predict_proba``."""
     header, state = _read(path)
-    net = LSTMNet(len(header["channels"]), header["hidden"], len(header["classes"]))
+    norm_samples = int(header.get("normalization", {}).get("samples", 0))
+    net = LSTMNet(len(header["channels"]), header["hidden"], len(header["classes"]), norm_samples)
     try:
         net.load_state_dict(state)
     except RuntimeError as e:

@@ -147,7 +147,7 @@ class ClassifierNode(Node):
             self._error(frame, "non-finite or missing values; no probabilities, window restarts")
             self.live.reset()
             return
-        probabilities = self.live.push(values[order])
+        probabilities = self.live.push(values[order], i)
         self._publish(frame, probabilities)
         if i == self._expected.get(frame.trial_id, -1) - 1:
             self.health.active = False  # the run is over: silence is not a stall

@@ -42,7 +42,8 @@ class PipelineResult:
     probabilities: np.ndarray | None  # (n, 25) or None without a classifier
     counts: dict[str, int] = field(default_factory=dict)
     wall_s: float = 0.0
-    latency_s: np.ndarray | None = None  # sensor stamp (wall) to classification received
+    latency_s: np.ndarray | None = None  # sensor frame to classification, both as received
+    stamp_latency_s: np.ndarray | None = None  # sensor stamp to classification received
 
     @property
     def n_samples(self) -> int:
@@ -64,6 +65,9 @@ class Collector(Node):
         self.probabilities = np.full((n_samples, catalog.N_CLASSES), np.nan)
         self.sent_at = np.full(n_samples, np.nan)  # wall time a sensor frame was seen
         self.latency = np.full(n_samples, np.nan)
+        # System time at receipt minus the sensor stamp: end-to-end latency when the source
+        # stamps samples with the wall clock (the sim node at real-time factor 1).
+        self.stamp_latency = np.full(n_samples, np.nan)
         self.counts = {t.name: 0 for t in interfaces.TOPICS}
         self.last = {"sample": -1, "overall": np.nan, "top": 0, "confidence": np.nan}
         self.alarms = 0
@@ -116,6 +120,8 @@ class Collector(Node):
         if i < self.n:
             self.probabilities[i] = msg.probabilities
             self.latency[i] = time.perf_counter() - self.sent_at[i]
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            self.stamp_latency[i] = (time.time_ns() - stamp) / 1e9
             self.last["top"] = msg.predicted_class
             self.last["confidence"] = msg.confidence
 
@@ -221,11 +227,17 @@ class Pipeline:
             done = done and topic is not None and topic.count >= n
         return done
 
-    def run(self, timeout_s: float = 600.0, view=None) -> PipelineResult:
-        """Spin until the trial is through the graph; TimeoutError past ``timeout_s``."""
+    def run(self, timeout_s: float = 600.0, view=None, stop_after: int = 0) -> PipelineResult:
+        """Spin until the trial is through the graph; TimeoutError past ``timeout_s``.
+
+        ``stop_after`` > 0 ends the run once that many samples are classified (benchmarks).
+        """
         start = time.monotonic()
         deadline = start + timeout_s
+        counts = self.collector.counts
         while not self.complete():
+            if stop_after and counts[interfaces.CLASSIFICATION.name] >= stop_after:
+                break
             if time.monotonic() > deadline:
                 raise TimeoutError(
                     f"pipeline incomplete after {timeout_s:.0f} s: {self.collector.counts}"
@@ -247,6 +259,7 @@ class Pipeline:
             counts=dict(c.counts),
             wall_s=time.monotonic() - start,
             latency_s=c.latency[:n] if self.classifier is not None else None,
+            stamp_latency_s=c.stamp_latency[:n] if self.classifier is not None else None,
         )
 
     def close(self) -> None:

@@ -35,10 +35,10 @@ from tqdm import tqdm
 from propanom_classify._cli import CliError, Parser, run_main, setup_torch
 from propanom_classify.dataset import LABEL_SETS, Dataset
 from propanom_classify.metrics import timestep_scores
-from propanom_classify.model import HIDDEN, LSTMNet, channel_stats, predict_logits
+from propanom_classify.model import HIDDEN, LSTMNet, channel_stats, predict_logits, sample_stats
 from propanom_classify.modelfile import build_header, save_model
 from propanom_classify.windows import WindowScheme
-from propanom_sim.catalog import CHANNELS, N_CLASSES
+from propanom_sim.catalog import CHANNELS, N_CLASSES, NOMINAL
 
 CKPT_FORMAT = "propanom-train-checkpoint"
 PRECISIONS = ("auto", "fp32", "bf16")
@@ -68,10 +68,24 @@ class TrainConfig:
     precision: str = "auto"  # auto | fp32 | bf16 (auto: bf16 on CPUs with native bf16)
     progress: bool = True
     command: str | None = None
+    max_minutes: float | None = None  # stop after the epoch that passes this wall-time budget
+    normalization: str = "per-sample"  # or "per-channel" (the paper's); see model.normalize
+    class_weights: str = "sqrt-inverse"  # or "none" (the paper's plain cross-entropy)
 
     def identity(self) -> dict[str, Any]:
         """The fields a resumed run must share with the checkpoint."""
-        keys = ("labels", "batch_size", "max_trials", "seed", "lr", "hidden", "window", "stride")
+        keys = (
+            "labels",
+            "batch_size",
+            "max_trials",
+            "seed",
+            "lr",
+            "hidden",
+            "window",
+            "stride",
+            "normalization",
+            "class_weights",
+        )
         d = asdict(self)
         return {
             k: list(d[k]) if isinstance(d[k], tuple) else d[k]
@@ -90,6 +104,7 @@ class TrainResult:
     checkpoint_path: Path | None = None
     log_path: Path | None = None
     stopped_early: bool = False
+    stopped_on_budget: bool = False
 
 
 def resolve_precision(precision: str, device: str) -> str:
@@ -148,19 +163,51 @@ def _load(
     return x, y
 
 
+def class_weights(labels: np.ndarray, indices: np.ndarray, kind: str) -> torch.Tensor | None:
+    """Per-class loss weights from the label frequencies of the training trials.
+
+    ``"sqrt-inverse"``: weight_c = sqrt(f_mean / f_c), normalized to a sample-weighted mean
+    of 1, so a class 100 times rarer than nominal counts 10 times more; classes absent from
+    the training labels get weight 1. ``"none"``: plain cross-entropy (the paper).
+    """
+    if kind == "none":
+        return None
+    if kind != "sqrt-inverse":
+        raise CliError(f"--class-weights must be none or sqrt-inverse, got {kind!r}")
+    counts = np.zeros(N_CLASSES)
+    for i in range(0, len(indices), 256):
+        block = np.asarray(labels[np.sort(indices)[i : i + 256]]).ravel()
+        counts += np.bincount(block, minlength=N_CLASSES)[:N_CLASSES]
+    freq = counts / counts.sum()
+    present = counts > 0
+    w = np.ones(N_CLASSES)
+    w[present] = np.sqrt(freq[present].mean() / freq[present])
+    w /= (w * freq).sum()
+    return torch.tensor(w, dtype=torch.float32)
+
+
 def scored_loss(
-    net: LSTMNet, x: torch.Tensor, y: torch.Tensor, scheme: WindowScheme, *, bf16: bool = False
+    net: LSTMNet,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    scheme: WindowScheme,
+    *,
+    bf16: bool = False,
+    weight: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, int]:
     """Mean cross-entropy over the scored samples of every window; (loss, n scored samples).
 
     Unscored samples (the first ``length - stride`` of each window, except per
     ``score_first``) never reach the loss, so their labels have no effect on it.
+    ``weight`` (per class) gives the weighted mean.
     """
     plan = scheme.plan(x.shape[1])
     with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=bf16):
         logits = predict_logits(net, x, scheme, scored=True)
     target = y[:, plan.tensors(y.device)["scored_samples"]]
-    loss = F.cross_entropy(logits.float().reshape(-1, logits.shape[-1]), target.reshape(-1))
+    loss = F.cross_entropy(
+        logits.float().reshape(-1, logits.shape[-1]), target.reshape(-1), weight=weight
+    )
     return loss, target.numel()
 
 
@@ -175,8 +222,9 @@ def validate(
     batch_size: int,
     device: str,
     bf16: bool = False,
+    weight: torch.Tensor | None = None,
 ) -> tuple[float, float]:
-    """Validation (mean scored loss, per-timestep macro F1 over all samples)."""
+    """Validation (mean scored loss, weighted as in training; per-timestep macro F1)."""
     net.eval()
     total, count = 0.0, 0
     preds, trues = [], []
@@ -187,9 +235,10 @@ def validate(
         with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=bf16):
             logits = predict_logits(net, x, scheme).float()
         ls = logits[:, scored]
-        loss = F.cross_entropy(ls.reshape(-1, N_CLASSES), y[:, scored].reshape(-1), reduction="sum")
+        target = y[:, scored].reshape(-1)
+        loss = F.cross_entropy(ls.reshape(-1, N_CLASSES), target, weight=weight, reduction="sum")
         total += loss.item()
-        count += ls.shape[0] * ls.shape[1]
+        count += float(weight[target].sum()) if weight is not None else target.numel()
         preds.append(logits.argmax(-1).cpu().numpy())
         trues.append(y.cpu().numpy())
     f1 = timestep_scores(np.concatenate(trues), np.concatenate(preds))["macro"]["f1"]
@@ -223,10 +272,22 @@ def train(cfg: TrainConfig) -> TrainResult:
     model_path.parent.mkdir(parents=True, exist_ok=True)
 
     torch.manual_seed(cfg.seed)
-    net = LSTMNet(len(CHANNELS), cfg.hidden, N_CLASSES)
-    net.set_normalization(*channel_stats(ds.sensors, train_idx))
+    if cfg.normalization == "per-sample":
+        net = LSTMNet(len(CHANNELS), cfg.hidden, N_CLASSES, norm_samples=ds.n_samples)
+        nominal = train_idx[ds.class_ids[train_idx] == NOMINAL]
+        net.set_normalization(*sample_stats(ds.sensors, nominal))
+    elif cfg.normalization == "per-channel":
+        net = LSTMNet(len(CHANNELS), cfg.hidden, N_CLASSES)
+        net.set_normalization(*channel_stats(ds.sensors, train_idx))
+    else:
+        raise CliError(
+            f"--normalization must be per-sample or per-channel, got {cfg.normalization!r}"
+        )
     net.to(device)
     optim = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    weight = class_weights(labels, train_idx, cfg.class_weights)
+    if weight is not None:
+        weight = weight.to(device)
     res = TrainResult(model_path=model_path, checkpoint_path=ckpt_path, log_path=log_path)
     start_epoch, bad_epochs, elapsed = 1, 0, 0.0
     best_state: dict[str, torch.Tensor] | None = None
@@ -279,7 +340,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         )
         for idx in bar:
             x, y = _load(ds, labels, idx, device)
-            loss, n = scored_loss(net, x, y, scheme, bf16=bf16)
+            loss, n = scored_loss(net, x, y, scheme, bf16=bf16, weight=weight)
             optim.zero_grad(set_to_none=True)
             loss.backward()
             optim.step()
@@ -296,6 +357,7 @@ def train(cfg: TrainConfig) -> TrainResult:
             batch_size=cfg.batch_size,
             device=device,
             bf16=bf16,
+            weight=weight,
         )
         seconds = time.perf_counter() - t0
         elapsed += seconds
@@ -353,6 +415,9 @@ def train(cfg: TrainConfig) -> TrainResult:
         if bad_epochs >= cfg.patience:
             res.stopped_early = True
             break
+        if cfg.max_minutes is not None and elapsed >= 60.0 * cfg.max_minutes:
+            res.stopped_on_budget = True
+            break
     return res
 
 
@@ -379,6 +444,25 @@ def build_parser() -> Parser:
         help="auto: bf16 autocast on CPUs with native bf16 (AMX/AVX512-BF16), else fp32",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar or epoch lines")
+    p.add_argument(
+        "--normalization",
+        choices=("per-sample", "per-channel"),
+        default="per-sample",
+        help="inputs as z-scores against the nominal runs at each sample (default) or "
+        "per-channel mean/std (the paper)",
+    )
+    p.add_argument(
+        "--class-weights",
+        choices=("sqrt-inverse", "none"),
+        default="sqrt-inverse",
+        help="loss weights against the nominal majority (default) or none (the paper)",
+    )
+    p.add_argument(
+        "--max-minutes",
+        type=float,
+        default=None,
+        help="wall-time budget: stop after the epoch that passes it (resumable)",
+    )
     return p
 
 
@@ -405,12 +489,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             lr=args.lr,
             precision=args.precision,
             progress=not args.no_progress,
+            max_minutes=args.max_minutes,
+            normalization=args.normalization,
+            class_weights=args.class_weights,
             command=shlex.join(["propanom-train", *(sys.argv[1:] if argv is None else argv)]),
         )
         res = train(cfg)
         print(
             f"best epoch {res.best_epoch} (val loss {res.best_val_loss:.4f}) -> {res.model_path}"
             + ("  [early stop]" if res.stopped_early else "")
+            + ("  [time budget reached]" if res.stopped_on_budget else "")
         )
         return 0
 

@@ -155,7 +155,8 @@ def generate(
         "format": FORMAT,
         "trials": n_trials,
         "seed": seed,
-        "classes": sorted({p.class_id for p in plans}),
+        # As given: repeating a class weights it (e.g. more nominal runs for the detector).
+        "classes": list(range(catalog.N_CLASSES)) if classes is None else [int(c) for c in classes],
         "shard_size": shard_size,
     }
     out.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,339 @@
+"""propanom-experiment: the paper's relabeling experiment, end to end.
+
+generate -> bags -> dataset -> detector fitted on the training split's nominal trials ->
+relabel -> one LSTM trained on the injected (truth) labels and one on the relabeled labels ->
+both evaluated on the test split -> the Table 1 and Table 2 analogs and the Fig. 7-10 style
+figures in ``--out``. Each step is skipped when its output exists, so an interrupted run
+resumes where it stopped (training resumes from its checkpoint).
+
+The defaults fit the 90-minute budget of a 2-core CPU machine; ``--trials 15000 --device
+cuda --epochs 750 --train-minutes 0`` is the paper-scale run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from propanom_sim import catalog
+
+#: Defaults sized for the 90-minute budget on 2 CPU cores (docs/experiment.md).
+DEFAULT_TRIALS = 1000
+DEFAULT_TRAIN_MINUTES = 45.0
+#: The examples of the paper's Figs. 8-10: LRV slow opening, SOV-PT1,2 slow opening,
+#: SOV-TOW fail open.
+FIGURE_CLASSES = (21, 14, 2)
+
+
+def _step(name: str, log: dict):
+    """Context manager that times a step into ``log['steps']``."""
+    from contextlib import contextmanager
+
+    @contextmanager
+    def timed():
+        print(f"== {name}", file=sys.stderr)
+        t0 = time.perf_counter()
+        yield
+        log.setdefault("steps", {})[name] = time.perf_counter() - t0
+
+    return timed()
+
+
+def _save(out: Path, log: dict) -> None:
+    (out / "experiment.json").write_text(json.dumps(log, indent=1, default=float))
+
+
+def run(args: argparse.Namespace) -> dict:
+    from propanom_classify import bag2data, evaluate
+    from propanom_classify.dataset import Dataset
+    from propanom_classify.modelfile import load_model
+    from propanom_classify.train import TrainConfig, train
+    from propanom_detect import MDistanceDetector
+    from propanom_detect.cli import nominal_sensors, relabel_dataset
+    from propanom_sim import generate
+
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "experiment.json"
+    log: dict = json.loads(log_path.read_text()) if log_path.exists() else {}
+    log["command"] = shlex.join(["propanom-experiment", *args.argv])
+    log["settings"] = {
+        k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items() if k != "argv"
+    }
+
+    # Nominal runs weighted up: the detector is fitted on the training split's nominal runs.
+    classes = [0] * args.nominal_weight + list(range(1, catalog.N_CLASSES))
+    with _step("generate", log):
+        generate.generate(out / "bags", args.trials, args.seed, classes, workers=args.workers)
+    dataset_path = out / "dataset"
+    if not (dataset_path / "dataset.json").is_file():
+        with _step("bag2data", log):
+            bag2data.convert([out / "bags"], dataset_path, split_seed=args.seed, overwrite=True)
+    ds = Dataset.open(dataset_path)
+    log["dataset"] = {"trials": ds.n_trials, **{k: len(v) for k, v in ds.split.items()}}
+
+    detector_path = out / "detector.npz"
+    if not detector_path.is_file():
+        with _step("fit detector", log):
+            sensors, _origin = nominal_sensors([dataset_path], "train")
+            MDistanceDetector().fit(sensors, catalog.CHANNELS).save(detector_path)
+            log["detector"] = {"nominal_trials": len(sensors)}
+    detector = MDistanceDetector.load(detector_path)
+    if ds.labels_relabeled is None:
+        with _step("relabel", log):
+            report, seconds = relabel_dataset(dataset_path, detector)
+        log["relabel"] = {"seconds": seconds, "classes": report.as_dicts()}
+        (out / "relabel.md").write_text(report.to_table() + "\n")
+        ds = Dataset.open(dataset_path)
+    _save(out, log)
+
+    todo = [
+        lab
+        for lab in ("truth", "relabeled")
+        if not log.get("training", {}).get(lab, {}).get("finished")
+    ]
+    configs = {
+        labels: TrainConfig(
+            dataset=str(dataset_path),
+            out=str(out / f"model-{labels}.pt"),
+            labels=labels,
+            epochs=args.epochs,
+            batch_size=args.batch_size,
+            device=args.device,
+            threads=args.threads,
+            patience=args.patience,
+            resume=(out / f"model-{labels}.ckpt.pt").is_file(),
+            seed=args.seed,
+            lr=args.lr,
+            max_minutes=args.train_minutes or None,
+            normalization=args.normalization,
+            class_weights=args.class_weights,
+            progress=False,
+            command=log["command"],
+        )
+        for labels in todo
+    }
+    if todo:
+        # Both models train at once on a CPU with two or more cores, one core each (one LSTM
+        # training process uses one core well; docs/classifier.md), else one after the other.
+        parallel = args.device == "cpu" and (os.cpu_count() or 1) >= 2 and len(todo) == 2
+        with _step("train " + " and ".join(todo), log):
+            if parallel:
+                from concurrent.futures import ProcessPoolExecutor
+
+                for cfg in configs.values():
+                    cfg.threads = cfg.threads or max(1, (os.cpu_count() or 2) // 2)
+                with ProcessPoolExecutor(2) as pool:
+                    results = dict(zip(todo, pool.map(train, configs.values()), strict=True))
+            else:
+                results = {lab: train(cfg) for lab, cfg in configs.items()}
+        for labels, result in results.items():
+            best = result.history[result.best_epoch - 1]
+            log.setdefault("training", {})[labels] = {
+                "finished": True,
+                "epochs": len(result.history),
+                "best_epoch": result.best_epoch,
+                "best_val_loss": result.best_val_loss,
+                "train_loss_at_best": best["train_loss"],
+                "val_macro_f1_at_best": best["val_macro_f1"],
+                "seconds": sum(h["seconds"] for h in result.history),
+                "stopped_early": result.stopped_early,
+                "stopped_on_budget": result.stopped_on_budget,
+                "samples_per_s": float(np.mean([h["samples_per_s"] for h in result.history])),
+                "parallel": parallel,
+            }
+        _save(out, log)
+    models = {
+        labels: load_model(out / f"model-{labels}.pt", device=args.device)
+        for labels in ("truth", "relabeled")
+    }
+
+    with _step("evaluate", log):
+        results = {}
+        for model_labels, model in models.items():
+            for eval_labels in ("truth", "relabeled"):
+                res, arrays = evaluate.evaluate(model, ds, split="test", labels=eval_labels)
+                key = f"{model_labels}-model/{eval_labels}-labels"
+                results[key] = res
+                evaluate.write_outputs(out / "eval" / key.replace("/", "_"), res, arrays)
+        log["evaluation"] = results
+    _save(out, log)
+
+    with _step("figures", log):
+        log["figures"] = trial_figures(out, ds, detector, models)
+    (out / "tables.md").write_text(tables(log))
+    _save(out, log)
+    return log
+
+
+def trial_figures(out: Path, ds, detector, models: dict) -> list[str]:
+    """Figs. 8-10: raw sensors, F_ovr, probabilities before and after relabeling."""
+    from propanom_classify.trial_figure import plot_trial_outputs
+
+    test = np.asarray(ds.split["test"])
+    written = []
+    for class_id in FIGURE_CLASSES:
+        hits = test[ds.class_ids[test] == class_id]
+        if not len(hits):
+            continue
+        i = int(hits[0])
+        x = np.asarray(ds.sensors[i], dtype=np.float64)[None]
+        overall = detector.fractions(x, per_channel=False).overall[0]
+        panels = [
+            (f"trained on {labels} labels", models[labels].predict_proba(x)[0])
+            for labels in ("truth", "relabeled")
+        ]
+        trial = ds.trials[i]
+        path = plot_trial_outputs(
+            out / f"fig-class{class_id:02d}-{trial['trial_id']}.png",
+            np.asarray(ds.times),
+            x[0],
+            overall,
+            truth=np.asarray(ds.labels_truth[i]),
+            probabilities=panels,
+            title=f"test trial {trial['trial_id']}: {catalog.CLASSES[class_id]} "
+            f"(injected {trial['anomaly_start']:.1f}-{trial['anomaly_end']:.1f} s)",
+        )
+        written.append(str(path))
+    return written
+
+
+def tables(log: dict) -> str:
+    """The Table 1 and Table 2 analogs as markdown."""
+    ev = log["evaluation"]
+    tr = log["training"]
+
+    def m(key: str, variant: str, avg: str = "macro") -> dict:
+        return ev[key][variant][avg]
+
+    lines = [
+        f"Command: `{log['command']}`",
+        "",
+        f"Dataset: {log['dataset']['trials']} trials (train {log['dataset']['train']}, "
+        f"val {log['dataset']['val']}, test {log['dataset']['test']}).",
+        "",
+        "Table 1 analog: training",
+        "",
+        "| dataset | relabeling time, s | training time, s | epochs (best) | "
+        "train (val) loss | test loss | test macro F1 |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for labels, name, key in (
+        ("truth", "un-relabeled", "truth-model/truth-labels"),
+        ("relabeled", "relabeled", "relabeled-model/relabeled-labels"),
+    ):
+        t = tr[labels]
+        relabel_s = f"{log['relabel']['seconds']:.1f}" if labels == "relabeled" else "n/a"
+        lines.append(
+            f"| {name} | {relabel_s} | {t['seconds']:.0f} | {t['epochs']} ({t['best_epoch']}) | "
+            f"{t['train_loss_at_best']:.3f} ({t['best_val_loss']:.3f}) | "
+            f"{ev[key]['cross_entropy']:.3f} | {m(key, 'plain')['f1']:.3f} |"
+        )
+    lines += [
+        "",
+        "Table 2 analog: test split, per-timestep macro precision / recall / F1 "
+        "(each model scored against the labels it was trained on, as in the paper)",
+        "",
+        "| data type | precision | recall | F1 |",
+        "|---|---|---|---|",
+    ]
+    for name, key, variant in (
+        ("un-relabeled", "truth-model/truth-labels", "plain"),
+        ("relabeled", "relabeled-model/relabeled-labels", "plain"),
+        ("relabeled + corrected", "relabeled-model/relabeled-labels", "corrected"),
+    ):
+        s = m(key, variant)
+        lines.append(f"| {name} | {s['precision']:.3f} | {s['recall']:.3f} | {s['f1']:.3f} |")
+    lines += [
+        "",
+        "Both models against both label sets (macro P / R / F1; corrected in brackets):",
+        "",
+        "| model | truth labels | relabeled labels |",
+        "|---|---|---|",
+    ]
+    for model in ("truth", "relabeled"):
+        cells = []
+        for labels in ("truth", "relabeled"):
+            key = f"{model}-model/{labels}-labels"
+            p, c = m(key, "plain"), m(key, "corrected")
+            cells.append(
+                f"{p['precision']:.3f} / {p['recall']:.3f} / {p['f1']:.3f} ({c['f1']:.3f})"
+            )
+        lines.append(f"| trained on {model} | {cells[0]} | {cells[1]} |")
+    lines += ["", "First reported class (debounce 3) and detection delay on test trials:", ""]
+    for key in ("truth-model/truth-labels", "relabeled-model/relabeled-labels"):
+        fr = ev[key]["first_report"]
+        lines.append(
+            f"- {key.split('/')[0]}: "
+            + ", ".join(
+                f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
+                for k, v in fr.items()
+                if not isinstance(v, dict | list)
+            )
+        )
+    lines += ["", "Step times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in log["steps"].items())]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(prog="propanom-experiment", description=__doc__.split("\n")[0])
+    parser.add_argument("--trials", type=int, default=DEFAULT_TRIALS)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--epochs", type=int, default=200, help="epoch cap per model")
+    parser.add_argument(
+        "--train-minutes",
+        type=float,
+        default=DEFAULT_TRAIN_MINUTES,
+        help="wall-time budget per model (0: none)",
+    )
+    parser.add_argument(
+        "--nominal-weight",
+        type=int,
+        default=5,
+        help="nominal runs per anomaly class's runs (default 5)",
+    )
+    parser.add_argument("--patience", type=int, default=10)
+    parser.add_argument("--batch-size", type=int, default=4)
+    parser.add_argument(
+        "--lr",
+        type=float,
+        default=1e-3,
+        help="Adam learning rate (default 1e-3; the paper's 3e-4 was for 750 epochs)",
+    )
+    parser.add_argument(
+        "--normalization", choices=("per-sample", "per-channel"), default="per-sample"
+    )
+    parser.add_argument("--class-weights", choices=("sqrt-inverse", "none"), default="sqrt-inverse")
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    parser.add_argument("--threads", type=int, default=None)
+    args = parser.parse_args(argv)
+    args.argv = argv
+    if args.trials < 2 * catalog.N_CLASSES:
+        print(
+            f"propanom-experiment: error: --trials must be at least {2 * catalog.N_CLASSES}"
+            " (two per class)",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        log = run(args)
+    except (ValueError, OSError) as exc:
+        print(f"propanom-experiment: error: {exc}", file=sys.stderr)
+        return 1
+    print(tables(log))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
