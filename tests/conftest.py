@@ -75,3 +75,36 @@ def spin_until(executor) -> SpinUntil:
             executor.spin_once(timeout_sec=0.05)
 
     return _spin_until
+
+
+@pytest.fixture(scope="session")
+def twin_detector_file(tmp_path_factory):
+    """A detector fitted (in-sample cutoffs) on 12 nominal twin runs, saved to a file."""
+    import numpy as np
+
+    from propanom_detect import MDistanceDetector
+    from propanom_sim import catalog, sample_settings, simulate
+
+    nominal = np.stack([simulate(sample_settings(class_id=0, seed=s)).sensors for s in range(12)])
+    path = tmp_path_factory.mktemp("twin-detector") / "detector.npz"
+    MDistanceDetector(cutoff_folds=0).fit(nominal, catalog.CHANNELS).save(path)
+    return path
+
+
+@pytest.fixture(scope="session")
+def small_model_file(tmp_path_factory):
+    """An untrained one-layer LSTM model file (20-sample windows), normalized on a twin run."""
+    import torch
+
+    from propanom_classify.model import LSTMNet
+    from propanom_classify.modelfile import build_header, save_model
+    from propanom_classify.windows import WindowScheme
+    from propanom_sim import catalog, sample_settings, simulate
+
+    torch.manual_seed(1)
+    net = LSTMNet(len(catalog.CHANNELS), (6,), catalog.N_CLASSES)
+    sensors = simulate(sample_settings(class_id=0, seed=99)).sensors
+    net.set_normalization(sensors.mean(axis=0), sensors.std(axis=0))
+    path = tmp_path_factory.mktemp("small-model") / "model.pt"
+    save_model(path, net, build_header(net, WindowScheme(length=20, stride=10)))
+    return path

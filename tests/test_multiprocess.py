@@ -14,33 +14,6 @@ from propanom_sim import catalog, interfaces, sample_settings, simulate
 pytestmark = pytest.mark.ros
 
 
-@pytest.fixture(scope="module")
-def detector_file(tmp_path_factory):
-    from propanom_detect import MDistanceDetector
-
-    nominal = np.stack([simulate(sample_settings(class_id=0, seed=s)).sensors for s in range(12)])
-    path = tmp_path_factory.mktemp("mp") / "detector.npz"
-    MDistanceDetector(cutoff_folds=0).fit(nominal, catalog.CHANNELS).save(path)
-    return path
-
-
-@pytest.fixture(scope="module")
-def model_file(tmp_path_factory):
-    import torch
-
-    from propanom_classify.model import LSTMNet
-    from propanom_classify.modelfile import build_header, save_model
-    from propanom_classify.windows import WindowScheme
-
-    torch.manual_seed(2)
-    net = LSTMNet(len(catalog.CHANNELS), (6,), catalog.N_CLASSES)
-    sensors = simulate(sample_settings(class_id=0, seed=98)).sensors
-    net.set_normalization(sensors.mean(axis=0), sensors.std(axis=0))
-    path = tmp_path_factory.mktemp("mpm") / "model.pt"
-    save_model(path, net, build_header(net, WindowScheme(length=20, stride=10)))
-    return path
-
-
 def _script(name: str) -> str:
     path = shutil.which(name) or os.path.join(os.path.dirname(os.sys.executable), name)
     assert os.path.exists(path), f"console script {name} is not installed"
@@ -48,7 +21,7 @@ def _script(name: str) -> str:
 
 
 def test_separate_processes_give_one_final_per_sample_equal_to_batch(
-    ros_context, ros_domain_id, executor, spin_until, detector_file, model_file, tmp_path
+    ros_context, ros_domain_id, executor, spin_until, twin_detector_file, small_model_file, tmp_path
 ):
     from propanom_classify.pipeline import Collector
     from propanom_detect import MDistanceDetector
@@ -58,13 +31,18 @@ def test_separate_processes_give_one_final_per_sample_equal_to_batch(
     env = {**os.environ, "ROS_DOMAIN_ID": str(ros_domain_id)}
     log = (tmp_path / "graph.log").open("w")
     detector = subprocess.Popen(
-        [_script("propanom-detect"), "--ros-args", "-p", f"detector_file:={detector_file}"],
+        [
+            _script("propanom-detect"),
+            "--ros-args",
+            "-p",
+            f"detector_file:={twin_detector_file}",
+        ],
         env=env,
         stdout=log,
         stderr=subprocess.STDOUT,
     )
     classifier = subprocess.Popen(
-        [_script("propanom-classify"), "--ros-args", "-p", f"model_file:={model_file}"],
+        [_script("propanom-classify"), "--ros-args", "-p", f"model_file:={small_model_file}"],
         env=env,
         stdout=log,
         stderr=subprocess.STDOUT,
@@ -115,11 +93,11 @@ def test_separate_processes_give_one_final_per_sample_equal_to_batch(
     assert collector.counts[interfaces.SENSORS.name] == n
     trial = simulate(sample_settings(class_id=12, seed=4))
     np.testing.assert_array_equal(collector.sensors, trial.sensors)
-    batch = MDistanceDetector.load(detector_file).fractions(trial.sensors[None]).overall[0]
+    batch = MDistanceDetector.load(twin_detector_file).fractions(trial.sensors[None]).overall[0]
     np.testing.assert_array_equal(collector.overall, batch)
     assert detector.returncode == 0, "the detector exits cleanly on SIGTERM"
     assert classifier.returncode == 0, "the classifier exits cleanly on SIGTERM"
     from propanom_classify.modelfile import load_model
 
-    live = load_model(model_file).predict_proba(trial.sensors[None], context="live")[0]
+    live = load_model(small_model_file).predict_proba(trial.sensors[None], context="live")[0]
     np.testing.assert_allclose(collector.probabilities, live, rtol=1e-5, atol=1e-6)

@@ -10,40 +10,13 @@ from propanom_sim import catalog, interfaces, sample_settings, simulate
 pytestmark = pytest.mark.ros
 
 
-@pytest.fixture(scope="module")
-def detector_file(tmp_path_factory):
-    from propanom_detect import MDistanceDetector
-
-    nominal = np.stack([simulate(sample_settings(class_id=0, seed=s)).sensors for s in range(12)])
-    path = tmp_path_factory.mktemp("det") / "detector.npz"
-    MDistanceDetector(cutoff_folds=0).fit(nominal, catalog.CHANNELS).save(path)
-    return path
-
-
-@pytest.fixture(scope="module")
-def model_file(tmp_path_factory):
-    import torch
-
-    from propanom_classify.model import LSTMNet
-    from propanom_classify.modelfile import build_header, save_model
-    from propanom_classify.windows import WindowScheme
-
-    torch.manual_seed(1)
-    net = LSTMNet(len(catalog.CHANNELS), (6,), catalog.N_CLASSES)
-    sensors = simulate(sample_settings(class_id=0, seed=99)).sensors
-    net.set_normalization(sensors.mean(axis=0), sensors.std(axis=0))
-    path = tmp_path_factory.mktemp("model") / "model.pt"
-    save_model(path, net, build_header(net, WindowScheme(length=20, stride=10)))
-    return path
-
-
-def _run(ros_context, detector_file, model_file, **kwargs):
+def _run(ros_context, twin_detector_file, small_model_file, **kwargs):
     from propanom_classify.pipeline import Pipeline
 
     pipeline = Pipeline(
         ros_context,
-        detector_file=detector_file,
-        model_file=model_file,
+        detector_file=twin_detector_file,
+        model_file=small_model_file,
         real_time_factor=0.0,
         **kwargs,
     )
@@ -65,25 +38,27 @@ def _assert_one_per_sample(result):
 
 
 def test_graph_outputs_equal_batch_apis_and_replay_reproduces_them(
-    ros_context, detector_file, model_file, tmp_path
+    ros_context, twin_detector_file, small_model_file, tmp_path
 ):
     from propanom_classify.modelfile import load_model
     from propanom_detect import MDistanceDetector
 
     bag = tmp_path / "recorded"
-    result = _run(ros_context, detector_file, model_file, anomaly_class=8, seed=21, record=bag)
+    result = _run(
+        ros_context, twin_detector_file, small_model_file, anomaly_class=8, seed=21, record=bag
+    )
     _assert_one_per_sample(result)
     trial = simulate(sample_settings(class_id=8, seed=21))
     np.testing.assert_array_equal(result.sensors, trial.sensors)
     np.testing.assert_array_equal(result.truth, trial.labels)
-    batch = MDistanceDetector.load(detector_file).fractions(trial.sensors[None])
+    batch = MDistanceDetector.load(twin_detector_file).fractions(trial.sensors[None])
     np.testing.assert_array_equal(result.overall, batch.overall[0])
     np.testing.assert_array_equal(result.forward_backward, batch.forward_backward[0].T)
-    live = load_model(model_file).predict_proba(trial.sensors[None], context="live")[0]
+    live = load_model(small_model_file).predict_proba(trial.sensors[None], context="live")[0]
     np.testing.assert_allclose(result.probabilities, live, rtol=1e-5, atol=1e-6)
 
     # The recorded bag, replayed through detector and classifier, gives the same outputs.
-    replayed = _run(ros_context, detector_file, model_file, replay=bag)
+    replayed = _run(ros_context, twin_detector_file, small_model_file, replay=bag)
     _assert_one_per_sample(replayed)
     assert replayed.sensors.tobytes() == result.sensors.tobytes()
     np.testing.assert_array_equal(replayed.overall, result.overall)
@@ -91,10 +66,10 @@ def test_graph_outputs_equal_batch_apis_and_replay_reproduces_them(
     np.testing.assert_array_equal(replayed.truth, result.truth)
 
 
-def test_summary_reports_alarm_report_and_scores(ros_context, detector_file, model_file):
+def test_summary_reports_alarm_report_and_scores(ros_context, twin_detector_file, small_model_file):
     from propanom_classify.pipeline import summarize, summary_lines
 
-    result = _run(ros_context, detector_file, model_file, anomaly_class=20, seed=5)
+    result = _run(ros_context, twin_detector_file, small_model_file, anomaly_class=20, seed=5)
     summary = summarize(result)
     assert summary["class_id"] == 20 and summary["samples"] == catalog.N_SAMPLES
     assert summary["anomaly_start_s"] == pytest.approx(result.info.anomaly_start)

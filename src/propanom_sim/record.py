@@ -19,10 +19,7 @@ from rclpy.node import Node
 from rosbags.interfaces import (
     Qos,
     QosDurability,
-    QosHistory,
-    QosLiveliness,
     QosReliability,
-    QosTime,
 )
 
 from propanom_sim import bagwriter, interfaces, rosnode
@@ -31,18 +28,17 @@ from propanom_sim import bagwriter, interfaces, rosnode
 def _offered_qos(info) -> Qos:
     """A publisher's offered QoS (rclpy TopicEndpointInfo) as rosbag2 metadata records it."""
     q = info.qos_profile
-    zero = QosTime(0, 0)
-    return Qos(
-        history=QosHistory.KEEP_LAST,
+    reliable = q.reliability.name != "BEST_EFFORT"
+    latched = q.durability.name == "TRANSIENT_LOCAL"
+    return interfaces.QosSpec(
         depth=q.depth,
-        reliability=QosReliability[q.reliability.name],
-        durability=QosDurability[q.durability.name],
-        deadline=zero,
-        lifespan=zero,
-        liveliness=QosLiveliness.AUTOMATIC,
-        liveliness_lease_duration=zero,
-        avoid_ros_namespace_conventions=False,
-    )
+        reliability=interfaces.Reliability.RELIABLE
+        if reliable
+        else interfaces.Reliability.BEST_EFFORT,
+        durability=interfaces.Durability.TRANSIENT_LOCAL
+        if latched
+        else interfaces.Durability.VOLATILE,
+    ).to_rosbags()
 
 
 def adapted_qos(offers: Sequence[Qos], depth: int = 1000):
@@ -129,8 +125,6 @@ def _import_type(msgtype: str) -> type:
 
 def record_main(argv: Sequence[str] | None = None) -> int:
     """``propanom-record --out bags/NAME [--topics T ...] [--all] [...] [--ros-args ...]``."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if argv is None else argv)
@@ -152,21 +146,11 @@ def record_main(argv: Sequence[str] | None = None) -> int:
     except (OSError, ValueError) as exc:
         print(f"propanom-record: error: {exc}", file=sys.stderr)
         return 1
-    rclpy.init(args=argv)
-    node = None
     try:
-        node = RecorderNode(writer, args.topics, args.all)
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        rosnode.spin(lambda: RecorderNode(writer, args.topics, args.all), argv)
     finally:
         writer.close()
-        if node is not None:
-            print(f"propanom-record: {writer.message_count} messages in {args.out}")
-            node.destroy_node()
-        rclpy.try_shutdown()
+    print(f"propanom-record: {writer.message_count} messages in {args.out}")
     return 0
 
 

@@ -307,8 +307,6 @@ def _open(bag: Path):
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``propanom-replay BAG [--rate R] [--loop] [--start-offset S] [--topics ...] [--clock]``."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if argv is None else argv)
@@ -322,10 +320,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--map", type=Path, dest="map_file", help="channel map for other types")
     parser.add_argument("--exit", action="store_true", help="exit when the bag is done")
     args = parser.parse_args(remove_ros_args(argv)[1:])
-    rclpy.init(args=argv)
-    node = None
-    try:
-        node = ReplayNode(
+
+    def make_node() -> ReplayNode:
+        return ReplayNode(
             args.bag,
             rate=args.rate,
             loop=args.loop,
@@ -334,20 +331,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             clock=args.clock,
             map_file=args.map_file,
         )
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok() and not (args.exit and node.done):
-            executor.spin_once(timeout_sec=0.1)
+
+    try:
+        return rosnode.spin(make_node, argv, until=(lambda n: n.done) if args.exit else None)
     except (ReplayError, bags.BagError, channel_map.MapError) as exc:
         print(f"propanom-replay: error: {exc}", file=sys.stderr)
         return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
 
 
 if __name__ == "__main__":

@@ -35,15 +35,28 @@ OK, WARN, ERROR, STALE = (
 _LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
 
 
-def spin(make_node: Callable[..., Node], args: Sequence[str] | None = None) -> int:
-    """Init rclpy, spin one node until shutdown, and shut down; the body of every ``main``."""
+def spin(
+    make_node: Callable[..., Node],
+    args: Sequence[str] | None = None,
+    *,
+    until: Callable[[Node], bool] | None = None,
+) -> int:
+    """Init rclpy, spin one node until shutdown (or ``until(node)``), and shut down.
+
+    The body of every node's ``main``: Ctrl-C, SIGTERM and an external shutdown end the spin
+    quietly; the node is destroyed and rclpy shut down in every case.
+    """
     rclpy.init(args=args)
     node = None
     try:
         node = make_node()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
+        if until is None:
+            executor.spin()
+        else:
+            while rclpy.ok() and not until(node):
+                executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
