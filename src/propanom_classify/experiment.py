@@ -47,6 +47,17 @@ def _step(name: str, log: dict):
     return timed()
 
 
+def _commit() -> str:
+    import subprocess
+
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True, timeout=10
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
 def _save(out: Path, log: dict) -> None:
     (out / "experiment.json").write_text(json.dumps(log, indent=1, default=float))
 
@@ -64,7 +75,8 @@ def run(args: argparse.Namespace) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "experiment.json"
     log: dict = json.loads(log_path.read_text()) if log_path.exists() else {}
-    log["command"] = shlex.join(["propanom-experiment", *args.argv])
+    log.setdefault("command", shlex.join(["propanom-experiment", *args.argv]))
+    log.setdefault("commit", _commit())
     log["settings"] = {
         k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items() if k != "argv"
     }
@@ -156,6 +168,9 @@ def run(args: argparse.Namespace) -> dict:
         for labels in ("truth", "relabeled")
     }
 
+    if "evaluation" in log and "figures" in log and not args.reevaluate:
+        print(tables(log), file=sys.stderr)
+        return log
     with _step("evaluate", log):
         results = {}
         for model_labels, model in models.items():
@@ -172,6 +187,68 @@ def run(args: argparse.Namespace) -> dict:
     (out / "tables.md").write_text(tables(log))
     _save(out, log)
     return log
+
+
+def ship(out: Path, models_dir: Path, log: dict) -> Path:
+    """Copy the relabeled model into ``models_dir`` with its metrics card (markdown)."""
+    import shutil
+
+    from propanom_classify.dataset import Dataset
+
+    models_dir.mkdir(parents=True, exist_ok=True)
+    target = models_dir / "propanom-lstm.pt"
+    shutil.copyfile(out / "model-relabeled.pt", target)
+    ds = Dataset.open(out / "dataset")
+    seeds = sorted(int(ds.trials[i]["seed"]) for i in ds.split["train"])
+    (models_dir / "propanom-lstm.train-seeds.json").write_text(json.dumps(seeds))
+    ev = log["evaluation"]
+    tr = log["training"]["relabeled"]
+    card = [
+        "# propanom-lstm: the shipped classifier",
+        "",
+        f"Made by `{log['command']}`, the model trained on the",
+        "relabeled labels; `propanom_classify.experiment.ship` copied it here with this card.",
+        f"Source commit: `{log.get('commit', 'unknown')}`.",
+        "",
+        "## Data",
+        f"- {log['dataset']['trials']} digital-twin trials (seed {log['settings']['seed']}, "
+        f"nominal weight {log['settings']['nominal_weight']}), split train "
+        f"{log['dataset']['train']} / val {log['dataset']['val']} / test {log['dataset']['test']}"
+        " by trial, stratified by class.",
+        "- Labels: injected windows corrected by the M-distance detector fitted on the training "
+        "split's nominal trials (`propanom-relabel`).",
+        "- The Monte Carlo seeds of the training trials are in `propanom-lstm.train-seeds.json`.",
+        "",
+        "## Training",
+        f"- {tr['epochs']} epochs ({tr['seconds'] / 60:.0f} min on this 2-core CPU, best epoch "
+        f"{tr['best_epoch']}), lr {log['settings']['lr']}, batch {log['settings']['batch_size']}"
+        f", {log['settings']['normalization']} normalization, "
+        f"{log['settings']['class_weights']} class weights.",
+        "",
+        "## Test split scores (per timestep, macro)",
+        "",
+        "| labels scored against | precision | recall | F1 | corrected F1 |",
+        "|---|---|---|---|---|",
+    ]
+    for labels in ("relabeled", "truth"):
+        e = ev[f"relabeled-model/{labels}-labels"]
+        p, c = e["plain"]["macro"], e["corrected"]["macro"]
+        card.append(
+            f"| {labels} | {p['precision']:.3f} | {p['recall']:.3f} | {p['f1']:.3f} | "
+            f"{c['f1']:.3f} |"
+        )
+    fr = ev["relabeled-model/relabeled-labels"]["first_report"]
+    card += [
+        "",
+        f"First reported class correct on {fr.get('first_class_accuracy', float('nan')):.1%} of "
+        f"anomalous test trials ({fr.get('first_class_accuracy_confusable', float('nan')):.1%} "
+        "counting the component's confusable set).",
+        "",
+        "Use: `from propanom_classify import load_model; "
+        "load_model('models/propanom-lstm.pt').predict_proba(sensors)`.",
+    ]
+    (models_dir / "propanom-lstm.md").write_text("\n".join(card) + "\n")
+    return target
 
 
 def trial_figures(out: Path, ds, detector, models: dict) -> list[str]:
@@ -317,6 +394,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--class-weights", choices=("sqrt-inverse", "none"), default="sqrt-inverse")
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument(
+        "--reevaluate",
+        action="store_true",
+        help="evaluate again even if the run already has results",
+    )
+    parser.add_argument(
+        "--ship",
+        type=Path,
+        default=None,
+        help="copy the relabeled model and its metrics card into this folder",
+    )
     args = parser.parse_args(argv)
     args.argv = argv
     if args.trials < 2 * catalog.N_CLASSES:
@@ -332,6 +420,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"propanom-experiment: error: {exc}", file=sys.stderr)
         return 1
     print(tables(log))
+    if args.ship is not None:
+        print(f"shipped {ship(args.out, args.ship, log)}")
     return 0
 
 

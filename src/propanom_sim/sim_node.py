@@ -88,7 +88,8 @@ class SimNode(Node):
     def _period(self) -> float:
         """Timer period in s: one sample period over the real-time factor (0: every spin)."""
         rtf = self.real_time_factor
-        return 0.0 if rtf == 0 else min(catalog.SAMPLE_PERIOD / rtf, 0.1)
+        # A 2 ms tick publishes each sample within 2 ms of its due time.
+        return 0.0 if rtf == 0 else min(catalog.SAMPLE_PERIOD / rtf, 0.002)
 
     def _on_set_parameters(self, params: Sequence[Parameter]) -> SetParametersResult:
         for param in params:
