@@ -42,14 +42,18 @@ def _frame(trial_id, i, values, channels=catalog.CHANNELS):
     return msg
 
 
-def _graph(ros_context, executor, path):
+def _graph(ros_context, executor, path, context="window"):
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.node import Node
 
     from propanom_classify.node import ClassifierNode
 
     node = ClassifierNode(
-        context=ros_context, parameter_overrides=[Parameter("model_file", value=str(path))]
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("model_file", value=str(path)),
+            Parameter("context", value=context),
+        ],
     )
     probe = Node("probe", context=ros_context)
     got = {"probs": [], "diag": []}
@@ -71,13 +75,20 @@ def _graph(ros_context, executor, path):
     return node, pub, got
 
 
-def test_one_probability_message_per_sample_equal_to_batch_live(
-    ros_context, executor, spin_until, model_file
+@pytest.mark.parametrize("context", ["window", "last-100"])
+def test_one_probability_message_per_sample_equal_to_batch(
+    ros_context, executor, spin_until, model_file, context
 ):
     path, model = model_file
     x = np.random.default_rng(1).normal(1e5, 2e4, size=(N_SAMPLES, 7))
-    _node, pub, got = _graph(ros_context, executor, path)
+    node, pub, got = _graph(ros_context, executor, path, context)
     spin_until(lambda: pub.get_subscription_count() >= 1, what="the classifier to subscribe")
+    info = interfaces.TRIAL.msg_class()(trial_id="c1", n_samples=N_SAMPLES, sample_period=0.5)
+    trial_pub = node.create_publisher(
+        interfaces.TRIAL.msg_class(), interfaces.TRIAL.name, interfaces.TRIAL.qos.to_rclpy()
+    )
+    trial_pub.publish(info)
+    spin_until(lambda: "c1" in node._expected, what="the classifier to get the TrialInfo")
     for i in range(N_SAMPLES):
         pub.publish(_frame("c1", i, x[i]))
         executor.spin_once(timeout_sec=0.01)
@@ -85,7 +96,9 @@ def test_one_probability_message_per_sample_equal_to_batch_live(
     msgs = got["probs"]
     assert [m.sample_index for m in msgs] == list(range(N_SAMPLES))
     probs = np.array([m.probabilities for m in msgs])
-    expected = model.predict_proba(x[None], context="live")[0]
+    # window: the training scheme over the run length TrialInfo announced
+    batch_context = "window" if context == "window" else "live"
+    expected = model.predict_proba(x[None], context=batch_context)[0]
     np.testing.assert_allclose(probs, expected, rtol=1e-5, atol=1e-6)
     assert [m.context_samples for m in msgs[:3]] == [1, 2, 3] and msgs[-1].context_samples == 20
     assert all(m.predicted_name == catalog.CLASSES[m.predicted_class] for m in msgs)

@@ -181,3 +181,15 @@ def test_per_sample_live_push_equals_batch_live_and_survives_save_load(
     np.testing.assert_allclose(
         after_gap, per_sample_clf.proba_latest(x[100:101], last_index=100), rtol=1e-6
     )
+
+
+@pytest.mark.parametrize("which", ["clf", "per_sample_clf"])
+def test_window_stream_equals_the_batch_window_scheme(request, sensors, which):
+    model = request.getfixturevalue(which)
+    x = sensors[1]
+    stream = model.window_stream(T)
+    pushed = np.stack([stream.push(x[t], t) for t in range(T)])
+    np.testing.assert_allclose(pushed, model.predict_proba(x[None])[0], rtol=1e-5, atol=1e-6)
+    assert 51 <= len(stream) <= 100, "the last sample has 51-100 samples of context"
+    with pytest.raises(ValueError, match="expected sample"):
+        model.window_stream(T).push(x[5], 5)

@@ -99,5 +99,5 @@ def test_separate_processes_give_one_final_per_sample_equal_to_batch(
     assert classifier.returncode == 0, "the classifier exits cleanly on SIGTERM"
     from propanom_classify.modelfile import load_model
 
-    live = load_model(small_model_file).predict_proba(trial.sensors[None], context="live")[0]
+    live = load_model(small_model_file).predict_proba(trial.sensors[None])[0]
     np.testing.assert_allclose(collector.probabilities, live, rtol=1e-5, atol=1e-6)

@@ -54,7 +54,7 @@ def test_graph_outputs_equal_batch_apis_and_replay_reproduces_them(
     batch = MDistanceDetector.load(twin_detector_file).fractions(trial.sensors[None])
     np.testing.assert_array_equal(result.overall, batch.overall[0])
     np.testing.assert_array_equal(result.forward_backward, batch.forward_backward[0].T)
-    live = load_model(small_model_file).predict_proba(trial.sensors[None], context="live")[0]
+    live = load_model(small_model_file).predict_proba(trial.sensors[None])[0]
     np.testing.assert_allclose(result.probabilities, live, rtol=1e-5, atol=1e-6)
 
     # The recorded bag, replayed through detector and classifier, gives the same outputs.

@@ -262,6 +262,10 @@ class Classifier:
         """A per-sample streaming wrapper (ring buffer of the last 100 samples)."""
         return LiveClassifier(self)
 
+    def window_stream(self, n_samples: int, offset: int = 0) -> WindowStream:
+        """A per-sample stream equal to ``predict_proba(context="window")`` (see WindowStream)."""
+        return WindowStream(self, n_samples, offset)
+
 
 class LiveClassifier:
     """Push one sample at a time, get its probabilities; :meth:`reset` at a new trial."""
@@ -295,3 +299,72 @@ class LiveClassifier:
         self._buf.append(s)
         self._last = index
         return self.classifier.proba_latest(np.stack(self._buf), last_index=index)
+
+
+class WindowStream:
+    """Live probabilities identical to the batch window scheme, at one LSTM step per window.
+
+    The batch (and training) scheme predicts sample t from the window in which it lies in the
+    last ``stride`` positions. A window's output at a position depends only on the samples up
+    to it, so the stream keeps the LSTM state of every window that covers the current sample
+    (at most ``ceil(length / stride) + 1``: three for 100/50) in a fixed set of slots, zeroes a
+    slot when its window starts, steps all slots with each new sample in one batched call per
+    layer, and reads the prediction from the slot of the window the plan assigns to the
+    sample. The result equals ``predict_proba(sensors, context="window")`` for the run (to
+    float rounding: 1e-8 measured).
+
+    ``n_samples`` fixes the plan (the run length from TrialInfo); ``offset`` is the sample
+    index of the first sample the stream will see (a restart after a gap runs the plan of the
+    remaining samples). Samples must come in order without gaps; :meth:`push` refuses others.
+    """
+
+    def __init__(self, classifier: Classifier, n_samples: int, offset: int = 0) -> None:
+        self.classifier = classifier
+        self.offset = int(offset)
+        self.n_samples = int(n_samples)
+        plan = classifier.scheme.plan(max(self.n_samples - self.offset, 1))
+        self._starts = plan.index[:, 0]
+        self._predictor = np.empty(int(plan.predict_mask.sum()), dtype=int)
+        for k in range(plan.n_windows):
+            self._predictor[plan.index[k][plan.predict_mask[k]]] = k
+        scheme = classifier.scheme
+        self._slots = -(-scheme.length // scheme.stride) + 1
+        device = classifier.device
+        net = classifier.net
+        self._h = [torch.zeros(1, self._slots, m.hidden_size, device=device) for m in net.lstms]
+        self._c = [torch.zeros(1, self._slots, m.hidden_size, device=device) for m in net.lstms]
+        self._starting = {int(st): k for k, st in enumerate(self._starts)}
+        self.next_index = self.offset
+
+    def __len__(self) -> int:
+        """Samples of context behind the newest prediction (as ``context_samples`` reports)."""
+        t = self.next_index - 1 - self.offset
+        if t < 0:
+            return 0
+        return t - int(self._starts[self._predictor[t]]) + 1
+
+    @torch.inference_mode()
+    def push(self, sample: np.ndarray, sample_index: int) -> np.ndarray:
+        """Probabilities (25,) of sample ``sample_index``; ValueError if out of order."""
+        net = self.classifier.net
+        if int(sample_index) != self.next_index:
+            raise ValueError(f"expected sample {self.next_index}, got {sample_index}")
+        t = self.next_index - self.offset
+        if t >= len(self._predictor):
+            raise ValueError(f"sample {sample_index} is past the run of {self.n_samples}")
+        s = np.asarray(sample, dtype=np.float32)
+        if s.shape != (net.n_channels,) or not np.isfinite(s).all():
+            raise ValueError(f"sample must be {net.n_channels} finite values, got {s}")
+        k_new = self._starting.get(t)
+        if k_new is not None:  # a window starts here: its slot restarts from a zero state
+            slot = k_new % self._slots
+            for h, c in zip(self._h, self._c, strict=True):
+                h[:, slot] = 0.0
+                c[:, slot] = 0.0
+        x = torch.from_numpy(s).to(self.classifier.device)[None, None]
+        z = net.normalize(x, start=int(sample_index)).expand(self._slots, 1, -1)
+        for i, lstm in enumerate(net.lstms):
+            z, (self._h[i], self._c[i]) = lstm(z, (self._h[i], self._c[i]))
+        logits = net.head(z[int(self._predictor[t]) % self._slots, -1])
+        self.next_index += 1
+        return torch.softmax(logits.float(), -1).cpu().numpy()

@@ -1,11 +1,19 @@
 """propanom-classify: live LSTM class probabilities.
 
-Subscribes the sensor frames and trial info; for each sample runs the model over the last 100
-samples (fewer at the start of a run) and publishes ClassProbabilities. A new trial id resets
-the window. A NaN value, a gap in sample indices or a channel list the model was not trained
-on gives an ERROR diagnostic and no probabilities for that sample (no made-up values); after a
-gap or a bad sample the window restarts, so the published ``context_samples`` says how much
-history the model saw.
+Subscribes the sensor frames and trial info and publishes ClassProbabilities for every sample.
+``context`` chooses how the model sees the past:
+
+- ``window`` (default): the training scheme exactly. Each sample is predicted by the window in
+  which it lies in the last 50 of 100 positions (51-100 samples of context), computed
+  incrementally (:class:`propanom_classify.model.WindowStream`), so the live output equals
+  ``predict_proba`` as evaluated on the test split.
+- ``last-100``: the model over the last 100 samples (fewer at the start of a run) for every
+  sample, as the issue first described; about 4 times the cost.
+
+A new trial id resets the stream. A NaN value, a gap in sample indices or a channel list the
+model was not trained on gives an ERROR diagnostic and no probabilities for that sample (no
+made-up values); after a gap or a bad sample the stream restarts at the next good sample, and
+the published ``context_samples`` says how much history the model saw.
 """
 
 from __future__ import annotations
@@ -20,7 +28,7 @@ from propanom_sim import catalog, interfaces, rosnode
 
 
 class ClassifierNode(Node):
-    """Thin adapter from SensorFrame to ClassProbabilities around a LiveClassifier."""
+    """Thin adapter from SensorFrame to ClassProbabilities around the model's live streams."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__("propanom_classifier", **kwargs)
@@ -47,8 +55,15 @@ class ClassifierNode(Node):
                 "WARN after this many sample periods without a sensor frame", 1, 10**6
             ),
         )
+        self.context_mode = rosnode.declare(
+            self,
+            "context",
+            "window",
+            rosnode.str_param("window (the training scheme) or last-100", read_only=True),
+        )
         self.diagnostics = rosnode.Diagnostics(self, "classifier")
         self.live = None
+        self.model = None
         self.channels: tuple[str, ...] = ()
         try:
             import torch
@@ -58,9 +73,12 @@ class ClassifierNode(Node):
             torch.set_num_threads(self.threads)
             if not self.model_file:
                 raise ValueError("parameter model_file is not set")
+            if self.context_mode not in ("window", "last-100"):
+                raise ValueError(f"context must be window or last-100, got {self.context_mode!r}")
             model = load_model(self.model_file, device=self.device)
             self.channels = tuple(model.header.get("channels", catalog.CHANNELS))
-            self.live = model.live()
+            self.model = model
+            self.live = self._new_stream(catalog.N_SAMPLES, 0)
             self.class_names = list(model.header.get("classes", catalog.CLASSES))
         except (OSError, ValueError, RuntimeError) as exc:
             self.diagnostics.update(rosnode.ERROR, f"no model loaded: {exc}")
@@ -83,6 +101,7 @@ class ClassifierNode(Node):
         self._trial_id: str | None = None
         self._expected: dict[str, int] = {}
         self._next_index = 0
+        self._broken = False
         self._order: np.ndarray | None = None
         self._order_for: tuple[str, ...] = ()
         self.frames_received = 0
@@ -97,6 +116,16 @@ class ClassifierNode(Node):
                 device=self.device,
                 threads=self.threads,
             )
+
+    def _new_stream(self, n_samples: int, offset: int):
+        if self.context_mode == "last-100":
+            return self.model.live()
+        return self.model.window_stream(n_samples, offset)
+
+    def _restart(self, offset: int) -> None:
+        """A fresh stream whose first sample is ``offset`` (new trial, gap or bad sample)."""
+        n = self._expected.get(self._trial_id, catalog.N_SAMPLES)
+        self.live = self._new_stream(max(n, offset + 1), offset)
 
     def _on_trial(self, info) -> None:
         self._expected[info.trial_id] = int(info.n_samples)
@@ -121,17 +150,19 @@ class ClassifierNode(Node):
             return
         start = time.perf_counter()
         i = int(frame.sample_index)
+        restart = False
         if frame.trial_id != self._trial_id:
             self._trial_id = frame.trial_id
             self.health.active = True
-            self.live.reset()
             self._next_index = i
+            restart = True
         if i != self._next_index:
             self._error(
                 frame, f"gap or reorder: expected sample {self._next_index}, window restarts"
             )
-            self.live.reset()
+            restart = True
         self._next_index = i + 1
+        restart = restart or self._broken
         order = self._channel_order(frame.channel_names)
         if order is None:
             missing = sorted(set(self.channels) - set(frame.channel_names))
@@ -140,13 +171,16 @@ class ClassifierNode(Node):
                 f"channels {list(frame.channel_names)} do not match the model's"
                 f" {list(self.channels)} (missing {missing}); no probabilities",
             )
-            self.live.reset()
+            self._broken = True  # the next good sample restarts the stream
             return
         values = np.asarray(frame.values, dtype=np.float64)
         if len(values) != len(order) or not np.isfinite(values).all():
             self._error(frame, "non-finite or missing values; no probabilities, window restarts")
-            self.live.reset()
+            self._broken = True
             return
+        if restart:
+            self._restart(i)
+            self._broken = False
         probabilities = self.live.push(values[order], i)
         self._publish(frame, probabilities)
         if i == self._expected.get(frame.trial_id, -1) - 1:
