@@ -190,6 +190,7 @@ def test_window_stream_equals_the_batch_window_scheme(request, sensors, which):
     stream = model.window_stream(T)
     pushed = np.stack([stream.push(x[t], t) for t in range(T)])
     np.testing.assert_allclose(pushed, model.predict_proba(x[None])[0], rtol=1e-5, atol=1e-6)
-    assert 51 <= len(stream) <= 100, "the last sample has 51-100 samples of context"
+    scheme = model.scheme
+    assert scheme.warmup + 1 <= len(stream) <= scheme.length, "context as the scheme defines"
     with pytest.raises(ValueError, match="expected sample"):
         model.window_stream(T).push(x[5], 5)
