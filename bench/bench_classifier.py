@@ -85,7 +85,15 @@ def live_latency(x: np.ndarray, mode: str, n: int) -> np.ndarray:
     clf = Classifier(_net(torch.from_numpy(x[None])), WindowScheme())
     steps = np.unique(np.linspace(0, len(x) - 1, n).astype(int))
     out = []
-    if mode == "window":
+    if mode == "stream":
+        stream = clf.window_stream(len(x))
+        want = set(steps.tolist())
+        for t in range(len(x)):
+            t0 = time.perf_counter()
+            stream.push(x[t], t)
+            if t in want:
+                out.append(time.perf_counter() - t0)
+    elif mode == "window":
         live = clf.live()
         want = set(steps.tolist())
         for t in range(len(x)):
@@ -137,7 +145,8 @@ def main() -> None:
     print("\nlive per-sample latency (ms, 1 thread, samples spread over a 2721-sample run)")
     xs = x[0].numpy()
     for name, mode in (
-        ("ours: last 100 samples (LiveClassifier)", "window"),
+        ("ours: window stream (node default)", "stream"),
+        ("last 100 samples (LiveClassifier)", "window"),
         ("baseline: full history from sample 0", "full"),
     ):
         lat = live_latency(xs, mode, n_lat) * 1e3

@@ -411,14 +411,15 @@ def run_once(
     *,
     view: bool = False,
     timeout_s: float = 600.0,
+    ros_args: Sequence[str] | None = None,
     **kwargs,
 ) -> PipelineResult:
-    """Run one trial through the graph in a private rclpy context."""
+    """Run one trial through the graph in a private rclpy context (``--ros-args`` applied)."""
     import rclpy
     from rclpy.context import Context
 
     context = Context()
-    rclpy.init(context=context)
+    rclpy.init(args=list(ros_args) if ros_args else None, context=context)
     try:
         pipeline = Pipeline(context, detector_file=detector_file, model_file=model_file, **kwargs)
         try:
@@ -478,6 +479,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             real_time_factor=args.rate,
             replay=args.replay,
             record=args.record,
+            ros_args=argv,
         )
     except (ValueError, OSError, TimeoutError) as exc:
         print(f"propanom-pipeline: error: {exc}", file=sys.stderr)
