@@ -11,6 +11,7 @@ a message: every node consumes each sample before the source publishes the next.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -79,8 +80,10 @@ class Collector(Node):
             interfaces.CLASSIFICATION: self._on_classification,
         }
         for topic, callback in topics.items():
+            # A queue for the whole run: the collector may fall behind a fast graph, never drop.
+            qos = dataclasses.replace(topic.qos, depth=max(topic.qos.depth, n_samples + 1))
             self.create_subscription(
-                topic.msg_class(), topic.name, self._counting(topic, callback), topic.qos.to_rclpy()
+                topic.msg_class(), topic.name, self._counting(topic, callback), qos.to_rclpy()
             )
 
     def _counting(self, topic, callback):
