@@ -16,6 +16,11 @@ import pytest
 
 # Discovery stays on this host: tests never talk to another machine's participants.
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+# Fast DDS over loopback UDP only. Measured here: after the recorder tests SIGKILL a
+# participant, a later test whose processes reuse that ROS domain id lost data over Fast DDS'
+# shared-memory transport (stale /dev/shm segments); over UDPv4 the same sequence passes.
+# Subprocesses inherit this, so the multi-process tests use it too.
+os.environ.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
 
 
 @pytest.fixture
