@@ -16,11 +16,7 @@ import pytest
 
 # Discovery stays on this host: tests never talk to another machine's participants.
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-# Fast DDS over loopback UDP only. Measured here: after the recorder tests SIGKILL a
-# participant, a later test whose processes reuse that ROS domain id lost data over Fast DDS'
-# shared-memory transport (stale /dev/shm segments); over UDPv4 the same sequence passes.
-# Subprocesses inherit this, so the multi-process tests use it too.
-os.environ.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
+
 
 
 @pytest.fixture
@@ -68,15 +64,20 @@ SpinUntil = Callable[..., None]
 def spin_until(executor) -> SpinUntil:
     """``spin_until(predicate, timeout=5.0, what="...")``: spin until predicate() is true.
 
-    Spins the test's executor in 50 ms slices; fails the test naming ``what`` when the
-    deadline passes first.
+    Spins the test's executor in 50 ms slices; fails the test naming ``what`` (a string, or a
+    callable giving one at the time of failure) when the deadline passes first.
     """
 
-    def _spin_until(predicate: Callable[[], bool], timeout: float = 5.0, what: str = "") -> None:
+    def _spin_until(
+        predicate: Callable[[], bool],
+        timeout: float = 5.0,
+        what: str | Callable[[], str] = "",
+    ) -> None:
         deadline = time.monotonic() + timeout
         while not predicate():
             if time.monotonic() > deadline:
-                pytest.fail(f"timed out after {timeout:.1f} s waiting for {what or predicate}")
+                text = what() if callable(what) else what
+                pytest.fail(f"timed out after {timeout:.1f} s waiting for {text or predicate}")
             executor.spin_once(timeout_sec=0.05)
 
     return _spin_until

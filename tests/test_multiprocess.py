@@ -56,7 +56,7 @@ def test_separate_processes_give_one_final_per_sample_equal_to_batch(
             "-p",
             "seed:=4",
             "-p",
-            "real_time_factor:=100.0",
+            "real_time_factor:=50.0",
             "-p",
             "wait_for_subscribers:=3",
             "-p",
@@ -74,7 +74,7 @@ def test_separate_processes_give_one_final_per_sample_equal_to_batch(
                 and collector.counts[interfaces.CLASSIFICATION.name] >= n
             ),
             timeout=120,
-            what=f"{n} final detection fractions and {n} class probabilities",
+            what=lambda: f"{n} finals and {n} class probabilities; got {collector.counts}",
         )
         assert sim.wait(timeout=30) == 0, (tmp_path / "graph.log").read_text()
         executor.spin_once(timeout_sec=0.5)

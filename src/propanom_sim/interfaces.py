@@ -82,9 +82,10 @@ class QosSpec:
         )
 
 
-#: Per-sample streams: reliable with a deep queue, so a consumer that falls behind for a
-#: second (435 samples at 200x real time) drops nothing.
-SAMPLE_QOS = QosSpec(depth=1000)
+#: Per-sample streams: reliable with a queue of 1.5 standard runs (4096 samples), so a
+#: consumer that falls behind by up to 9 s at 200x real time (or by half an hour at 1x: a
+#: node paused by the OS, a slow first model call) drops nothing.
+SAMPLE_QOS = QosSpec(depth=4096)
 #: Run descriptions: transient local, so a late subscriber still learns the current run.
 LATCHED_QOS = QosSpec(depth=1, durability=Durability.TRANSIENT_LOCAL)
 #: /diagnostics as diagnostic_updater publishes it.

@@ -305,6 +305,11 @@ def _open(bag: Path):
     return reader
 
 
+def _finished(node: ReplayNode) -> bool:
+    """The bag is played and every subscriber has acknowledged it (for ``--exit``)."""
+    return node.done and rosnode.wait_for_delivery(node)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``propanom-replay BAG [--rate R] [--loop] [--start-offset S] [--topics ...] [--clock]``."""
     from rclpy.utilities import remove_ros_args
@@ -333,7 +338,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
 
     try:
-        return rosnode.spin(make_node, argv, until=(lambda n: n.done) if args.exit else None)
+        return rosnode.spin(make_node, argv, until=_finished if args.exit else None)
     except (ReplayError, bags.BagError, channel_map.MapError) as exc:
         print(f"propanom-replay: error: {exc}", file=sys.stderr)
         return 1

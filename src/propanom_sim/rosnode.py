@@ -66,6 +66,23 @@ def spin(
     return 0
 
 
+def wait_for_delivery(node: Node, timeout_s: float = 10.0) -> bool:
+    """Block until every reliable publisher of ``node`` has its messages acknowledged.
+
+    A source that exits right after its last sample would otherwise take the messages still
+    in its writer history with it: subscribers in other processes miss the end of the run.
+    Returns False when a publisher was not acknowledged within ``timeout_s`` each.
+    """
+    from rclpy.duration import Duration
+    from rclpy.qos import ReliabilityPolicy
+
+    acked = True
+    for pub in node.publishers:
+        if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
+            acked &= pub.wait_for_all_acked(Duration(seconds=timeout_s))
+    return acked
+
+
 def int_param(description: str, lo: int, hi: int, read_only: bool = False) -> ParameterDescriptor:
     """A descriptor for an integer parameter in [lo, hi]."""
     return ParameterDescriptor(

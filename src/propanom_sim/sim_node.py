@@ -185,6 +185,7 @@ class SimNode(Node):
             if self.trials_done >= self.trials:
                 self.diagnostics.update(rosnode.OK, f"finished {self.trials_done} trial(s)")
                 if self.shutdown_when_done:
+                    rosnode.wait_for_delivery(self)  # subscribers get the whole run first
                     self.context.try_shutdown()
 
 
