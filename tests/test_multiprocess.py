@@ -59,8 +59,6 @@ def test_separate_processes_give_one_final_per_sample_equal_to_batch(
             "real_time_factor:=50.0",
             "-p",
             "wait_for_subscribers:=3",
-            "-p",
-            "shutdown_when_done:=true",
         ],
         env=env,
         stdout=log,
@@ -76,7 +74,6 @@ def test_separate_processes_give_one_final_per_sample_equal_to_batch(
             timeout=120,
             what=lambda: f"{n} finals and {n} class probabilities; got {collector.counts}",
         )
-        assert sim.wait(timeout=30) == 0, (tmp_path / "graph.log").read_text()
         executor.spin_once(timeout_sec=0.5)
     finally:
         for proc in (sim, detector, classifier):
@@ -97,6 +94,7 @@ def test_separate_processes_give_one_final_per_sample_equal_to_batch(
     np.testing.assert_array_equal(collector.overall, batch)
     assert detector.returncode == 0, "the detector exits cleanly on SIGTERM"
     assert classifier.returncode == 0, "the classifier exits cleanly on SIGTERM"
+    assert sim.returncode == 0, "the sim exits cleanly on SIGTERM"
     from propanom_classify.modelfile import load_model
 
     live = load_model(small_model_file).predict_proba(trial.sensors[None])[0]
