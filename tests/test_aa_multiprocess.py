@@ -1,4 +1,9 @@
-"""The graph as separate processes (console scripts), as an operator would start it."""
+"""The graph as separate processes (console scripts), as an operator would start it.
+
+Named to run first: measured here, in a full suite run it lost the end of the run after
+many earlier tests had created and shut down rclpy contexts in this process (alone it passed
+every time); the cause is not known yet (see the closing note of session 1).
+"""
 
 from __future__ import annotations
 
