@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from propanom_sim import catalog
+from propanom_sim import catalog, parallel
 
 #: Defaults sized for the 90-minute budget on 2 CPU cores (docs/experiment.md).
 DEFAULT_TRIALS = 1000
@@ -83,8 +83,16 @@ def run(args: argparse.Namespace) -> dict:
 
     # Nominal runs weighted up: the detector is fitted on the training split's nominal runs.
     classes = [0] * args.nominal_weight + list(range(1, catalog.N_CLASSES))
+    # Per-trial work (generate, fit, relabel) on the Dask cluster if given, else here.
+    cluster = parallel.TaskPool(scheduler=args.scheduler) if args.scheduler else None
     with _step("generate", log):
-        generate.generate(out / "bags", args.trials, args.seed, classes, workers=args.workers)
+        generate.generate(
+            out / "bags",
+            args.trials,
+            args.seed,
+            classes,
+            pool=cluster or parallel.TaskPool(workers=args.workers),
+        )
     dataset_path = out / "dataset"
     if not (dataset_path / "dataset.json").is_file():
         with _step("bag2data", log):
@@ -96,15 +104,20 @@ def run(args: argparse.Namespace) -> dict:
     if not detector_path.is_file():
         with _step("fit detector", log):
             sensors, _origin = nominal_sensors([dataset_path], "train")
-            MDistanceDetector().fit(sensors, catalog.CHANNELS).save(detector_path)
+            with cluster or parallel.TaskPool() as pool:
+                MDistanceDetector().fit(sensors, catalog.CHANNELS, pool=pool).save(detector_path)
             log["detector"] = {"nominal_trials": len(sensors)}
     detector = MDistanceDetector.load(detector_path)
     if ds.labels_relabeled is None:
         with _step("relabel", log):
-            report, seconds = relabel_dataset(dataset_path, detector)
+            with cluster or parallel.TaskPool() as pool:
+                report, seconds = relabel_dataset(dataset_path, detector, pool=pool)
         log["relabel"] = {"seconds": seconds, "classes": report.as_dicts()}
         (out / "relabel.md").write_text(report.to_table() + "\n")
         ds = Dataset.open(dataset_path)
+    if cluster is not None and cluster.retried:
+        log.setdefault("retried", []).append(cluster.retry_summary())
+        print(f"propanom-experiment: {cluster.retry_summary()}", file=sys.stderr)
     _save(out, log)
 
     todo = [
@@ -136,9 +149,9 @@ def run(args: argparse.Namespace) -> dict:
     if todo:
         # Both models train at once on a CPU with two or more cores, one core each (one LSTM
         # training process uses one core well; docs/classifier.md), else one after the other.
-        parallel = args.device == "cpu" and (os.cpu_count() or 1) >= 2 and len(todo) == 2
+        concurrent = args.device == "cpu" and (os.cpu_count() or 1) >= 2 and len(todo) == 2
         with _step("train " + " and ".join(todo), log):
-            if parallel:
+            if concurrent:
                 from concurrent.futures import ProcessPoolExecutor
 
                 for cfg in configs.values():
@@ -160,7 +173,7 @@ def run(args: argparse.Namespace) -> dict:
                 "stopped_early": result.stopped_early,
                 "stopped_on_budget": result.stopped_on_budget,
                 "samples_per_s": float(np.mean([h["samples_per_s"] for h in result.history])),
-                "parallel": parallel,
+                "parallel": concurrent,
             }
         _save(out, log)
     models = {
@@ -366,7 +379,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--trials", type=int, default=DEFAULT_TRIALS)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parallel.add_arguments(parser, workers=os.cpu_count() or 1)
     parser.add_argument("--epochs", type=int, default=200, help="epoch cap per model")
     parser.add_argument(
         "--train-minutes",
@@ -416,7 +429,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         log = run(args)
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, parallel.SchedulerError) as exc:
         print(f"propanom-experiment: error: {exc}", file=sys.stderr)
         return 1
     print(tables(log))

@@ -21,7 +21,7 @@ import numpy as np
 
 from propanom_detect.detector import MDistanceDetector
 from propanom_detect.relabel import detect_and_relabel, relabel_report
-from propanom_sim import catalog
+from propanom_sim import catalog, parallel
 
 
 def _is_dataset(path: Path) -> bool:
@@ -86,7 +86,9 @@ def fit_main(argv: Sequence[str] | None = None) -> int:
         help="cross-fitted cutoffs (0: in-sample, as the paper)",
     )
     parser.add_argument("--max-trials", type=int, default=0, help="use at most this many")
+    parallel.add_arguments(parser)
     args = parser.parse_args(argv)
+    pool = parallel.TaskPool(scheduler=args.scheduler)
     try:
         sensors, origin = nominal_sensors(args.sources, args.split, args.max_trials)
         det = MDistanceDetector(
@@ -97,12 +99,13 @@ def fit_main(argv: Sequence[str] | None = None) -> int:
             cutoff_folds=args.cutoff_folds,
         )
         start = time.perf_counter()
-        with _progress_bar(len(det.specs), "fit windows") as bar:
-            det.fit(sensors, catalog.CHANNELS, progress=bar.update)
+        with pool, _progress_bar(len(det.specs), "fit windows") as bar:
+            det.fit(sensors, catalog.CHANNELS, progress=bar.update, pool=pool)
         det.save(args.out)
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, parallel.SchedulerError) as exc:
         print(f"propanom-fit-detector: error: {exc}", file=sys.stderr)
         return 1
+    _report_retries("propanom-fit-detector", pool)
     print(
         f"fitted on {len(sensors)} nominal trials in {time.perf_counter() - start:.1f} s "
         f"from {'; '.join(origin)} -> {args.out}"
@@ -110,8 +113,21 @@ def fit_main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def relabel_dataset(dataset_path: Path, detector: MDistanceDetector, progress: bool = True):
-    """Relabel a dataset in place; returns the report and the seconds it took."""
+def _report_retries(tool: str, pool: parallel.TaskPool) -> None:
+    if pool.retried:
+        print(f"{tool}: {pool.retry_summary(lambda k: f'chunk {k}')}", file=sys.stderr)
+
+
+def relabel_dataset(
+    dataset_path: Path,
+    detector: MDistanceDetector,
+    progress: bool = True,
+    pool: parallel.TaskPool | None = None,
+):
+    """Relabel a dataset in place; returns the report and the seconds it took.
+
+    The trials are scored on ``pool`` (default: this process).
+    """
     from propanom_classify.dataset import Dataset
 
     ds = Dataset.open(dataset_path)
@@ -126,7 +142,7 @@ def relabel_dataset(dataset_path: Path, detector: MDistanceDetector, progress: b
 
     with tqdm(total=ds.n_trials, desc="relabel", unit="trial", disable=not progress) as bar:
         labels = detect_and_relabel(
-            detector, ds.sensors, class_id, start_index, progress=bar.update
+            detector, ds.sensors, class_id, start_index, progress=bar.update, pool=pool
         )
     seconds = time.perf_counter() - t0
     ds.set_labels("relabeled", labels)
@@ -142,13 +158,19 @@ def relabel_main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--detector", type=Path, required=True, help="detector file")
     parser.add_argument("--report", type=Path, help="write the per-class report as JSON here")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parallel.add_arguments(parser)
     args = parser.parse_args(argv)
+    pool = parallel.TaskPool(scheduler=args.scheduler)
     try:
         detector = MDistanceDetector.load(args.detector)
-        report, seconds = relabel_dataset(args.dataset, detector, progress=not args.quiet)
-    except (ValueError, OSError) as exc:
+        with pool:
+            report, seconds = relabel_dataset(
+                args.dataset, detector, progress=not args.quiet, pool=pool
+            )
+    except (ValueError, OSError, parallel.SchedulerError) as exc:
         print(f"propanom-relabel: error: {exc}", file=sys.stderr)
         return 1
+    _report_retries("propanom-relabel", pool)
     print(report.to_table())
     print(f"relabeled {args.dataset} in {seconds:.1f} s")
     if args.report:

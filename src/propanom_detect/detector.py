@@ -36,6 +36,7 @@ from propanom_detect.windows import (
 
 if TYPE_CHECKING:
     from propanom_detect.stream import DetectionStream
+    from propanom_sim.parallel import TaskPool
 
 #: Smallest cutoff: where all nominal distances of a window are 0 (a sample that has no
 #: dispersion on every channel), F = d / 1e-12 flags any deviation.
@@ -172,11 +173,14 @@ class MDistanceDetector:
         nominal: np.ndarray,
         channels: Sequence[str] | None = None,
         progress: Progress | None = None,
+        pool: TaskPool | None = None,
     ) -> MDistanceDetector:
         """Fit means, covariances and cutoffs on nominal trials ``(N, n, P)``.
 
         ``channels`` names the P columns; by default the catalog's channels when P matches
         them, else ``channel_0 ..``. ``progress`` is called with 1 after each window size.
+        The per-fold work runs on ``pool`` (default: this process); the fit is the same
+        bytes whichever pool runs it.
         """
         nominal = np.asarray(nominal, dtype=np.float64)
         if nominal.ndim != 3:
@@ -205,7 +209,7 @@ class MDistanceDetector:
         del xn
         fits = []
         for spec in self.specs:
-            mu, chol, dist = fit_window(prepared, spec, self.theta)  # dist (P, S, N)
+            mu, chol, dist = fit_window(prepared, spec, self.theta, pool)  # dist (P, S, N)
             cutoff = np.quantile(dist.max(axis=0), self.p_star, axis=-1)
             cutoff_channel = np.quantile(dist, self.p_star, axis=-1)
             # A window whose nominal distances are all zero (no dispersion at all) would give

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from propanom_detect.kernels import lagged_sums, window_distances, window_moments_kernel
 from propanom_detect.windows import WindowSpec
+
+if TYPE_CHECKING:
+    from propanom_sim.parallel import TaskPool
 
 
 def fold_assignment(n_trials: int, n_folds: int) -> np.ndarray:
@@ -97,65 +101,106 @@ def score_windows(
 class NominalSet:
     """Normalized nominal trials prepared once for fitting every window size.
 
-    ``xc (N, P, n)``: trials centered on the per-sample nominal mean ``center (P, n)``;
-    ``fold (N,)``: fold of each trial; ``blocks[k]``: the trials of fold k (all trials for
-    in-sample) as ``(indices, block (P, n, C))`` in the scoring kernel's layout.
+    ``folds[k] (N_k, P, n)``: the trials of fold k (all trials for in-sample), in trial order,
+    centered on the per-sample nominal mean ``center (P, n)``; ``blocks[k]``: the same
+    trials in blocks of about 64 in the scoring kernel's layout ``(P, n, C)``.
     """
 
-    xc: np.ndarray
+    folds: list[np.ndarray]
     center: np.ndarray
-    fold: np.ndarray
     n_folds: int
-    blocks: list[list[tuple[np.ndarray, np.ndarray]]]
+    blocks: list[list[np.ndarray]]
+
+    @property
+    def n_trials(self) -> int:
+        return sum(len(f) for f in self.folds)
 
     @classmethod
     def build(cls, xn: np.ndarray, n_folds: int, block: int = 64) -> NominalSet:
         """From normalized nominal trials ``xn (N, P, n)``."""
         center = xn.mean(axis=0)
-        xc = np.ascontiguousarray(xn - center)
         fold = fold_assignment(xn.shape[0], n_folds)
-        xt = xn.transpose(1, 2, 0)  # (P, n, N) view
-        blocks = []
+        folds, blocks = [], []
         for k in range(max(n_folds, 1)):
             idx = np.flatnonzero(fold == k)
+            folds.append(np.ascontiguousarray(xn[idx] - center))
+            xt = xn[idx].transpose(1, 2, 0)  # (P, n, N_k)
             blocks.append(
                 [
-                    (idx[lo : lo + block], np.ascontiguousarray(xt[:, :, idx[lo : lo + block]]))
+                    np.ascontiguousarray(xt[:, :, lo : lo + block])
                     for lo in range(0, len(idx), block)
                 ]
             )
-        return cls(xc, center, fold, n_folds, blocks)
+        return cls(folds, center, n_folds, blocks)
+
+
+def fold_sums(xc: np.ndarray, spec: WindowSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Lagged-product and plain sums ``(P, m, n)``, ``(P, n)`` of one fold's centered trials.
+
+    A task of the fit: summed in trial order within the fold, so the sums are the same bytes
+    wherever the task runs.
+    """
+    lag, sums = lagged_sums(xc, np.zeros(len(xc), dtype=np.int64), 1, spec.stride, spec.points)
+    return lag[0], sums[0]
+
+
+def score_fold(
+    blocks: list[np.ndarray],
+    lag_sums: np.ndarray,
+    sums: np.ndarray,
+    count: int,
+    center: np.ndarray,
+    spec: WindowSpec,
+    theta: float,
+) -> np.ndarray:
+    """Distances ``(P, S, N_k)`` of one fold's trials under the moments of the given sums.
+
+    A task of the fit: the moments are rebuilt from the (small) sums where the task runs
+    rather than shipped (they are ``m`` times larger).
+    """
+    mu, chol = window_moments(lag_sums, sums, count, center, spec, theta)
+    if not blocks:
+        return np.empty((center.shape[0], mu.shape[0], 0))
+    return np.concatenate([score_block(xb, mu, chol, spec) for xb in blocks], axis=-1)
 
 
 def fit_window(
-    nominal: NominalSet, spec: WindowSpec, theta: float
+    nominal: NominalSet, spec: WindowSpec, theta: float, pool: TaskPool | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fit one window size on a prepared nominal set.
 
     Returns the final mean and factor (fitted on all trials) and the per-channel distances
     ``(P, S, N)`` of every nominal trial (in fold order: the trials of fold 0, then fold 1 ...)
-    that the cutoffs are taken from: in-sample when
-    ``n_folds = 0``, otherwise each trial scored by the moments fitted without its fold (the
-    fold's sums subtracted from the total: downdating, not refitting).
+    that the cutoffs are taken from: in-sample when ``n_folds = 0``, otherwise each trial
+    scored by the moments fitted without its fold (the fold's sums subtracted from the total:
+    downdating, not refitting). The per-fold sums and scores are tasks of ``pool`` (default:
+    this process), combined here in fold order: the result does not depend on the pool.
     """
-    xc, center, n_folds = nominal.xc, nominal.center, nominal.n_folds
-    n_trials, n_channels, _ = xc.shape
-    lag_sums, sums = lagged_sums(xc, nominal.fold, max(n_folds, 1), spec.stride, spec.points)
+    from propanom_sim.parallel import TaskPool
+
+    pool = TaskPool() if pool is None else pool
+    center, n_folds, n_trials = nominal.center, nominal.n_folds, nominal.n_trials
+    parts = dict(pool.map(fold_sums, {k: (xc, spec) for k, xc in enumerate(nominal.folds)}))
+    lag_sums = np.stack([parts[k][0] for k in range(len(nominal.folds))])
+    sums = np.stack([parts[k][1] for k in range(len(nominal.folds))])
     total_lag, total = lag_sums.sum(axis=0), sums.sum(axis=0)
     mu, chol = window_moments(total_lag, total, n_trials, center, spec, theta)
-    # Columns in fold order, not trial order: the cutoff quantiles do not depend on the order,
-    # and contiguous writes are cheaper than scattering into trial order.
-    dist = np.empty((n_channels, mu.shape[0], n_trials))
-    pos = 0
-    for k, blocks in enumerate(nominal.blocks):
-        if n_folds == 0:
-            mu_k, chol_k = mu, chol
-        else:
-            held = int((nominal.fold == k).sum())
-            mu_k, chol_k = window_moments(
-                total_lag - lag_sums[k], total - sums[k], n_trials - held, center, spec, theta
+    if n_folds == 0:
+        tasks = {0: (nominal.blocks[0], total_lag, total, n_trials, center, spec, theta)}
+    else:
+        tasks = {
+            k: (
+                blocks,
+                total_lag - lag_sums[k],
+                total - sums[k],
+                n_trials - len(nominal.folds[k]),
+                center,
+                spec,
+                theta,
             )
-        for _, xb in blocks:
-            dist[:, :, pos : pos + xb.shape[2]] = score_block(xb, mu_k, chol_k, spec)
-            pos += xb.shape[2]
+            for k, blocks in enumerate(nominal.blocks)
+        }
+    # Columns in fold order, not trial order: the cutoff quantiles do not depend on the order.
+    scores = dict(pool.map(score_fold, tasks))
+    dist = np.concatenate([scores[k] for k in range(len(tasks))], axis=-1)
     return mu, chol, dist

@@ -9,10 +9,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from propanom_sim.catalog import CLASSES, NOMINAL, SAMPLE_PERIOD
+
+if TYPE_CHECKING:
+    from propanom_sim.parallel import TaskPool
 
 
 def relabel(
@@ -147,6 +151,14 @@ def relabel_report(
     return RelabelReport(rows, dt)
 
 
+def relabel_chunk(
+    detector, sensors: np.ndarray, class_id: np.ndarray, anomaly_start_index: np.ndarray
+) -> np.ndarray:
+    """Relabeled labels ``(M, n)`` of a chunk of anomalous trials: one task of a relabel run."""
+    anom = detector.anomalous(np.asarray(sensors), chunk_size=64)
+    return relabel(class_id, anom, anomaly_start_index)
+
+
 def detect_and_relabel(
     detector,
     sensors: np.ndarray,
@@ -154,12 +166,18 @@ def detect_and_relabel(
     anomaly_start_index: np.ndarray,
     chunk_size: int = 256,
     progress: Callable[[int], object] | None = None,
+    pool: TaskPool | None = None,
 ) -> np.ndarray:
     """Relabel trials straight from sensor data ``(M, n, P)``, chunk by chunk.
 
     Only the anomalous trials are scored (nominal trials stay nominal whatever the detector
-    says). ``sensors`` may be a memmap: it is read one chunk at a time.
+    says). ``sensors`` may be a memmap: it is read one chunk at a time, as chunks are handed
+    to ``pool`` (default: this process). Each trial's labels depend on that trial alone, so
+    they are the same bytes for any pool and chunk size.
     """
+    from propanom_sim.parallel import TaskPool
+
+    pool = TaskPool() if pool is None else pool
     class_id = np.asarray(class_id)
     start = np.asarray(anomaly_start_index)
     n_trials, n = sensors.shape[0], sensors.shape[1]
@@ -167,10 +185,11 @@ def detect_and_relabel(
     idx = np.flatnonzero(class_id != NOMINAL)
     if progress is not None and len(idx) < n_trials:
         progress(n_trials - len(idx))
-    for lo in range(0, len(idx), chunk_size):
-        sel = idx[lo : lo + chunk_size]
-        anom = detector.anomalous(np.asarray(sensors[sel]), chunk_size=64)
-        labels[sel] = relabel(class_id[sel], anom, start[sel])
+    chunks = [idx[lo : lo + chunk_size] for lo in range(0, len(idx), chunk_size)]
+    shared = pool.share(detector)
+    tasks = ((k, (shared, sensors[sel], class_id[sel], start[sel])) for k, sel in enumerate(chunks))
+    for k, chunk_labels in pool.map(relabel_chunk, tasks):
+        labels[chunks[k]] = chunk_labels
         if progress is not None:
-            progress(len(sel))
+            progress(len(chunks[k]))
     return labels

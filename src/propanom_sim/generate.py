@@ -19,13 +19,12 @@ import os
 import shutil
 import sys
 from collections.abc import Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from propanom_sim import catalog
+from propanom_sim import catalog, parallel
 
 MANIFEST = "manifest.json"
 FORMAT = "propanom-generated-bags/1"
@@ -85,17 +84,16 @@ def simulate_plan(plan: TrialPlan):
     return settings, trial, run
 
 
-def write_shard(out: Path, shard: int, plans: Sequence[TrialPlan]) -> list[dict]:
-    """Simulate and write one shard; returns its manifest entries. Atomic by rename."""
+def build_shard(shard: int, plans: Sequence[TrialPlan]) -> tuple[dict[str, bytes], list[dict]]:
+    """Simulate one shard into a private folder; returns its files' bytes and manifest entries.
+
+    Runs on a worker: nothing is written where the caller can see it, so a task that dies
+    or runs twice leaves no trace, and the caller writes each shard once (:func:`store_shard`).
+    """
+    import tempfile
+
     from propanom_sim import bags
 
-    final = out / shard_name(shard)
-    # Written in a private folder under the final name (rosbags names the .mcap file after
-    # its folder), then moved into place: a shard in OUT is always complete.
-    partial = out / ".partial" / f"{os.getpid()}" / shard_name(shard)
-    if partial.exists():
-        shutil.rmtree(partial)
-    partial.parent.mkdir(parents=True, exist_ok=True)
     entries = []
 
     def runs():
@@ -116,9 +114,34 @@ def write_shard(out: Path, shard: int, plans: Sequence[TrialPlan]) -> list[dict]
             )
             yield run
 
-    bags.write_runs(partial, runs())
-    (partial / "trials.json").write_text(json.dumps(entries, indent=1))
+    with tempfile.TemporaryDirectory(prefix="propanom-shard-") as tmp:
+        # rosbags names the .mcap file after its folder: build under the final name.
+        folder = Path(tmp) / shard_name(shard)
+        bags.write_runs(folder, runs())
+        files = {path.name: path.read_bytes() for path in sorted(folder.iterdir())}
+    files["trials.json"] = json.dumps(entries, indent=1).encode()
+    return files, entries
+
+
+def store_shard(out: Path, shard: int, files: dict[str, bytes]) -> bool:
+    """Write a built shard into ``out`` atomically; False if it is already there."""
+    final = out / shard_name(shard)
+    if final.exists():
+        return False
+    partial = out / ".partial" / shard_name(shard)
+    if partial.exists():
+        shutil.rmtree(partial)
+    partial.mkdir(parents=True)
+    for name, data in files.items():
+        (partial / name).write_bytes(data)
     partial.rename(final)
+    return True
+
+
+def write_shard(out: Path, shard: int, plans: Sequence[TrialPlan]) -> list[dict]:
+    """Simulate and write one shard in this process; returns its manifest entries."""
+    files, entries = build_shard(shard, plans)
+    store_shard(out, shard, files)
     return entries
 
 
@@ -145,8 +168,13 @@ def generate(
     workers: int = 1,
     shard_size: int = 50,
     progress: bool = True,
+    pool: parallel.TaskPool | None = None,
 ) -> dict:
-    """Generate a set into ``out`` (resuming if present); returns the manifest."""
+    """Generate a set into ``out`` (resuming if present); returns the manifest.
+
+    Shards are simulated by ``pool`` (default: ``workers`` local processes; see
+    :mod:`propanom_sim.parallel` for a Dask cluster) and written here, each once.
+    """
     from tqdm import tqdm
 
     out = Path(out)
@@ -174,29 +202,21 @@ def generate(
     shutil.rmtree(out / ".partial", ignore_errors=True)  # left by an interrupted run
     done = completed_shards(out)
     todo = [k for k in range(len(shards)) if k not in done]
-    bar = tqdm(
-        total=len(plans),
-        initial=sum(len(shards[k]) for k in done if k < len(shards)),
-        unit="trial",
-        desc=f"generate {out.name}",
-        disable=not progress,
-    )
-    try:
-        if workers <= 1:
-            for k in todo:
-                write_shard(out, k, shards[k])
-                bar.update(len(shards[k]))
-        else:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
-                pending = {pool.submit(write_shard, out, k, shards[k]): k for k in todo}
-                while pending:
-                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                    for future in finished:
-                        k = pending.pop(future)
-                        future.result()
-                        bar.update(len(shards[k]))
-    finally:
-        bar.close()
+    pool = parallel.TaskPool(workers=workers) if pool is None else pool
+    with (
+        pool,
+        tqdm(
+            total=len(plans),
+            initial=sum(len(shards[k]) for k in done if k < len(shards)),
+            unit="trial",
+            desc=f"generate {out.name}",
+            disable=not progress,
+        ) as bar,
+    ):
+        for k, (files, _entries) in pool.map(build_shard, {k: (k, shards[k]) for k in todo}):
+            if not store_shard(out, k, files):
+                raise RuntimeError(f"{shard_name(k)} was delivered twice")  # pragma: no cover
+            bar.update(len(shards[k]))
     shutil.rmtree(out / ".partial", ignore_errors=True)
     return write_manifest(out, request)
 
@@ -232,10 +252,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--classes", type=_parse_classes, default=None, help="class ids, e.g. '0 3 8' (default all)"
     )
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parallel.add_arguments(parser, workers=os.cpu_count() or 1)
     parser.add_argument("--shard-size", type=int, default=50, help="trials per bag (default 50)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
+    pool = parallel.TaskPool(workers=args.workers, scheduler=args.scheduler)
     try:
         manifest = generate(
             args.out,
@@ -245,13 +266,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             workers=args.workers,
             shard_size=args.shard_size,
             progress=not args.quiet,
+            pool=pool,
         )
-    except ValueError as exc:
+    except (ValueError, parallel.SchedulerError) as exc:
         print(f"propanom-generate: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("propanom-generate: interrupted; run the same command to resume", file=sys.stderr)
         return 130
+    if pool.retried:
+        print(f"propanom-generate: {pool.retry_summary(shard_name)}", file=sys.stderr)
     print(f"{manifest['n_trials']} trials in {len(shard_paths(args.out))} bags under {args.out}")
     return 0
 

@@ -1,0 +1,194 @@
+"""Per-trial work on a real Dask cluster (2 worker processes on loopback) equals the local path.
+
+Generation, the detector fit and relabeling run through ``distributed.LocalCluster`` and are
+compared with the in-process / local-pool results byte for byte; one test kills a worker
+mid-run and checks that no trial is lost or written twice, and that the run says so.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from propanom_detect import MDistanceDetector
+from propanom_detect.relabel import detect_and_relabel
+from propanom_sim import bags, catalog, generate, parallel
+
+distributed = pytest.importorskip("distributed")
+
+pytestmark = pytest.mark.slow
+
+DEADLINE_S = 120.0
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with (
+        distributed.LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=50,  # CRITICAL: the killed worker's restart is expected
+        ) as local,
+        distributed.Client(local) as client,
+    ):
+        client.wait_for_workers(2, timeout=DEADLINE_S)
+        yield client
+
+
+def _files(root: Path) -> dict[str, str]:
+    """Every file under ``root`` (relative name -> sha256): the whole output, byte for byte."""
+    return {
+        path.relative_to(root).as_posix(): hashlib.sha256(path.read_bytes()).hexdigest()
+        for path in sorted(root.rglob("*"))
+        if path.is_file()
+    }
+
+
+def test_generate_on_the_cluster_writes_the_same_bytes(cluster, tmp_path):
+    here = generate.generate(tmp_path / "here", 10, seed=4, shard_size=3, progress=False)
+    pool = parallel.TaskPool(client=cluster)
+    there = generate.generate(tmp_path / "there", 10, seed=4, shard_size=3, pool=pool)
+    assert here == there
+    files = _files(tmp_path / "here")
+    assert len(files) == 2 + 3 * 4  # request, manifest; 4 shards of mcap, metadata, trials
+    assert files == _files(tmp_path / "there")
+    assert pool.retried == []
+
+
+def test_generate_cli_takes_a_scheduler_address(cluster, tmp_path, capsys):
+    address = cluster.scheduler.address
+    args = ["--trials", "4", "--seed", "6", "--shard-size", "2", "--quiet"]
+    assert generate.main([*args, "--out", str(tmp_path / "c"), "--scheduler", address]) == 0
+    assert generate.main([*args, "--out", str(tmp_path / "l"), "--workers", "1"]) == 0
+    assert _files(tmp_path / "c") == _files(tmp_path / "l")
+
+
+def test_unreachable_scheduler_is_one_readable_line(tmp_path, capsys):
+    import dask
+
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
+        code = generate.main(
+            ["--trials", "2", "--out", str(tmp_path / "x"), "--scheduler", "tcp://127.0.0.1:9"]
+        )
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in err
+
+
+def test_a_killed_worker_loses_and_duplicates_nothing(cluster, tmp_path):
+    pids = cluster.run(os.getpid)
+    pool = parallel.TaskPool(client=cluster)
+    out = tmp_path / "killed"
+    result: dict = {}
+
+    def run() -> None:
+        try:
+            result["manifest"] = generate.generate(
+                out, 16, seed=7, shard_size=2, pool=pool, progress=False
+            )
+        except BaseException as exc:  # reported by the assertion below
+            result["error"] = exc
+
+    runner = threading.Thread(target=run)
+    runner.start()
+    deadline = time.monotonic() + DEADLINE_S
+    victim = None
+    while victim is None and time.monotonic() < deadline:
+        busy = [w for w, keys in cluster.processing().items() if keys and w in pids]
+        victim = busy[0] if busy else None
+        time.sleep(0.01)
+    assert victim is not None, "no worker ever ran a task"
+    time.sleep(0.1)  # let it start simulating
+    os.kill(pids[victim], signal.SIGKILL)
+    runner.join(DEADLINE_S)
+    assert not runner.is_alive() and "error" not in result, result.get("error")
+
+    manifest = result["manifest"]
+    indices = [t["index"] for t in manifest["trials"]]
+    assert sorted(indices) == list(range(16))  # none lost, none twice
+    runs = [run.trial_id for path in generate.shard_paths(out) for run in bags.read_runs(path)]
+    assert sorted(runs) == sorted(t["trial_id"] for t in manifest["trials"])
+    assert len(set(runs)) == 16
+    assert not (out / ".partial").exists()
+    # the run says which tasks ran again, and where
+    assert pool.retried and {r.worker for r in pool.retried} == {victim}
+    summary = pool.retry_summary(generate.shard_name)
+    assert victim in summary and "shard-" in summary and "kept once" in summary
+    # and the output is what an undisturbed run writes
+    generate.generate(tmp_path / "calm", 16, seed=7, shard_size=2, progress=False)
+    assert _files(out) == _files(tmp_path / "calm")
+
+
+@pytest.fixture(scope="module")
+def trials(tmp_path_factory):
+    """Nominal and anomalous sensors ``(M, n, P)`` with class ids and anomaly start indices."""
+    root = tmp_path_factory.mktemp("cluster-trials")
+    classes = [0] * 6 + [3, 8, 13, 21]
+    manifest = generate.generate(root, 20, seed=11, classes=classes, shard_size=5, progress=False)
+    runs = {r.trial_id: r for p in generate.shard_paths(root) for r in bags.read_runs(p)}
+    ordered = [runs[t["trial_id"]] for t in manifest["trials"]]
+    sensors = np.stack([r.sensors for r in ordered])
+    class_id = np.array([t["class_id"] for t in manifest["trials"]])
+    start = np.array(
+        [
+            0 if t["anomaly_start"] is None else round(t["anomaly_start"] / catalog.SAMPLE_PERIOD)
+            for t in manifest["trials"]
+        ]
+    )
+    return sensors, class_id, start
+
+
+def _fit_bytes(det: MDistanceDetector) -> list[bytes]:
+    arrays = [det.norm_mean, det.norm_std]
+    for fit in det.fits:
+        arrays += [fit.mu, fit.chol, fit.cutoff, fit.cutoff_channel]
+    return [np.ascontiguousarray(a).tobytes() for a in arrays]
+
+
+@pytest.mark.parametrize("folds", [0, 3])
+def test_fit_and_relabel_on_the_cluster_are_the_same_bytes(cluster, trials, folds):
+    sensors, class_id, start = trials
+    nominal = sensors[class_id == catalog.NOMINAL]
+    here = MDistanceDetector(cutoff_folds=folds).fit(nominal)
+    pool = parallel.TaskPool(client=cluster)
+    there = MDistanceDetector(cutoff_folds=folds).fit(nominal, pool=pool)
+    assert _fit_bytes(here) == _fit_bytes(there)
+
+    labels_here = detect_and_relabel(here, sensors, class_id, start, chunk_size=3)
+    labels_there = detect_and_relabel(here, sensors, class_id, start, chunk_size=2, pool=pool)
+    assert labels_here.tobytes() == labels_there.tobytes()
+    assert (labels_here[class_id != catalog.NOMINAL] != catalog.NOMINAL).any()
+    assert pool.retried == []
+
+
+def test_fit_and_relabel_clis_take_a_scheduler_address(cluster, tmp_path, capsys):
+    from propanom_classify import bag2data
+    from propanom_classify.dataset import Dataset
+    from propanom_detect import cli
+
+    classes = [0] * 4 + [2, 8, 21, 16]
+    generate.generate(tmp_path / "set", 16, seed=8, classes=classes, shard_size=4, progress=False)
+    address = cluster.scheduler.address
+    for where, extra in (("here", []), ("there", ["--scheduler", address])):
+        bag2data.convert([tmp_path / "set"], tmp_path / where, progress=False)
+        fit = [str(tmp_path / where), "--split", "all", "--cutoff-folds", "2"]
+        assert cli.fit_main([*fit, "--out", str(tmp_path / f"{where}.npz"), *extra]) == 0
+        det = str(tmp_path / f"{where}.npz")
+        assert cli.relabel_main([str(tmp_path / where), "--detector", det, "--quiet", *extra]) == 0
+    here = MDistanceDetector.load(tmp_path / "here.npz")
+    there = MDistanceDetector.load(tmp_path / "there.npz")
+    assert _fit_bytes(here) == _fit_bytes(there)
+    relabeled = [
+        np.asarray(Dataset.open(tmp_path / w).labels("relabeled")) for w in ("here", "there")
+    ]
+    assert relabeled[0].tobytes() == relabeled[1].tobytes()
