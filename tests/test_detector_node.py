@@ -107,6 +107,24 @@ def test_one_final_per_sample_equal_to_batch(ros_context, executor, spin_until, 
     assert len(got["provisional"]) == N_SAMPLES and not any(m.final for m in got["provisional"])
 
 
+def test_a_run_without_trial_info_still_gets_every_final(
+    ros_context, executor, spin_until, detector_file
+):
+    """TrialInfo is another topic and may come late: the fitted horizon ends the run."""
+    path, det, base = detector_file
+    x = base[0] + 0.1 * np.random.default_rng(4).normal(size=(N_SAMPLES, len(CHANNELS)))
+    _node, pubs, got = _graph(ros_context, executor, path)
+    spin_until(lambda: pubs[interfaces.SENSORS.name].get_subscription_count() >= 1, what="match")
+    for i in range(N_SAMPLES):
+        pubs[interfaces.SENSORS.name].publish(_frame("no-info", i, x[i]))
+        executor.spin_once(timeout_sec=0.01)
+    spin_until(lambda: len(got["final"]) >= N_SAMPLES, timeout=20, what=f"{N_SAMPLES} finals")
+    assert [m.sample_index for m in got["final"]] == list(range(N_SAMPLES))
+    np.testing.assert_array_equal(
+        [m.overall for m in got["final"]], det.fractions(x[None]).overall[0]
+    )
+
+
 def test_bad_input_gives_error_diagnostic_and_node_keeps_running(
     ros_context, executor, spin_until, detector_file
 ):
