@@ -18,7 +18,6 @@ import pytest
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
-
 @pytest.fixture
 def ros_domain_id() -> Iterator[int]:
     """A ROS domain id no other test process on this machine is using."""

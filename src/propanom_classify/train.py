@@ -13,12 +13,20 @@ the loss is the mean cross-entropy over each window's scored samples only. Shuff
 ``numpy.random.default_rng([seed, epoch])``, so an epoch's order does not depend on the
 epochs before it and ``--resume`` continues exactly; on CPU, a run is deterministic given
 the seed and the thread count.
+
+Under ``torchrun --nproc-per-node K`` (distributed.py) the K processes train one model with
+DistributedDataParallel: every step's batch is the same ``--batch-size`` trials as in one
+process, split among the ranks, and each rank's loss is its share of the whole batch's sum
+over the whole batch's normalizer, so the averaged gradient is the one-process gradient up to
+float summation order. Validation is split too and its sums reduced; rank 0 alone prints and
+writes the model, checkpoint and log (docs/classifier.md, "Training on several processes").
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import os
 import shlex
 import sys
 import time
@@ -34,6 +42,7 @@ from tqdm import tqdm
 
 from propanom_classify._cli import CliError, Parser, run_main, setup_torch
 from propanom_classify.dataset import LABEL_SETS, Dataset
+from propanom_classify.distributed import Ranks, process_group
 from propanom_classify.metrics import timestep_scores
 from propanom_classify.model import HIDDEN, LSTMNet, channel_stats, predict_logits, sample_stats
 from propanom_classify.modelfile import build_header, save_model
@@ -43,6 +52,9 @@ from propanom_sim.catalog import CHANNELS, N_CLASSES, NOMINAL
 CKPT_FORMAT = "propanom-train-checkpoint"
 PRECISIONS = ("auto", "fp32", "bf16")
 LOG_FIELDS = ("epoch", "train_loss", "val_loss", "val_macro_f1", "seconds", "samples_per_s", "lr")
+#: Debugging and tests: when set to a directory, every rank writes ``rank<R>.pt`` there at the
+#: end (its final weights and history), so ranks can be compared; nothing else reads it.
+RANK_DUMP_ENV = "PROPANOM_TRAIN_RANK_DUMP"
 
 
 @dataclass
@@ -105,6 +117,8 @@ class TrainResult:
     log_path: Path | None = None
     stopped_early: bool = False
     stopped_on_budget: bool = False
+    rank: int = 0  # under torchrun: this process's rank (only rank 0 wrote the files)
+    world_size: int = 1
 
 
 def resolve_precision(precision: str, device: str) -> str:
@@ -211,6 +225,71 @@ def scored_loss(
     return loss, target.numel()
 
 
+class _ScoredLogits(torch.nn.Module):
+    """``predict_logits(net, x, scheme, scored=True)`` as a forward, so DDP can wrap it."""
+
+    def __init__(self, net: LSTMNet, scheme: WindowScheme) -> None:
+        super().__init__()
+        self.net = net
+        self.scheme = scheme
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return predict_logits(self.net, x, self.scheme, scored=True)
+
+
+def batch_normalizer(
+    labels: np.ndarray, idx: np.ndarray, scheme: WindowScheme, weight: np.ndarray | None
+) -> tuple[float, int]:
+    """(denominator of the batch's mean loss, its number of scored samples) for trials ``idx``.
+
+    The denominator is the sum of the class weights of the scored labels (their count when
+    unweighted): what ``F.cross_entropy(weight=...)`` divides by for the whole batch.
+    """
+    target = np.asarray(labels[idx])[:, scheme.plan(labels.shape[1]).scored_samples]
+    if weight is None:
+        return float(target.size), int(target.size)
+    return float(weight[target].sum(dtype=np.float64)), int(target.size)
+
+
+def shard_loss(
+    model: torch.nn.Module,
+    ds: Dataset,
+    labels: np.ndarray,
+    idx: np.ndarray,
+    scheme: WindowScheme,
+    ranks: Ranks,
+    *,
+    normalizer: float,
+    device: str,
+    bf16: bool = False,
+    weight: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, float]:
+    """This rank's loss for the global batch ``idx``; (loss to backpropagate, batch mean loss).
+
+    The rank takes its slice of ``idx`` and returns its summed (weighted) cross-entropy times
+    ``world_size / normalizer``, the whole batch's denominator: DDP's gradient mean over the
+    ranks is then exactly the gradient of the whole batch's mean loss, however unevenly the
+    trials (and their weights) fall. A rank left without trials (batch < ranks) still runs
+    forward and backward, on the batch's first trial with a zero factor, so every rank joins
+    every gradient all-reduce. The batch mean loss (for the log) is reduced over the ranks.
+    """
+    mine, factor = ranks.shard(idx), ranks.world_size / normalizer
+    if len(mine) == 0:
+        mine, factor = idx[:1], 0.0
+    x, y = _load(ds, labels, mine, device)
+    with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=bf16):
+        logits = model(x)
+    target = y[:, scheme.plan(x.shape[1]).tensors(y.device)["scored_samples"]]
+    loss_sum = F.cross_entropy(
+        logits.float().reshape(-1, logits.shape[-1]),
+        target.reshape(-1),
+        weight=weight,
+        reduction="sum",
+    )
+    (total,) = ranks.sum([loss_sum.item() if factor else 0.0])
+    return loss_sum * factor, total / normalizer
+
+
 @torch.no_grad()
 def validate(
     net: LSTMNet,
@@ -223,8 +302,17 @@ def validate(
     device: str,
     bf16: bool = False,
     weight: torch.Tensor | None = None,
+    ranks: Ranks | None = None,
 ) -> tuple[float, float]:
-    """Validation (mean scored loss, weighted as in training; per-timestep macro F1)."""
+    """Validation (mean scored loss, weighted as in training; per-timestep macro F1).
+
+    With several ``ranks`` each validates its contiguous share of ``indices``; the loss sums
+    are reduced and the predictions gathered (in rank order, i.e. the one-process order), so
+    every rank returns the same two numbers, those of the whole validation set.
+    """
+    split = ranks is not None and ranks.distributed
+    if split:
+        indices = ranks.shard(indices)
     net.eval()
     total, count = 0.0, 0
     preds, trues = [], []
@@ -241,6 +329,13 @@ def validate(
         count += float(weight[target].sum()) if weight is not None else target.numel()
         preds.append(logits.argmax(-1).cpu().numpy())
         trues.append(y.cpu().numpy())
+    if split:
+        assert ranks is not None
+        total, count = ranks.sum([total, count])
+        empty = np.zeros((0, ds.n_samples), dtype=np.int8)  # a rank without val trials
+        # As int8 (25 classes): the same F1 from an eighth of the bytes gathered.
+        trues = ranks.gather(np.concatenate(trues).astype(np.int8) if trues else empty)
+        preds = ranks.gather(np.concatenate(preds).astype(np.int8) if preds else empty)
     f1 = timestep_scores(np.concatenate(trues), np.concatenate(preds))["macro"]["f1"]
     return total / count, f1
 
@@ -254,22 +349,34 @@ def _write_log(path: Path, history: Sequence[dict[str, float]]) -> None:
 
 
 def train(cfg: TrainConfig) -> TrainResult:
-    """Train per ``cfg``; returns the history and where the model, checkpoint and log are."""
+    """Train per ``cfg``; returns the history and where the model, checkpoint and log are.
+
+    Launched by torchrun (``WORLD_SIZE`` > 1), this process is one rank of a data-parallel
+    run (module docstring); otherwise a single process, exactly as without torchrun.
+    """
     if cfg.labels not in LABEL_SETS:
         raise CliError(f"--labels must be one of {LABEL_SETS}, got {cfg.labels!r}")
     for name in ("epochs", "batch_size", "patience"):
         if getattr(cfg, name) < 1:
             raise CliError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
-    device = setup_torch(cfg.device, cfg.threads)
+    with process_group(cfg.device) as ranks:
+        return _train(cfg, ranks)
+
+
+def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
+    device = setup_torch(cfg.device, ranks.threads(cfg.threads))
     cfg = replace(cfg, precision=resolve_precision(cfg.precision, device))
+    device_kind, device = device, ranks.device(device)
     bf16 = cfg.precision == "bf16"
+    main_rank = ranks.is_main  # the one process that prints and writes files
     ds = Dataset.open(cfg.dataset)
     labels = ds.labels(cfg.labels)
     train_idx, val_idx = select_trials(ds, cfg.max_trials, cfg.seed)
     scheme = WindowScheme(cfg.window, cfg.stride, cfg.score_first)
     model_path, ckpt_path, log_path = run_paths(cfg.out)
     fingerprint = ds.fingerprint(cfg.labels)
-    model_path.parent.mkdir(parents=True, exist_ok=True)
+    if main_rank:
+        model_path.parent.mkdir(parents=True, exist_ok=True)
 
     torch.manual_seed(cfg.seed)
     if cfg.normalization == "per-sample":
@@ -286,13 +393,20 @@ def train(cfg: TrainConfig) -> TrainResult:
     net.to(device)
     optim = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     weight = class_weights(labels, train_idx, cfg.class_weights)
+    weight_np = None if weight is None else weight.numpy()
     if weight is not None:
         weight = weight.to(device)
-    res = TrainResult(model_path=model_path, checkpoint_path=ckpt_path, log_path=log_path)
+    res = TrainResult(
+        model_path=model_path,
+        checkpoint_path=ckpt_path,
+        log_path=log_path,
+        rank=ranks.rank,
+        world_size=ranks.world_size,
+    )
     start_epoch, bad_epochs, elapsed = 1, 0, 0.0
     best_state: dict[str, torch.Tensor] | None = None
 
-    if cfg.resume:
+    if cfg.resume:  # every rank reads rank 0's checkpoint (one file system)
         if not ckpt_path.is_file():
             raise CliError(f"--resume: no checkpoint at {ckpt_path}")
         ck = torch.load(ckpt_path, map_location=device, weights_only=True)
@@ -303,7 +417,7 @@ def train(cfg: TrainConfig) -> TrainResult:
             raise CliError(f"{ckpt_path}: was made with other settings or data; cannot resume")
         net.load_state_dict(ck["net"])
         optim.load_state_dict(ck["optim"])
-        torch.set_rng_state(ck["torch_rng"])
+        torch.set_rng_state(ck["torch_rng"].cpu())
         best_state = ck["best_state"]
         res.history = json.loads(ck["history"])
         res.best_epoch, res.best_val_loss = int(ck["best_epoch"]), float(ck["best_val_loss"])
@@ -312,6 +426,17 @@ def train(cfg: TrainConfig) -> TrainResult:
         if bad_epochs >= cfg.patience:
             res.stopped_early = True
             start_epoch = cfg.epochs + 1
+
+    model: torch.nn.Module = net
+    if ranks.distributed:
+        # DDP broadcasts rank 0's parameters and buffers here; the buffers (normalization)
+        # never change afterwards, so they are not re-broadcast at every forward.
+        model = torch.nn.parallel.DistributedDataParallel(
+            _ScoredLogits(net, scheme),
+            device_ids=[ranks.local_rank] if device_kind == "cuda" else None,
+            forward_sync_buffers=False,
+        )
+        ranks.check_same(net)
 
     header_extra = {
         "training": {
@@ -322,12 +447,14 @@ def train(cfg: TrainConfig) -> TrainResult:
             "n_val_trials": len(val_idx),
             "split_seed": ds.split_info.get("seed"),
             "config": cfg.identity()
-            | {"epochs": cfg.epochs, "patience": cfg.patience, "device": device},
+            | {"epochs": cfg.epochs, "patience": cfg.patience, "device": device_kind},
         },
         "command": cfg.command,
     }
+    if ranks.distributed:
+        header_extra["training"]["world_size"] = ranks.world_size
     for epoch in range(start_epoch, cfg.epochs + 1):
-        net.train()
+        model.train()
         t0 = time.perf_counter()
         tot, n_scored = 0.0, 0
         batches = _batches(train_idx, cfg.batch_size, np.random.default_rng([cfg.seed, epoch]))
@@ -335,16 +462,32 @@ def train(cfg: TrainConfig) -> TrainResult:
             batches,
             desc=f"epoch {epoch}/{cfg.epochs}",
             leave=False,
-            disable=not cfg.progress,
+            disable=not (cfg.progress and main_rank),
             dynamic_ncols=True,
         )
         for idx in bar:
-            x, y = _load(ds, labels, idx, device)
-            loss, n = scored_loss(net, x, y, scheme, bf16=bf16, weight=weight)
+            if ranks.distributed:
+                normalizer, n = batch_normalizer(labels, idx, scheme, weight_np)
+                loss, value = shard_loss(
+                    model,
+                    ds,
+                    labels,
+                    idx,
+                    scheme,
+                    ranks,
+                    normalizer=normalizer,
+                    device=device,
+                    bf16=bf16,
+                    weight=weight,
+                )
+            else:
+                x, y = _load(ds, labels, idx, device)
+                loss, n = scored_loss(net, x, y, scheme, bf16=bf16, weight=weight)
+                value = None
             optim.zero_grad(set_to_none=True)
             loss.backward()
             optim.step()
-            tot += loss.item() * n
+            tot += (loss.item() if value is None else value) * n
             n_scored += n
             bar.set_postfix(loss=f"{tot / n_scored:.4f}")
         train_s = time.perf_counter() - t0
@@ -358,8 +501,14 @@ def train(cfg: TrainConfig) -> TrainResult:
             device=device,
             bf16=bf16,
             weight=weight,
+            ranks=ranks,
         )
         seconds = time.perf_counter() - t0
+        if ranks.distributed:  # rank 0's numbers everywhere: identical history and decisions
+            tot, val_loss, val_f1, seconds, train_s = ranks.from_main(
+                [tot, val_loss, val_f1, seconds, train_s]
+            )
+            ranks.check_same(net)
         elapsed += seconds
         row = {
             "epoch": epoch,
@@ -371,7 +520,8 @@ def train(cfg: TrainConfig) -> TrainResult:
             "lr": cfg.lr,
         }
         res.history.append(row)
-        _write_log(log_path, res.history)
+        if main_rank:
+            _write_log(log_path, res.history)
         improved = val_loss < res.best_val_loss
         if improved:
             res.best_val_loss, res.best_epoch, bad_epochs = val_loss, epoch, 0
@@ -383,42 +533,66 @@ def train(cfg: TrainConfig) -> TrainResult:
                 "val_macro_f1": val_f1,
             }
             header_extra["training"]["seconds"] = elapsed
-            save_model(model_path, net, build_header(net, scheme, metrics=metrics, **header_extra))
+            if main_rank:
+                save_model(
+                    model_path, net, build_header(net, scheme, metrics=metrics, **header_extra)
+                )
         else:
             bad_epochs += 1
-        if cfg.progress:
+        if cfg.progress and main_rank:
             mark = " *" if improved else ""
             print(
                 f"epoch {epoch}: train {row['train_loss']:.4f}  val {val_loss:.4f}  "
                 f"macroF1 {val_f1:.3f}  {seconds:.1f}s  {row['samples_per_s']:.0f} samples/s{mark}",
                 file=sys.stderr,
             )
-        torch.save(
-            {
-                "format": CKPT_FORMAT,
-                "identity": json.dumps(cfg.identity()),
-                "fingerprint": fingerprint,
-                "epoch": epoch,
-                "net": net.state_dict(),
-                "optim": optim.state_dict(),
-                "torch_rng": torch.get_rng_state(),
-                "best_state": best_state,
-                "best_epoch": res.best_epoch,
-                "best_val_loss": res.best_val_loss,
-                "bad_epochs": bad_epochs,
-                "elapsed": elapsed,
-                "history": json.dumps(res.history),
-            },
-            ckpt_path.with_name(ckpt_path.name + ".tmp"),
-        )
-        ckpt_path.with_name(ckpt_path.name + ".tmp").replace(ckpt_path)
+        if main_rank:
+            _save_checkpoint(
+                ckpt_path,
+                {
+                    "format": CKPT_FORMAT,
+                    "identity": json.dumps(cfg.identity()),
+                    "fingerprint": fingerprint,
+                    "epoch": epoch,
+                    "net": net.state_dict(),
+                    "optim": optim.state_dict(),
+                    "torch_rng": torch.get_rng_state(),
+                    "best_state": best_state,
+                    "best_epoch": res.best_epoch,
+                    "best_val_loss": res.best_val_loss,
+                    "bad_epochs": bad_epochs,
+                    "elapsed": elapsed,
+                    "history": json.dumps(res.history),
+                }
+                # Information only: resuming with another world size is allowed (docs).
+                | ({"world_size": ranks.world_size} if ranks.distributed else {}),
+            )
         if bad_epochs >= cfg.patience:
             res.stopped_early = True
             break
         if cfg.max_minutes is not None and elapsed >= 60.0 * cfg.max_minutes:
             res.stopped_on_budget = True
             break
+    _dump_rank(net, res)
     return res
+
+
+def _save_checkpoint(path: Path, content: dict[str, Any]) -> None:
+    """Write atomically: an interruption leaves the previous checkpoint whole."""
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(content, tmp)
+    tmp.replace(path)
+
+
+def _dump_rank(net: LSTMNet, res: TrainResult) -> None:
+    """With ``$PROPANOM_TRAIN_RANK_DUMP`` set: this rank's final weights and history there."""
+    where = os.environ.get(RANK_DUMP_ENV)
+    if where:
+        Path(where).mkdir(parents=True, exist_ok=True)
+        torch.save(
+            {"net": net.state_dict(), "history": json.dumps(res.history)},
+            Path(where) / f"rank{res.rank}.pt",
+        )
 
 
 def build_parser() -> Parser:
@@ -495,6 +669,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             command=shlex.join(["propanom-train", *(sys.argv[1:] if argv is None else argv)]),
         )
         res = train(cfg)
+        if res.rank != 0:
+            return 0
         print(
             f"best epoch {res.best_epoch} (val loss {res.best_val_loss:.4f}) -> {res.model_path}"
             + ("  [early stop]" if res.stopped_early else "")
