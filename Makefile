@@ -46,8 +46,9 @@ format: install
 	$(BIN)/ruff format src tests bench
 	$(BIN)/ruff check --fix src tests bench
 
+# Every benchmark in quick mode, one table with its baselines; also written to docs/benchmarks.md.
 bench: install
-	$(BIN)/python bench/run.py --quick
+	$(BIN)/python bench/run.py --quick --write docs/benchmarks.md
 
 # Re-pin after changing dependencies in pyproject.toml.
 constraints: install

@@ -3,17 +3,23 @@
 Training (labeled samples per second = scored samples per wall second of forward + backward
 + Adam step, batch of 8 full trials of 2721 samples, the 100/75/50 model):
 
-- ours: the staggered-window scheme (55 windows of 100 per trial, batched), float32;
-- baseline: the naive scheme, every trial one 2721-step sequence with every sample scored
-  (full-length backpropagation through time; same model, same batch);
-- ours + bf16: the same with ``torch.autocast("cpu", torch.bfloat16)``;
-- ours, 1 thread: thread scaling (all runs but this use all cores).
+- ours: the staggered-window scheme (55 windows of 100 per trial, batched) with
+  ``torch.autocast("cpu", torch.bfloat16)`` (the default on a CPU with native bf16);
+- baseline: the same windows in float32, on all cores and on 1 thread;
+- for scale only: float32 windows against the naive scheme, every trial one 2721-step
+  sequence with every sample scored (full-length backpropagation through time; same model,
+  same batch). It is not the paper's scheme and computes each sample once, not twice.
+The configurations run interleaved, one step each per round, so load changes hit all alike.
 
-Live latency (per sample, one trial, ``LiveClassifier.push``): ours re-runs the model over
-the last 100 samples (what the node does); the baseline re-runs the whole history from the
-start of the run at each sample (what a naive node that keeps no window would do).
+Live latency (per sample, one trial, 1 thread): ours is the node's window stream (one LSTM
+step per window) and the last-100-samples context (``LiveClassifier``); the baseline re-runs
+the whole history from the start of the run at each sample (what a naive node that keeps no
+window would do).
 
-Usage: ``.venv/bin/python bench/bench_classifier.py [--quick] [--threads N]``
+Targets: bf16 faster than fp32 (it is the default where the CPU has native bf16); live p99
+well inside the 460 ms sample period.
+
+Usage: ``.venv/bin/python bench/bench_classifier.py [--quick] [--json PATH] [--threads N]``
 """
 
 from __future__ import annotations
@@ -26,11 +32,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from _table import Row, add_arguments, emit, row
 from propanom_classify.model import Classifier, LSTMNet, channel_stats
 from propanom_classify.synthetic import synthetic_trial
 from propanom_classify.train import scored_loss
 from propanom_classify.windows import WindowScheme
-from propanom_sim.catalog import N_CLASSES, N_SAMPLES
+from propanom_sim.catalog import N_CLASSES, N_SAMPLES, SAMPLE_PERIOD
 
 
 def _batch(n: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -111,50 +118,68 @@ def live_latency(x: np.ndarray, mode: str, n: int) -> np.ndarray:
     return np.asarray(out)
 
 
-def main() -> None:
+def rows(quick: bool = True, threads: int | None = None, batch: int = 8) -> list[Row]:
+    """Training throughput (bf16 vs fp32, windows vs full-length BPTT) and live latency."""
+    n = threads or os.cpu_count() or 1
+    steps = 6 if quick else 12
+    n_lat = 60 if quick else 300
+    x, y = _batch(batch)
+    configs = [
+        ("bf16", "bf16", n),
+        ("fp32", "window", n),
+        ("bptt", "naive", n),
+        ("bf16-1", "bf16", 1),
+        ("fp32-1", "window", 1),
+    ]
+    r = train_rates(x, y, configs, steps)
+    torch.set_num_threads(1)  # the node runs one sample at a time; one thread is its setting
+    xs = x[0].numpy()
+    lat = {mode: live_latency(xs, mode, n_lat) * 1e3 for mode in ("stream", "window", "full")}
+    p50 = {k: float(np.percentile(v, 50)) for k, v in lat.items()}
+    p99 = {k: float(np.percentile(v, 99)) for k, v in lat.items()}
+    period_ms = SAMPLE_PERIOD * 1e3
+    setup = f"batch {batch}, median of {steps} steps"
+
+    def train(key: str, base: str, threads: int, what: str, target: str) -> Row:
+        met = r[key] > r[base] if target.startswith(">") else None
+        return row(
+            f"classifier: training {what}, {threads} thread{'s' * (threads > 1)} ({setup})",
+            f"{r[key]:.0f} labeled samples/s",
+            f"{r[base]:.0f} labeled samples/s",
+            r[key] / r[base],
+            target,
+            met,
+        )
+
+    def live(mode: str, name: str) -> Row:
+        return row(
+            f"classifier: live latency, {name} ({len(lat[mode])} samples, 1 thread)",
+            f"p50 {p50[mode]:.2f} ms, p99 {p99[mode]:.2f} ms",
+            f"p50 {p50['full']:.2f} ms, p99 {p99['full']:.2f} ms (full history each sample)",
+            p99["full"] / p99[mode],
+            f"p99 < {period_ms:.0f} ms (one sample period)",
+            p99[mode] < period_ms,
+        )
+
+    bf16 = "> 1x (bf16 is the default)"
+    return [
+        train("bf16", "fp32", n, "bf16 vs fp32", bf16),
+        train("bf16-1", "fp32-1", 1, "bf16 vs fp32", bf16),
+        train("fp32", "bptt", n, "windows vs full BPTT, fp32", "— (for scale only)"),
+        live("stream", "window stream (node default)"),
+        live("window", "last 100 samples"),
+    ]
+
+
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true", help="fewer steps (about a minute)")
+    add_arguments(p)
     p.add_argument("--threads", type=int, default=os.cpu_count())
     p.add_argument("--batch", type=int, default=8, help="trials per training step")
-    a = p.parse_args()
-    steps = 4 if a.quick else 12
-    n_lat = 60 if a.quick else 300
-    x, y = _batch(a.batch)
-    torch.set_num_threads(a.threads)
-    print(f"torch {torch.__version__}, {a.threads} threads, batch {a.batch} trials x {N_SAMPLES}")
-    print(f"\ntraining throughput (labeled samples/s, median of {steps} interleaved steps)")
-    n = a.threads
-    configs = [
-        ("ours: windows, bf16 autocast", "bf16", n),
-        ("baseline: windows, fp32", "window", n),
-        ("full-length BPTT, fp32 (not the paper's scheme)", "naive", n),
-        ("ours: windows, bf16 autocast, 1 thread", "bf16", 1),
-        ("windows, fp32, 1 thread", "window", 1),
-    ]
-    rates = train_rates(x, y, configs, steps)
-    for name, _, _ in configs:
-        print(f"  {name:50s} {rates[name]:10.0f}")
-    r = {mode + str(t): rates[name] for name, mode, t in configs}
-    print(
-        f"  bf16 vs fp32: {r[f'bf16{n}'] / r[f'window{n}']:.2f}x ({n} threads), "
-        f"{r['bf161'] / r['window1']:.2f}x (1 thread); windows cost "
-        f"{r[f'naive{n}'] / r[f'window{n}']:.2f}x full-length BPTT per labeled sample (fp32)"
-    )
-
-    torch.set_num_threads(1)  # the node runs one sample at a time; one thread is its setting
-    print("\nlive per-sample latency (ms, 1 thread, samples spread over a 2721-sample run)")
-    xs = x[0].numpy()
-    for name, mode in (
-        ("ours: window stream (node default)", "stream"),
-        ("last 100 samples (LiveClassifier)", "window"),
-        ("baseline: full history from sample 0", "full"),
-    ):
-        lat = live_latency(xs, mode, n_lat) * 1e3
-        print(
-            f"  {name:42s} p50 {np.percentile(lat, 50):7.2f}  p99 {np.percentile(lat, 99):7.2f}"
-            f"  max {lat.max():7.2f}"
-        )
+    a = p.parse_args(argv)
+    emit(rows(a.quick, a.threads, a.batch), a.json)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

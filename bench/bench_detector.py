@@ -4,24 +4,26 @@ Synthetic data shaped like the twin (2721 samples x 7 channels): smooth per-tria
 correlated noise; anomaly trials get a step in one channel after their start.
 
     .venv/bin/python bench/bench_detector.py            # N=500 nominal, M=1000 scored
-    .venv/bin/python bench/bench_detector.py --quick    # N=200, M=200
+    .venv/bin/python bench/bench_detector.py --quick    # N=200, M=200 (--json PATH)
     NUMBA_NUM_THREADS=2 .venv/bin/python bench/bench_detector.py   # thread count
 
 Throughput is projected to the paper's 15000 trials (fit once on N nominal, relabel all).
 The baseline is ``propanom_detect.reference`` (one window start and channel at a time, np.cov
 and np.linalg.solve, vectorized over trials), timed on every ``--baseline-every``-th window
-start and scaled to all starts (its cost is linear in the starts).
+start and scaled to all starts (its cost is linear in the starts). The streaming baseline is
+what a node without the stream would do: re-run the batch scoring of the whole trial at every
+sample. Targets: fit + relabel of 15000 trials < 60 s on 2 cores, stream push p99 < 1 ms.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 import numba
 import numpy as np
 
+from _table import Row, add_arguments, emit, row
 from propanom_detect import MDistanceDetector
 from propanom_detect import reference as ref
 from propanom_detect.relabel import detect_and_relabel
@@ -93,23 +95,19 @@ def bench_stream(det: MDistanceDetector, trial: np.ndarray) -> np.ndarray:
     return times
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--nominal", type=int, default=None, help="N nominal (500; quick 200)")
-    parser.add_argument("--scored", type=int, default=None, help="M scored (1000; quick 200)")
-    parser.add_argument(
-        "--baseline-trials",
-        type=int,
-        default=None,
-        help="batch the baseline scores at once (64; quick 32)",
-    )
-    parser.add_argument("--baseline-every", type=int, default=None, help="(10; quick 40)")
-    args = parser.parse_args(argv)
-    n_nom = args.nominal or (200 if args.quick else 500)
-    n_scored = args.scored or (200 if args.quick else 1000)
-    n_base = args.baseline_trials or (32 if args.quick else 64)
-    every = args.baseline_every or (40 if args.quick else 10)
+def rows(
+    quick: bool = True,
+    nominal_trials: int | None = None,
+    scored_trials: int | None = None,
+    baseline_trials: int | None = None,
+    baseline_every: int | None = None,
+) -> list[Row]:
+    """Projected fit + relabel and scoring against the numpy reference; streaming against
+    re-running the batch scoring of the whole trial at every sample."""
+    n_nom = nominal_trials or (200 if quick else 500)
+    n_scored = scored_trials or (200 if quick else 1000)
+    n_base = baseline_trials or (32 if quick else 64)
+    every = baseline_every or (40 if quick else 10)
     threads = numba.get_num_threads()
 
     nominal = synthetic(n_nom, 1)
@@ -120,13 +118,11 @@ def main(argv: list[str] | None = None) -> None:
     for i in np.flatnonzero(class_id):
         x[i, start[i] : start[i] + 300, rng.integers(N_CHANNELS)] += 0.5
 
-    load0 = os.getloadavg()[0]
     det = MDistanceDetector()
     det.fit(nominal[:10])  # compile
     _, t_fit, c_fit = timed_cpu(det.fit, nominal)
     det.anomalous(x[:8])
-    _, t_anom, c_anom = timed_cpu(det.anomalous, x)
-    _, t_full, c_full = timed_cpu(det.fractions, x)
+    _, t_anom, _ = timed_cpu(det.anomalous, x)
     _, t_rel, c_rel = timed_cpu(detect_and_relabel, det, x, class_id, start)
     n_anom = int((class_id != 0).sum())  # only anomaly trials are scored by relabel
     proj = t_fit + PAPER_TRIALS * t_rel / n_anom
@@ -134,50 +130,54 @@ def main(argv: list[str] | None = None) -> None:
     base = baseline(nominal, x[:n_base], det, every)
     base_proj = base["fit_s"] + PAPER_TRIALS * base["per_trial_s"]
     times = bench_stream(det, x[0])
-    load1 = os.getloadavg()[0]
-
-    print(
-        f"M-distance detector bench: N={n_nom} nominal, M={n_scored} scored, "
-        f"{N_SAMPLES} x {N_CHANNELS}, numba threads={threads}, windows {det.windows} "
-        f"strides {det.strides}, cutoff_folds={det.cutoff_folds}; "
-        f"load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} CPUs"
-    )
-
-    def rate(n: int, t: float) -> str:
-        return f"{n / t:.0f}/s"
-
-    rows = [
-        ("fit (5-fold cross-fitted cutoffs)", t_fit, c_fit, f"{rate(n_nom, t_fit)} nominal"),
-        ("fractions, F_ovr only (anomalous)", t_anom, c_anom, rate(n_scored, t_anom)),
-        ("fractions, all outputs", t_full, c_full, rate(n_scored, t_full)),
-        ("detect_and_relabel", t_rel, c_rel, f"{rate(n_anom, t_rel)} anomaly trials"),
-        (f"projected fit + relabel, {PAPER_TRIALS} trials", proj, proj_cpu, "paper: 5364 s"),
-        ("baseline fit (in-sample, numpy reference)", base["fit_s"], None, f"1/{every} of starts"),
-        (
-            f"baseline scoring per trial ({n_base} at once)",
-            base["per_trial_s"],
-            None,
-            rate(1, base["per_trial_s"]),
+    # A node without the stream would re-score the whole trial at each sample.
+    batch_push = float(np.median([timed(det.fractions, x[:1])[1] for _ in range(5)]))
+    p99 = float(np.percentile(times, 99))
+    rate = n_scored / t_anom
+    setup = f"{n_nom} nominal, numba threads={threads}"
+    return [
+        row(
+            f"detector: fit + relabel {PAPER_TRIALS} trials (projected, {setup})",
+            f"{proj:.0f} s ({proj_cpu:.0f} CPU s)",
+            f"{base_proj:.0f} s (numpy reference, 1/{every} of starts timed)",
+            base_proj / proj,
+            "< 60 s on 2 cores (paper: 5364 s)",
+            proj < 60,
         ),
-        (f"baseline projected, {PAPER_TRIALS} trials", base_proj, None, ""),
+        row(
+            f"detector: scoring F_ovr ({n_scored} trials, {setup})",
+            f"{rate:.0f} trials/s",
+            f"{1 / base['per_trial_s']:.0f} trials/s (numpy reference, {n_base} at once)",
+            rate * base["per_trial_s"],
+        ),
+        row(
+            f"detector: stream push per sample ({N_SAMPLES} pushes, numba threads={threads})",
+            f"mean {times.mean() * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us",
+            f"{batch_push * 1e6:.0f} us (batch fractions of the whole trial per sample)",
+            batch_push / times.mean(),
+            "p99 < 1 ms",
+            p99 < 1e-3,
+        ),
     ]
-    w0 = max(len(r[0]) for r in rows) + 2
-    print(f"| {'what':<{w0}} | {'wall s':>9} | {'CPU s':>9} | note |")
-    print(f"|{'-' * (w0 + 2)}|{'-' * 11}|{'-' * 11}|------|")
-    for name, wall, cpu, note in rows:
-        cpu_s = f"{cpu:9.3f}" if cpu is not None else " " * 9
-        print(f"| {name:<{w0}} | {wall:9.3f} | {cpu_s} | {note} |")
-    print(
-        f"speedup over the numpy reference, projected {PAPER_TRIALS} trials: "
-        f"{base_proj / proj:.0f}x; scoring per trial: "
-        f"{base['per_trial_s'] / (t_anom / n_scored):.0f}x"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    parser.add_argument("--nominal", type=int, default=None, help="N nominal (500; quick 200)")
+    parser.add_argument("--scored", type=int, default=None, help="M scored (1000; quick 200)")
+    parser.add_argument(
+        "--baseline-trials",
+        type=int,
+        default=None,
+        help="batch the baseline scores at once (64; quick 32)",
     )
-    print(
-        f"stream push: mean {times.mean() * 1e6:.1f} us, p50 {np.median(times) * 1e6:.1f} us, "
-        f"p99 {np.percentile(times, 99) * 1e6:.1f} us, max {times.max() * 1e6:.0f} us "
-        f"({N_SAMPLES} pushes)"
-    )
+    parser.add_argument("--baseline-every", type=int, default=None, help="(10; quick 40)")
+    args = parser.parse_args(argv)
+    out = rows(args.quick, args.nominal, args.scored, args.baseline_trials, args.baseline_every)
+    emit(out, args.json)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

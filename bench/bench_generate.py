@@ -1,13 +1,15 @@
 """Benchmark of generate-to-bags: trials per second from settings to a finished mcap bag.
 
-    .venv/bin/python bench/bench_generate.py [--quick] [--trials N]
+    .venv/bin/python bench/bench_generate.py [--quick] [--json PATH]
 
 Rows, all measured in this run on this machine:
 - propanom-generate with 1 and with 2 worker processes (simulate, encode with the
   fixed-layout codec, write the bag);
 - the message encoding alone: the fixed-layout codec against serializing each message
   through the rosbags typestore (the straightforward way), on the same trials.
-Target (issue 3): the paper's 15000 trials in under 10 minutes on 2 cores (25 trials/s).
+Target (issue 3): the paper's 15000 trials in under 10 minutes on 2 cores (25 trials/s; the
+paper took 11.4 h on 60 CPUs); the encoding should not be the bottleneck (its share of the
+1-worker generate time is shown).
 """
 
 from __future__ import annotations
@@ -19,7 +21,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from _table import Row, add_arguments, emit, row
+
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+TARGET_RATE = 15000 / 600  # trials/s: 15000 trials in 10 minutes
 
 
 def _generate_rate(n: int, workers: int) -> float:
@@ -104,47 +109,48 @@ def _serialize_one_by_one(store, trial, trial_id: str) -> None:
         )
 
 
-def rows(quick: bool = True) -> list[dict]:
-    """The benchmark rows (what, project, baseline, ratio, target) for bench/run.py."""
-    n = 20 if quick else 200
+def _pool_row(rates: dict[int, float], n: int) -> Row:
+    """The local process pool: 2 workers against 1, projected to the paper's 15000 trials."""
+    one, two = rates[1], rates[2]
+    return row(
+        f"generate-to-bags, 15000 trials (projected from {n})",
+        f"{15000 / two / 60:.1f} min, {two:.1f} trials/s (2 workers)",
+        f"{15000 / one / 60:.1f} min, {one:.1f} trials/s (1 worker)",
+        two / one,
+        f"15000 trials < 10 min on 2 cores ({TARGET_RATE:.0f} trials/s)",
+        two >= TARGET_RATE,
+    )
+
+
+def _encoding_row(n: int, generate_rate: float) -> Row:
+    """The fixed-layout codec against per-message typestore serialization, same trials."""
+    fast, slow = _encode_rates(n)
+    return row(
+        f"bag message encoding ({n} trials)",
+        f"{fast:.0f} trials/s (codec; {100 * generate_rate / fast:.0f} % of generate time)",
+        f"{slow:.1f} trials/s (per-message typestore)",
+        fast / slow,
+        "not the bottleneck",
+    )
+
+
+def rows(quick: bool = True) -> list[Row]:
+    """The rows for bench/run.py. Each row is one ``_*_row`` function; a new comparison (say
+    another executor against the process pool) is one more function and one more entry."""
+    n = 60 if quick else 200
     _generate_rate(2, 1)  # compile and warm the caches
-    one = _generate_rate(n, 1)
-    two = _generate_rate(n, 2)
-    fast, slow = _encode_rates(4 if quick else 20)
+    rates = {workers: _generate_rate(n, workers) for workers in (1, 2)}
     return [
-        {
-            "what": "generate-to-bags, trials/s (2 workers vs 1)",
-            "project": two,
-            "baseline": one,
-            "ratio": two / one,
-            "target": "25 trials/s on 2 cores",
-        },
-        {
-            "what": "15000-trial set, minutes (2 workers)",
-            "project": 15000 / two / 60,
-            "baseline": 11.4 * 60,
-            "ratio": 11.4 * 60 / (15000 / two / 60),
-            "target": "< 10 min (paper: 11.4 h on 60 CPUs)",
-        },
-        {
-            "what": "message encoding, trials/s (codec vs per-message)",
-            "project": fast,
-            "baseline": slow,
-            "ratio": fast / slow,
-            "target": "not the bottleneck",
-        },
+        _pool_row(rates, n),
+        _encoding_row(8 if quick else 20, rates[1]),
     ]
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
+    add_arguments(parser)
     args = parser.parse_args(argv)
-    for row in rows(args.quick):
-        print(
-            f"{row['what']:<55} {row['project']:>10.2f} {row['baseline']:>10.2f} "
-            f"{row['ratio']:>8.1f}x  {row['target']}"
-        )
+    emit(rows(args.quick), args.json)
     return 0
 
 

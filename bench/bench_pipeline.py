@@ -1,6 +1,6 @@
 """Benchmark of the one-process ground-station graph (sim -> detector -> classifier).
 
-    .venv/bin/python bench/bench_pipeline.py [--quick] [--model FILE]
+    .venv/bin/python bench/bench_pipeline.py [--quick] [--json PATH] [--model FILE]
 
 Rows, measured in this run on this machine:
 - the highest real-time factor the graph sustains with zero drops: the graph at --rate 0
@@ -10,7 +10,8 @@ Rows, measured in this run on this machine:
 - end-to-end latency at 1x, sensor stamp to ClassProbabilities received, p50 and p99 (the
   sim stamps samples with the wall clock at 1x); target p99 < 20 ms.
 The classifier is the shipped model, or an untrained network of the same size (latency
-depends on the architecture, not the weights).
+depends on the architecture, not the weights). No baseline is measured here: the rows are
+checked against their targets only (ratio "—").
 """
 
 from __future__ import annotations
@@ -18,12 +19,14 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
+from _table import Row, add_arguments, emit, row
+
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+PACED = 200.0  # the target real-time factor
 
 
 def _detector(path: Path, n_nominal: int) -> Path:
@@ -78,73 +81,63 @@ def _run(detector: Path, model: Path, rate: float, stop_after: int = 0):
         rclpy.try_shutdown(context=context)
 
 
-def rows(quick: bool = True, model: Path | None = None) -> list[dict]:
+def rows(quick: bool = True, model: Path | None = None) -> list[Row]:
+    """Max real-time factor, keeping up at 200x, latency at 1x (no baseline: targets only)."""
     from propanom_sim import catalog, interfaces
 
-    tmp = Path(tempfile.mkdtemp(prefix="bench-pipe-"))
-    detector = _detector(tmp / "det.npz", 30 if quick else 200)
-    model = _model(tmp / "model.pt", model or Path("models") / "propanom-lstm.pt")
     n = catalog.N_SAMPLES
+    outputs = (interfaces.DETECTION, interfaces.CLASSIFICATION)
+    with tempfile.TemporaryDirectory(prefix="bench-pipe-") as tmp:
+        detector = _detector(Path(tmp) / "det.npz", 30 if quick else 200)
+        model = _model(Path(tmp) / "model.pt", model or Path("models") / "propanom-lstm.pt")
 
-    full = _run(detector, model, 0.0)
-    complete = all(
-        full.counts[t.name] == n for t in (interfaces.DETECTION, interfaces.CLASSIFICATION)
-    )
-    max_rtf = catalog.DURATION / full.wall_s if complete else 0.0
+        full = _run(detector, model, 0.0)
+        complete = all(full.counts[t.name] == n for t in outputs)
+        max_rtf = catalog.DURATION / full.wall_s if complete else 0.0
 
-    paced = _run(detector, model, 200.0)
-    paced_ok = all(
-        paced.counts[t.name] == n for t in (interfaces.DETECTION, interfaces.CLASSIFICATION)
-    )
-    achieved = catalog.DURATION / paced.wall_s if paced_ok else 0.0
+        paced = _run(detector, model, PACED)
+        paced_ok = all(paced.counts[t.name] == n for t in outputs)
+        achieved = catalog.DURATION / paced.wall_s if paced_ok else 0.0
 
-    samples = 40 if quick else 200  # at 1x: 0.46 s each
-    realtime = _run(detector, model, 1.0, stop_after=samples)
+        samples = 100 if quick else 200  # at 1x: 0.46 s each
+        realtime = _run(detector, model, 1.0, stop_after=samples)
     lat = realtime.stamp_latency_s[np.isfinite(realtime.stamp_latency_s)] * 1e3
+    p50, p99 = np.percentile(lat, 50), np.percentile(lat, 99)
+    none = "— (none measured)"
     return [
-        {
-            "what": "pipeline max real-time factor, zero drops",
-            "project": max_rtf,
-            "baseline": 1.0,
-            "ratio": max_rtf,
-            "target": ">= 200x (435 samples/s)",
-        },
-        {
-            "what": "pipeline paced at 200x: achieved factor",
-            "project": achieved,
-            "baseline": 200.0,
-            "ratio": achieved / 200.0,
-            "target": "keeps up (ratio 1.0)",
-        },
-        {
-            "what": f"latency at 1x, p50 ms ({len(lat)} samples)",
-            "project": np.percentile(lat, 50),
-            "baseline": 20.0,
-            "ratio": 20.0 / np.percentile(lat, 50),
-            "target": "p99 < 20 ms",
-        },
-        {
-            "what": "latency at 1x, p99 ms",
-            "project": np.percentile(lat, 99),
-            "baseline": 20.0,
-            "ratio": 20.0 / np.percentile(lat, 99),
-            "target": "< 20 ms",
-        },
+        row(
+            "pipeline sim → detector → classifier: max real-time factor, zero drops",
+            f"{max_rtf:.0f}x real time ({max_rtf / catalog.SAMPLE_PERIOD:.0f} samples/s)",
+            none,
+            None,
+            f">= {PACED:.0f}x ({PACED / catalog.SAMPLE_PERIOD:.0f} samples/s)",
+            max_rtf >= PACED,
+        ),
+        row(
+            f"pipeline paced at {PACED:.0f}x: achieved factor",
+            f"{achieved:.0f}x ({achieved / PACED:.1%} of the pace)",
+            none,
+            None,
+            "keeps up (>= 99 % of the pace)",
+            achieved >= 0.99 * PACED,
+        ),
+        row(
+            f"pipeline latency at 1x, sensor stamp to class probabilities ({len(lat)} samples)",
+            f"p50 {p50:.1f} ms, p99 {p99:.1f} ms",
+            none,
+            None,
+            "p99 < 20 ms",
+            p99 < 20,
+        ),
     ]
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
+    add_arguments(parser)
     parser.add_argument("--model", type=Path, default=None)
     args = parser.parse_args(argv)
-    start = time.monotonic()
-    for row in rows(args.quick, args.model):
-        print(
-            f"{row['what']:<48} {row['project']:>9.2f} {row['baseline']:>9.2f} "
-            f"{row['ratio']:>7.2f}x  {row['target']}"
-        )
-    print(f"({time.monotonic() - start:.0f} s)")
+    emit(rows(args.quick, args.model), args.json)
     return 0
 
 

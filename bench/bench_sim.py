@@ -1,10 +1,11 @@
 """Benchmark of the twin: trials per second of ``simulate`` on 1 and 2 processes, and the
 speedup of the fixed-step numba kernel over the SciPy reference, measured in the same run.
 
-    .venv/bin/python bench/bench_sim.py [--quick] [--trials N] [--reference-trials M]
+    .venv/bin/python bench/bench_sim.py [--quick] [--json PATH] [--trials N] [--reference-trials M]
 
-Settings are drawn first (their cost is reported on its own row: anomalous classes run the
-fault-free plant once to place the start time), so the simulate rows time simulate only.
+Settings are drawn first and timed on their own (anomalous classes run the fault-free plant
+once to place the start time); the 15000-trial projection adds their cost, split over the
+processes. The speedup row times both integrators on the same trials.
 Target (issue 3): 15000 trials in under 10 minutes on 2 cores, i.e. >= 25 trials/s/core.
 """
 
@@ -14,6 +15,8 @@ import argparse
 import multiprocessing as mp
 import os
 import time
+
+from _table import Row, add_arguments, emit, row
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
@@ -39,17 +42,14 @@ def _run_chunk(dicts) -> int:
     return len(dicts)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="small run (about 20 s)")
-    parser.add_argument("--trials", type=int, default=None, help="trials per simulate row")
-    parser.add_argument("--reference-trials", type=int, default=None)
-    args = parser.parse_args(argv)
-    n = args.trials or (50 if args.quick else 400)
-    n_ref = args.reference_trials or (2 if args.quick else 6)
-
+def rows(
+    quick: bool = True, trials: int | None = None, reference_trials: int | None = None
+) -> list[Row]:
+    """The twin's rows: numba vs the SciPy reference, and 15000 trials on 2 vs 1 process."""
     from propanom_sim import simulate
 
+    n = trials or (200 if quick else 400)
+    n_ref = reference_trials or (4 if quick else 6)
     _warm()
     t0 = time.perf_counter()
     settings = _settings(n)
@@ -80,25 +80,35 @@ def main(argv: list[str] | None = None) -> int:
         simulate(s)
     t_fast_same = time.perf_counter() - t0
 
-    rate1 = n / t_one
-    rate2 = n / t_two
-    rate_ref = n_ref / t_ref
-    rows = [
-        ("sample_settings, 1 process", n / t_settings, n),
-        ("simulate (numba), 1 process", rate1, n),
-        ("simulate (numba), 2 processes", rate2, n),
-        ("simulate (SciPy reference), 1 process", rate_ref, n_ref),
+    # 15000 trials, settings + simulate; settings are drawn in the workers too.
+    per_settings = t_settings / n
+    min_one = 15000 * (t_one / n + per_settings) / 60
+    min_two = 15000 * (t_two / n + per_settings / 2) / 60
+    return [
+        row(
+            f"twin: simulate, 1 process (same {n_ref} trials)",
+            f"{n_ref / t_fast_same:.1f} trials/s (numba kernel)",
+            f"{n_ref / t_ref:.2f} trials/s (SciPy reference)",
+            t_ref / t_fast_same,
+        ),
+        row(
+            f"twin: 15000 trials, settings + simulate (projected from {n})",
+            f"{min_two:.1f} min on 2 processes",
+            f"{min_one:.1f} min on 1 process",
+            min_one / min_two,
+            "15000 trials < 10 min on 2 cores",
+            min_two < 10,
+        ),
     ]
-    print(f"{'what':<40} {'trials':>7} {'trials/s':>10}")
-    for what, rate, count in rows:
-        print(f"{what:<40} {count:>7d} {rate:>10.2f}")
-    print(f"speedup numba / reference (same {n_ref} trials): {t_ref / t_fast_same:.0f}x")
-    print(f"2-process scaling: {rate2 / rate1:.2f}x")
-    per_trial_2 = 1.0 / rate2 + 1.0 / (2.0 * n / t_settings)
-    print(
-        f"15000 trials (settings + simulate) on 2 processes: {15000 * per_trial_2 / 60:.1f} min "
-        f"(target < 10 min)"
-    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    parser.add_argument("--trials", type=int, default=None, help="trials per simulate row")
+    parser.add_argument("--reference-trials", type=int, default=None)
+    args = parser.parse_args(argv)
+    emit(rows(args.quick, args.trials, args.reference_trials), args.json)
     return 0
 
 

@@ -1,0 +1,161 @@
+"""Per-trial work on a Dask cluster against the local path, on this machine.
+
+A ``distributed.LocalCluster`` (worker processes on loopback) stands in for a cluster: it pays
+the same serialization and scheduling a real one does, without the network. Measured side by
+side in one run:
+
+- generate-to-bags on Dask with 2 workers against the local process pool with 2 workers
+  (the cost of the cluster path), and Dask with 2 workers against 1 (its scaling);
+- relabeling on Dask with 2 single-threaded workers against this process (numba threads on
+  every core).
+
+Cluster start-up (a few seconds) is not timed: a cluster outlives the runs it serves.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from _table import Row, add_arguments, div, emit, row
+
+WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}  # one core per worker process
+
+
+def _cluster(n_workers: int):
+    from distributed import Client, LocalCluster
+
+    local = LocalCluster(
+        n_workers=n_workers,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address=None,
+        silence_logs=40,
+        env=WORKER_ENV,
+    )
+    client = Client(local)
+    client.wait_for_workers(n_workers, timeout=120)
+    return local, client
+
+
+def _generate_rate(n: int, shard_size: int, **pool_args) -> float:
+    from propanom_sim import generate, parallel
+
+    out = Path(tempfile.mkdtemp(prefix="bench-cluster-"))
+    try:
+        start = time.perf_counter()
+        generate.generate(
+            out / "set",
+            n,
+            seed=321,
+            shard_size=shard_size,
+            pool=parallel.TaskPool(**pool_args),
+            progress=False,
+        )
+        return n / (time.perf_counter() - start)
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+
+
+def _relabel_inputs(n_anomalous: int):
+    """A detector fitted on 12 twin runs and ``n_anomalous`` anomalous trials to relabel."""
+    from propanom_detect import MDistanceDetector
+    from propanom_sim import bags, catalog, generate
+
+    out = Path(tempfile.mkdtemp(prefix="bench-cluster-relabel-"))
+    try:
+        classes = [0] * 12 + list(range(1, catalog.N_CLASSES))
+        manifest = generate.generate(out, 12 + 24, seed=5, classes=classes, progress=False)
+        runs = {r.trial_id: r for p in generate.shard_paths(out) for r in bags.read_runs(p)}
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    trials = manifest["trials"]
+    sensors = np.stack([runs[t["trial_id"]].sensors for t in trials])
+    class_id = np.array([t["class_id"] for t in trials])
+    detector = MDistanceDetector(cutoff_folds=0).fit(sensors[class_id == 0])
+    anomalous = np.flatnonzero(class_id != 0)
+    pick = np.resize(anomalous, n_anomalous)
+    start = np.array(
+        [round((trials[i]["anomaly_start"] or 0.0) / catalog.SAMPLE_PERIOD) for i in pick]
+    )
+    return detector, sensors[pick], class_id[pick], start
+
+
+def _relabel_rate(inputs, **pool_args) -> float:
+    from propanom_detect.relabel import detect_and_relabel
+    from propanom_sim import parallel
+
+    detector, sensors, class_id, start = inputs
+    with parallel.TaskPool(**pool_args) as pool:
+        t0 = time.perf_counter()
+        detect_and_relabel(detector, sensors, class_id, start, chunk_size=32, pool=pool)
+        return len(sensors) / (time.perf_counter() - t0)
+
+
+def rows(quick: bool = True) -> list[Row]:
+    """Dask against the process pool and this process; Dask 2 workers against 1."""
+    n, shard = (40, 4) if quick else (160, 8)
+    n_relabel = 192 if quick else 768
+    inputs = _relabel_inputs(n_relabel)
+    _generate_rate(4, 2, workers=2)  # warm the caches and numba's
+    local = _generate_rate(n, shard, workers=2)
+    here = _relabel_rate(inputs)
+    rates = {}
+    for workers in (1, 2):
+        cluster, client = _cluster(workers)
+        try:
+            _generate_rate(2, 1, client=client)  # workers import and warm up
+            rates[workers] = _generate_rate(n, shard, client=client)
+            if workers == 2:
+                _relabel_rate(inputs[:1] + tuple(a[:32] for a in inputs[1:]), client=client)
+                relabel_dask = _relabel_rate(inputs, client=client)
+        finally:
+            client.close()
+            cluster.close()
+    overhead = div(rates[2], local)
+    scaling = div(rates[2], rates[1])
+    relabel_ratio = div(relabel_dask, here)
+    return [
+        row(
+            f"generate on Dask, 2 workers ({n} trials)",
+            f"{rates[2]:.1f} trials/s (Dask LocalCluster)",
+            f"{local:.1f} trials/s (local process pool, 2 workers)",
+            overhead,
+            ">= 0.85x (cluster path costs < 15 %)",
+            overhead is not None and overhead >= 0.85,
+        ),
+        row(
+            "generate on Dask: 2 workers against 1",
+            f"{rates[2]:.1f} trials/s (2 workers)",
+            f"{rates[1]:.1f} trials/s (1 worker)",
+            scaling,
+            ">= 1.6x on 2 cores",
+            scaling is not None and scaling >= 1.6,
+        ),
+        row(
+            f"relabel on Dask, 2 workers ({n_relabel} trials)",
+            f"{relabel_dask:.0f} trials/s (2 workers x 1 thread)",
+            f"{here:.0f} trials/s (this process, numba on 2 cores)",
+            relabel_ratio,
+            ">= 0.8x (scales by workers beyond)",
+            relabel_ratio is not None and relabel_ratio >= 0.8,
+        ),
+    ]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    emit(rows(args.quick), args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
