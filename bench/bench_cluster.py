@@ -87,25 +87,37 @@ def _relabel_inputs(n_anomalous: int):
     return detector, sensors[pick], class_id[pick], start
 
 
-def _relabel_rate(inputs, **pool_args) -> float:
+def _relabel_rates(inputs, **pool_args) -> tuple[float, float]:
+    """(trials/s, seconds to put the detector on the workers): a warm-up relabel sends the
+    detector, the timed one reuses it, as a long relabel run does after its first chunk."""
     from propanom_detect.relabel import detect_and_relabel
     from propanom_sim import parallel
 
     detector, sensors, class_id, start = inputs
     with parallel.TaskPool(**pool_args) as pool:
         t0 = time.perf_counter()
-        detect_and_relabel(detector, sensors, class_id, start, chunk_size=32, pool=pool)
-        return len(sensors) / (time.perf_counter() - t0)
+        pool.share(detector)
+        share_s = time.perf_counter() - t0
+        detect_and_relabel(detector, sensors[:32], class_id[:32], start[:32], pool=pool)
+        t0 = time.perf_counter()
+        detect_and_relabel(detector, sensors, class_id, start, chunk_size=64, pool=pool)
+        return len(sensors) / (time.perf_counter() - t0), share_s
+
+
+def _megabytes(value) -> float:
+    import pickle
+
+    return len(pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)) / 1e6
 
 
 def rows(quick: bool = True) -> list[Row]:
     """Dask against the process pool and this process; Dask 2 workers against 1."""
     n, shard = (40, 4) if quick else (160, 8)
-    n_relabel = 192 if quick else 768
+    n_relabel = 768 if quick else 3072
     inputs = _relabel_inputs(n_relabel)
     _generate_rate(4, 2, workers=2)  # warm the caches and numba's
     local = _generate_rate(n, shard, workers=2)
-    here = _relabel_rate(inputs)
+    here, _ = _relabel_rates(inputs)
     rates = {}
     for workers in (1, 2):
         cluster, client = _cluster(workers)
@@ -113,8 +125,7 @@ def rows(quick: bool = True) -> list[Row]:
             _generate_rate(2, 1, client=client)  # workers import and warm up
             rates[workers] = _generate_rate(n, shard, client=client)
             if workers == 2:
-                _relabel_rate(inputs[:1] + tuple(a[:32] for a in inputs[1:]), client=client)
-                relabel_dask = _relabel_rate(inputs, client=client)
+                relabel_dask, share_s = _relabel_rates(inputs, client=client)
         finally:
             client.close()
             cluster.close()
@@ -140,7 +151,8 @@ def rows(quick: bool = True) -> list[Row]:
         ),
         row(
             f"relabel on Dask, 2 workers ({n_relabel} trials)",
-            f"{relabel_dask:.0f} trials/s (2 workers x 1 thread)",
+            f"{relabel_dask:.0f} trials/s (2 workers x 1 thread; +{share_s:.1f} s once to "
+            f"send the {_megabytes(inputs[0]):.0f} MB detector)",
             f"{here:.0f} trials/s (this process, numba on 2 cores)",
             relabel_ratio,
             ">= 0.8x (scales by workers beyond)",

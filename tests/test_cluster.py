@@ -192,3 +192,26 @@ def test_fit_and_relabel_clis_take_a_scheduler_address(cluster, tmp_path, capsys
         np.asarray(Dataset.open(tmp_path / w).labels("relabeled")) for w in ("here", "there")
     ]
     assert relabeled[0].tobytes() == relabeled[1].tobytes()
+
+
+def test_experiment_runs_its_per_trial_work_on_the_cluster(cluster, tmp_path, capsys):
+    import json
+    import shutil
+
+    from propanom_classify import experiment
+    from propanom_classify.dataset import Dataset
+    from propanom_detect import cli
+
+    out = tmp_path / "exp"
+    args = ["--trials", "50", "--out", str(out), "--epochs", "1", "--threads", "1"]
+    assert experiment.main([*args, "--scheduler", cluster.scheduler.address]) == 0
+    log = json.loads((out / "experiment.json").read_text())
+    assert {"generate", "fit detector", "relabel"} <= set(log["steps"])
+    assert log["settings"]["scheduler"] == cluster.scheduler.address and "retried" not in log
+    # the relabeled labels it stored are those of an in-process relabel of the same data
+    shutil.copytree(out / "dataset", tmp_path / "again")
+    cli.relabel_dataset(tmp_path / "again", MDistanceDetector.load(out / "detector.npz"), False)
+    stored, again = (
+        Dataset.open(p).labels("relabeled") for p in (out / "dataset", tmp_path / "again")
+    )
+    assert np.asarray(stored).tobytes() == np.asarray(again).tobytes()

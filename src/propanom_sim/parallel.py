@@ -51,6 +51,7 @@ class TaskPool:
         self._pool: ProcessPoolExecutor | None = None
         self._own_client = False
         self._run = uuid.uuid4().hex[:8]
+        self._shared: dict[int, tuple[Any, Any]] = {}
 
     @property
     def distributed(self) -> bool:
@@ -85,6 +86,7 @@ class TaskPool:
         if self._pool is not None:
             self._pool.shutdown(cancel_futures=True)
             self._pool = None
+        self._shared.clear()
         if self._own_client:
             self.client.close()
             self.client = None
@@ -93,11 +95,15 @@ class TaskPool:
     def share(self, value: Any) -> Any:
         """A handle to pass ``value`` (a detector) to many tasks.
 
-        On a cluster it is sent to the workers once; elsewhere it is the value itself.
+        On a cluster it is sent to every worker (so a lost worker loses no copy), once per
+        value and pool; elsewhere it is the value itself.
         """
         if self.client is None:
             return value
-        return self.client.scatter(value, broadcast=True, hash=False)
+        if id(value) not in self._shared:
+            handle = self.client.scatter(value, broadcast=True, hash=False)
+            self._shared[id(value)] = (value, handle)  # the value kept: its id stays unique
+        return self._shared[id(value)][1]
 
     def map(
         self,
