@@ -6,7 +6,9 @@ Rows, measured in this run on this machine:
 - the highest real-time factor the graph sustains with zero drops: the graph at --rate 0
   (each sample through every node before the next is published), checked to have one final
   DetectionFractions and one ClassProbabilities per sample; the target is 200x;
-- the same graph paced at 200x real time: whether it keeps up (wall time vs 1250 s / 200);
+- the same graph paced at 200x real time: whether it keeps up (streaming time vs 1250 s / 200);
+  both factors are timed from the first sensor frame to the last output (the start-up before
+  it, node discovery and waiting for subscribers, is reported beside the first);
 - end-to-end latency at 1x, sensor stamp to ClassProbabilities received, p50 and p99 (the
   sim stamps samples with the wall clock at 1x); target p99 < 20 ms.
 The classifier is the shipped model, or an untrained network of the same size (latency
@@ -93,11 +95,12 @@ def rows(quick: bool = True, model: Path | None = None) -> list[Row]:
 
         full = _run(detector, model, 0.0)
         complete = all(full.counts[t.name] == n for t in outputs)
-        max_rtf = catalog.DURATION / full.wall_s if complete else 0.0
+        # Streaming rate, first frame to last output; start-up (discovery) is in wall_s.
+        max_rtf = catalog.DURATION / full.stream_s if complete else 0.0
 
         paced = _run(detector, model, PACED)
         paced_ok = all(paced.counts[t.name] == n for t in outputs)
-        achieved = catalog.DURATION / paced.wall_s if paced_ok else 0.0
+        achieved = catalog.DURATION / paced.stream_s if paced_ok else 0.0
 
         samples = 100 if quick else 200  # at 1x: 0.46 s each
         realtime = _run(detector, model, 1.0, stop_after=samples)
@@ -107,7 +110,8 @@ def rows(quick: bool = True, model: Path | None = None) -> list[Row]:
     return [
         row(
             "pipeline sim → detector → classifier: max real-time factor, zero drops",
-            f"{max_rtf:.0f}x real time ({max_rtf / catalog.SAMPLE_PERIOD:.0f} samples/s)",
+            f"{max_rtf:.0f}x real time ({max_rtf / catalog.SAMPLE_PERIOD:.0f} samples/s; "
+            f"{full.wall_s - full.stream_s:.1f} s start-up before)",
             none,
             None,
             f">= {PACED:.0f}x ({PACED / catalog.SAMPLE_PERIOD:.0f} samples/s)",

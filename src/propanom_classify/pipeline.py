@@ -42,7 +42,8 @@ class PipelineResult:
     forward_backward: np.ndarray | None  # (n, n_windows)
     probabilities: np.ndarray | None  # (n, 25) or None without a classifier
     counts: dict[str, int] = field(default_factory=dict)
-    wall_s: float = 0.0
+    wall_s: float = 0.0  # the whole run, start-up (discovery, subscribers) included
+    stream_s: float = float("nan")  # first sensor frame received to the graph complete
     latency_s: np.ndarray | None = None  # sensor frame to classification, both as received
     stamp_latency_s: np.ndarray | None = None  # sensor stamp to classification received
 
@@ -238,6 +239,7 @@ class Pipeline:
         start = time.monotonic()
         deadline = start + timeout_s
         counts = self.collector.counts
+        first_frame = None
         while not self.complete():
             if stop_after and counts[interfaces.CLASSIFICATION.name] >= stop_after:
                 break
@@ -246,6 +248,8 @@ class Pipeline:
                     f"pipeline incomplete after {timeout_s:.0f} s: {self.collector.counts}"
                 )
             self.executor.spin_once(timeout_sec=0.05)
+            if first_frame is None and counts[interfaces.SENSORS.name]:
+                first_frame = time.monotonic()
             if view is not None:
                 view.update(self.collector)
         c = self.collector
@@ -261,6 +265,7 @@ class Pipeline:
             probabilities=c.probabilities[:n] if self.classifier is not None else None,
             counts=dict(c.counts),
             wall_s=time.monotonic() - start,
+            stream_s=time.monotonic() - first_frame if first_frame is not None else float("nan"),
             latency_s=c.latency[:n] if self.classifier is not None else None,
             stamp_latency_s=c.stamp_latency[:n] if self.classifier is not None else None,
         )
