@@ -113,9 +113,9 @@ def fit_main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def _report_retries(tool: str, pool: parallel.TaskPool) -> None:
+def _report_retries(tool: str, pool: parallel.TaskPool, name=str) -> None:
     if pool.retried:
-        print(f"{tool}: {pool.retry_summary(lambda k: f'chunk {k}')}", file=sys.stderr)
+        print(f"{tool}: {pool.retry_summary(name)}", file=sys.stderr)
 
 
 def relabel_dataset(
@@ -170,7 +170,7 @@ def relabel_main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError, parallel.SchedulerError) as exc:
         print(f"propanom-relabel: error: {exc}", file=sys.stderr)
         return 1
-    _report_retries("propanom-relabel", pool)
+    _report_retries("propanom-relabel", pool, lambda k: f"chunk {k}")
     print(report.to_table())
     print(f"relabeled {args.dataset} in {seconds:.1f} s")
     if args.report:

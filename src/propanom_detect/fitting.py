@@ -180,16 +180,20 @@ def fit_window(
 
     pool = TaskPool() if pool is None else pool
     center, n_folds, n_trials = nominal.center, nominal.n_folds, nominal.n_trials
-    parts = dict(pool.map(fold_sums, {k: (xc, spec) for k, xc in enumerate(nominal.folds)}))
-    lag_sums = np.stack([parts[k][0] for k in range(len(nominal.folds))])
-    sums = np.stack([parts[k][1] for k in range(len(nominal.folds))])
+    # Task keys name the work (a lost worker's tasks are reported by key).
+    sums_key = [f"window {spec.size} fold {k} sums" for k in range(len(nominal.folds))]
+    parts = dict(
+        pool.map(fold_sums, {sums_key[k]: (xc, spec) for k, xc in enumerate(nominal.folds)})
+    )
+    lag_sums = np.stack([parts[key][0] for key in sums_key])
+    sums = np.stack([parts[key][1] for key in sums_key])
     total_lag, total = lag_sums.sum(axis=0), sums.sum(axis=0)
     mu, chol = window_moments(total_lag, total, n_trials, center, spec, theta)
     if n_folds == 0:
-        tasks = {0: (nominal.blocks[0], total_lag, total, n_trials, center, spec, theta)}
+        args = [(nominal.blocks[0], total_lag, total, n_trials, center, spec, theta)]
     else:
-        tasks = {
-            k: (
+        args = [
+            (
                 blocks,
                 total_lag - lag_sums[k],
                 total - sums[k],
@@ -199,8 +203,9 @@ def fit_window(
                 theta,
             )
             for k, blocks in enumerate(nominal.blocks)
-        }
+        ]
     # Columns in fold order, not trial order: the cutoff quantiles do not depend on the order.
-    scores = dict(pool.map(score_fold, tasks))
-    dist = np.concatenate([scores[k] for k in range(len(tasks))], axis=-1)
+    score_key = [f"window {spec.size} fold {k} scores" for k in range(len(args))]
+    scores = dict(pool.map(score_fold, dict(zip(score_key, args, strict=True))))
+    dist = np.concatenate([scores[key] for key in score_key], axis=-1)
     return mu, chol, dist
