@@ -15,6 +15,7 @@ import math
 import os
 import platform
 import subprocess
+from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -92,6 +93,15 @@ def emit(rows: list[Row], json_path: Path | None = None) -> None:
     print(markdown(rows), flush=True)
     if json_path is not None:
         json_path.write_text(json.dumps(rows, indent=1, ensure_ascii=False) + "\n")
+
+
+def main(rows: Callable[[bool], list[Row]], doc: str, argv: list[str] | None = None) -> int:
+    """The command line of a bench with no options of its own: ``--quick``, ``--json``."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    emit(rows(args.quick), args.json)
+    return 0
 
 
 def _version(package: str) -> str:

@@ -14,7 +14,6 @@ Cluster start-up (a few seconds) is not timed: a cluster outlives the runs it se
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import tempfile
 import time
@@ -22,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from _table import Row, add_arguments, div, emit, row
+from _table import Row, div, row
+from _table import main as bench_main
 
 WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}  # one core per worker process
 
@@ -161,13 +161,5 @@ def rows(quick: bool = True) -> list[Row]:
     ]
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    emit(rows(args.quick), args.json)
-    return 0
-
-
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(bench_main(rows, __doc__))

@@ -14,14 +14,14 @@ paper took 11.4 h on 60 CPUs); the encoding should not be the bottleneck (its sh
 
 from __future__ import annotations
 
-import argparse
 import os
 import shutil
 import tempfile
 import time
 from pathlib import Path
 
-from _table import Row, add_arguments, emit, row
+from _table import Row, row
+from _table import main as bench_main
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 TARGET_RATE = 15000 / 600  # trials/s: 15000 trials in 10 minutes
@@ -146,13 +146,5 @@ def rows(quick: bool = True) -> list[Row]:
     ]
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    emit(rows(args.quick), args.json)
-    return 0
-
-
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(bench_main(rows, __doc__))
