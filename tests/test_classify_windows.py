@@ -8,7 +8,7 @@ import torch
 
 from propanom_classify.model import LSTMNet
 from propanom_classify.train import scored_loss
-from propanom_classify.windows import WindowScheme
+from propanom_classify.windows import WindowScheme, from_windows
 
 torch.set_num_threads(1)
 
@@ -79,3 +79,13 @@ def test_gradient_reaches_exactly_the_scored_window_positions(score_first):
     for b in range(2):
         np.testing.assert_array_equal(nonzero[b].numpy(), plan.score_mask)
     assert plan.score_mask[1:, :50].sum() == 0 and plan.score_mask[1:, 50:].all()
+
+
+def test_plan_tensors_first_made_in_inference_mode_still_train():
+    """predict_proba (inference mode) before training in one process: the cached masks."""
+    plan = WindowScheme().plan(317)  # a length no other test caches
+    with torch.inference_mode():
+        plan.tensors("cpu")
+    y = torch.randn(plan.n_windows, plan.window_length, 3, requires_grad=True)
+    from_windows(y, plan, 1, scored=True).sum().backward()
+    assert y.grad is not None and y.grad.abs().sum() > 0

@@ -86,7 +86,10 @@ def _tensors(plan: WindowPlan, device: str) -> dict[str, torch.Tensor]:
         "predict_mask": plan.predict_mask,
         "scored_samples": plan.scored_samples,
     }
-    return {k: torch.from_numpy(np.array(v)).to(device) for k, v in arrays.items()}
+    # Cached for the process: made as normal tensors even when first asked for under
+    # torch.inference_mode (predict_proba), or training would later fail on them.
+    with torch.inference_mode(False):
+        return {k: torch.from_numpy(np.array(v)).to(device) for k, v in arrays.items()}
 
 
 @lru_cache(maxsize=32)
