@@ -9,6 +9,7 @@ from propanom_classify.metrics import (
     confusion_counts,
     correct_post_failure,
     first_reports,
+    gate_by_detector,
     normalize_rows,
     timestep_scores,
     trial_reports,
@@ -96,3 +97,12 @@ def test_first_reports_and_debounce():
     assert r["first_class_accuracy_confusable"] == 1.0  # 5 is confusable with 4 (SOV-TOW)
     assert r["per_trial"]["delay_s"] == [3.0, None, 1.0]
     assert r["false_alarm_rate_nominal"] == 0.0 and r["detected_fraction"] == 1.0
+
+
+def test_gating_keeps_classes_only_where_the_detector_flags():
+    y_pred = np.array([[0, 3, 3, 5, 0, 7]], dtype=np.int16)
+    anomalous = np.array([[True, False, True, True, False, False]])
+    gated = gate_by_detector(y_pred, anomalous)
+    assert gated.tolist() == [[0, 0, 3, 5, 0, 0]] and gated.dtype == np.int16
+    with pytest.raises(ValueError, match="shape"):
+        gate_by_detector(y_pred, anomalous[:, :3])

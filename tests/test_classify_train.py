@@ -130,6 +130,39 @@ def test_evaluate_cli_writes_json_and_figures(dataset, tmp_path, capsys):
     assert "no such model file" in capsys.readouterr().err
 
 
+class _FixedDetector:
+    """Stands in for MDistanceDetector: every sample anomalous, or none."""
+
+    def __init__(self, value: bool) -> None:
+        self.value, self.fingerprint = value, f"fixed-{value}"
+
+    def anomalous(self, x):
+        return np.full(np.shape(x)[:2], self.value)
+
+
+def test_evaluate_gated_by_the_detector(dataset, tmp_path):
+    from propanom_classify.dataset import Dataset
+
+    train.train(_cfg(dataset, tmp_path / "m.pt", epochs=1))
+    ds, model = Dataset.open(dataset), load_model(tmp_path / "m.pt")
+    plain, _ = evaluate.evaluate(model, ds, split="test")
+    assert "gated" not in plain
+    always, _ = evaluate.evaluate(model, ds, split="test", detector=_FixedDetector(True))
+    assert always["gated"] == always["plain"] == plain["plain"] and always["gated_samples"] == 0
+    assert always["first_report_gated"] == always["first_report"]
+    never, _ = evaluate.evaluate(model, ds, split="test", detector=_FixedDetector(False))
+    assert never["detector"] == "fixed-False"
+    assert never["first_report"]["false_alarm_rate_nominal"] > 0  # the model alarms ...
+    gated = never["first_report_gated"]  # ... but never where the detector sees nothing
+    assert gated["false_alarm_rate_nominal"] == 0 and gated["detected_fraction"] == 0
+    assert never["gated_samples"] == (np.asarray(_predictions(model, ds)) != 0).sum()
+
+
+def _predictions(model, ds):
+    idx = ds.split["test"]
+    return evaluate.predict_split(model, ds, idx, ds.labels("truth"))[0]
+
+
 def test_train_cli_happy_path(dataset, tmp_path, capsys):
     out = tmp_path / "cli.pt"
     argv = [str(dataset), "--out", str(out), "--epochs", "1", "--threads", "1", "--no-progress"]

@@ -5,7 +5,9 @@ into DIR:
 
 - ``metrics.json``: per-timestep precision/recall/F1 (macro, weighted, micro, per class),
   plain and 'corrected' (metrics.correct_post_failure), the mean cross-entropy, and the
-  per-trial first-report summary (first-reported-class accuracy, detection delay);
+  per-trial first-report summary (first-reported-class accuracy, detection delay); with
+  ``--detector FILE`` also 'gated' (metrics.gate_by_detector: a class only where the detector
+  finds the sample off-nominal) with its own first-report summary;
 - ``trials.json``: per trial, its id, class, reported class, report time and delay;
 - ``confusion.png``, ``confusion_corrected.png``: row-normalized 25 x 25 matrices (Fig. 7);
 - ``first_report.png``: per-class first-report accuracy and the detection-delay histogram.
@@ -29,6 +31,7 @@ from propanom_classify.dataset import LABEL_SETS, SPLITS, Dataset
 from propanom_classify.metrics import (
     confusion_counts,
     correct_post_failure,
+    gate_by_detector,
     normalize_rows,
     timestep_scores,
     trial_reports,
@@ -76,8 +79,12 @@ def evaluate(
     context: str = "window",
     max_trials: int | None = None,
     progress: bool = False,
+    detector=None,
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Metrics dict (JSON-ready) and the arrays behind the figures (confusion counts, delays)."""
+    """Metrics dict (JSON-ready) and the arrays behind the figures (confusion counts, delays).
+
+    With a fitted ``detector`` (MDistanceDetector) the 'gated' variant is added.
+    """
     if split not in SPLITS:
         raise CliError(f"--split must be one of {SPLITS}, got {split!r}")
     indices = ds.split[split]
@@ -111,6 +118,22 @@ def evaluate(
         "corrected_samples": int((y_corr != y_pred).sum()),
         "first_report": reports,
     }
+    if detector is not None:
+        anomalous = np.concatenate(
+            [
+                detector.anomalous(ds.sensors[indices[i : i + 64]])
+                for i in range(0, len(indices), 64)
+            ]
+        )
+        y_gated = gate_by_detector(y_pred, anomalous)
+        gated_reports = trial_reports(y_gated, class_ids, start[indices], ds.times, debounce)
+        gated_reports.pop("per_trial")
+        result |= {
+            "detector": detector.fingerprint,
+            "gated": timestep_scores(y_true, y_gated),
+            "gated_samples": int((y_gated != y_pred).sum()),
+            "first_report_gated": gated_reports,
+        }
     trials = [
         {
             "index": int(i),
@@ -214,6 +237,7 @@ def build_parser() -> Parser:
     p.add_argument("--out", required=True, help="directory for metrics.json and figures")
     p.add_argument("--labels", choices=LABEL_SETS, default="truth")
     p.add_argument("--debounce", type=int, default=3, help="samples for a first report (>= 1)")
+    p.add_argument("--detector", default=None, help="detector file: add the detector-gated variant")
     p.add_argument(
         "--context",
         choices=("window", "live"),
@@ -242,6 +266,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         device = setup_torch(args.device, args.threads)
         model = load_model(args.model, device=device)
         ds = Dataset.open(args.dataset)
+        detector = None
+        if args.detector is not None:
+            from propanom_detect import MDistanceDetector
+
+            detector = MDistanceDetector.load(args.detector)
         result, arrays = evaluate(
             model,
             ds,
@@ -252,14 +281,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             context=args.context,
             max_trials=args.max_trials,
             progress=sys.stderr.isatty(),
+            detector=detector,
         )
         result["model_file"] = str(Path(args.model).resolve())
         write_outputs(Path(args.out), result, arrays)
         p, c = result["plain"]["macro"], result["corrected"]["macro"]
-        print(
+        line = (
             f"{args.split}: macro P/R/F1 {p['precision']:.3f}/{p['recall']:.3f}/{p['f1']:.3f}  "
-            f"corrected {c['precision']:.3f}/{c['recall']:.3f}/{c['f1']:.3f}  -> {args.out}"
+            f"corrected {c['precision']:.3f}/{c['recall']:.3f}/{c['f1']:.3f}"
         )
+        if "gated" in result:
+            g = result["gated"]["macro"]
+            line += f"  gated {g['precision']:.3f}/{g['recall']:.3f}/{g['f1']:.3f}"
+        print(f"{line}  -> {args.out}")
         return 0
 
     return run_main("propanom-evaluate", body)

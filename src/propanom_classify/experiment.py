@@ -188,11 +188,14 @@ def run(args: argparse.Namespace) -> dict:
         results = {}
         for model_labels, model in models.items():
             for eval_labels in ("truth", "relabeled"):
-                res, arrays = evaluate.evaluate(model, ds, split="test", labels=eval_labels)
+                res, arrays = evaluate.evaluate(
+                    model, ds, split="test", labels=eval_labels, detector=detector
+                )
                 key = f"{model_labels}-model/{eval_labels}-labels"
                 results[key] = res
                 evaluate.write_outputs(out / "eval" / key.replace("/", "_"), res, arrays)
         log["evaluation"] = results
+        log["evaluation_commit"] = _commit()
     _save(out, log)
 
     with _step("figures", log):
@@ -221,7 +224,7 @@ def ship(out: Path, models_dir: Path, log: dict) -> Path:
         "",
         f"Made by `{log['command']}`, the model trained on the",
         "relabeled labels; `propanom_classify.experiment.ship` copied it here with this card.",
-        f"Source commit: `{log.get('commit', 'unknown')}`.",
+        f"Source commit: `{log.get('commit', 'unknown')}`{_evaluated_at(log)}.",
         "",
         "## Data",
         f"- {log['dataset']['trials']} digital-twin trials (seed {log['settings']['seed']}, "
@@ -240,28 +243,53 @@ def ship(out: Path, models_dir: Path, log: dict) -> Path:
         "",
         "## Test split scores (per timestep, macro)",
         "",
-        "| labels scored against | precision | recall | F1 | corrected F1 |",
-        "|---|---|---|---|---|",
+        "| labels scored against | precision | recall | F1 | corrected F1 | gated F1 |",
+        "|---|---|---|---|---|---|",
     ]
     for labels in ("relabeled", "truth"):
         e = ev[f"relabeled-model/{labels}-labels"]
         p, c = e["plain"]["macro"], e["corrected"]["macro"]
+        g = f"{e['gated']['macro']['f1']:.3f}" if "gated" in e else "n/a"
         card.append(
             f"| {labels} | {p['precision']:.3f} | {p['recall']:.3f} | {p['f1']:.3f} | "
-            f"{c['f1']:.3f} |"
+            f"{c['f1']:.3f} | {g} |"
         )
-    fr = ev["relabeled-model/relabeled-labels"]["first_report"]
+    e = ev["relabeled-model/relabeled-labels"]
+    fr = e["first_report"]
     card += [
         "",
-        f"First reported class correct on {fr.get('first_class_accuracy', float('nan')):.1%} of "
-        f"anomalous test trials ({fr.get('first_class_accuracy_confusable', float('nan')):.1%} "
-        "counting the component's confusable set).",
+        "Gated: a class only where the detector's final F_ovr > 1 (`propanom-evaluate "
+        "--detector`).",
+        "",
+        f"First reported class (debounce {fr['debounce']}) correct on "
+        f"{fr.get('first_class_accuracy', float('nan')):.1%} of anomalous test trials "
+        f"({fr.get('first_class_accuracy_confusable', float('nan')):.1%} counting the "
+        f"component's confusable set); a report on {fr['false_alarm_rate_nominal']:.0%} of the "
+        f"{fr['n_nominal_trials']} nominal test trials.",
+    ]
+    if "first_report_gated" in e:
+        gr = e["first_report_gated"]
+        card.append(
+            f"Gated by the detector: first class correct on {gr['first_class_accuracy']:.1%} "
+            f"({gr['first_class_accuracy_confusable']:.1%} confusable), anomalous trials "
+            f"reported {gr['detected_fraction']:.0%} (ungated {fr['detected_fraction']:.0%}), "
+            f"a report on {gr['false_alarm_rate_nominal']:.0%} of the nominal test trials."
+        )
+    card += [
         "",
         "Use: `from propanom_classify import load_model; "
         "load_model('models/propanom-lstm.pt').predict_proba(sensors)`.",
     ]
     (models_dir / "propanom-lstm.md").write_text("\n".join(card) + "\n")
     return target
+
+
+def _evaluated_at(log: dict) -> str:
+    """'; evaluated at `abc1234`' where the evaluation was redone at another commit."""
+    trained, evaluated = str(log.get("commit", ""))[:7], str(log.get("evaluation_commit", ""))[:7]
+    if not evaluated or evaluated == trained:
+        return ""
+    return f"; evaluated (`--reevaluate`) at `{evaluated}`"
 
 
 def trial_figures(out: Path, ds, detector, models: dict) -> list[str]:
@@ -339,7 +367,10 @@ def tables(log: dict) -> str:
         ("un-relabeled", "truth-model/truth-labels", "plain"),
         ("relabeled", "relabeled-model/relabeled-labels", "plain"),
         ("relabeled + corrected", "relabeled-model/relabeled-labels", "corrected"),
+        ("relabeled + gated by the detector", "relabeled-model/relabeled-labels", "gated"),
     ):
+        if variant not in ev[key]:  # evaluated before gating existed
+            continue
         s = m(key, variant)
         lines.append(f"| {name} | {s['precision']:.3f} | {s['recall']:.3f} | {s['f1']:.3f} |")
     lines += [
@@ -359,10 +390,17 @@ def tables(log: dict) -> str:
             )
         lines.append(f"| trained on {model} | {cells[0]} | {cells[1]} |")
     lines += ["", "First reported class (debounce 3) and detection delay on test trials:", ""]
-    for key in ("truth-model/truth-labels", "relabeled-model/relabeled-labels"):
-        fr = ev[key]["first_report"]
+    for key, variant in (
+        ("truth-model/truth-labels", "first_report"),
+        ("relabeled-model/relabeled-labels", "first_report"),
+        ("relabeled-model/relabeled-labels", "first_report_gated"),
+    ):
+        if variant not in ev[key]:
+            continue
+        fr = ev[key][variant]
+        gated = " gated by the detector" if variant.endswith("gated") else ""
         lines.append(
-            f"- {key.split('/')[0]}: "
+            f"- {key.split('/')[0]}{gated}: "
             + ", ".join(
                 f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
                 for k, v in fr.items()

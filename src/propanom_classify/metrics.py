@@ -1,4 +1,5 @@
-"""Per-timestep classification metrics, the post-failure correction, and per-trial reports.
+"""Per-timestep classification metrics, the post-failure correction, detector gating, and
+per-trial reports.
 
 All precision/recall/F1 numbers come from ``sklearn.metrics.precision_recall_fscore_support``.
 Averages (macro, weighted, micro) are over the classes present in the labels or the
@@ -84,6 +85,24 @@ def correct_post_failure(
         after = np.asarray(times)[None, :] > end[:, None]  # NaN end -> False
     fix = after & (y_true == class_ids[:, None]) & accept[class_ids[:, None], y_pred]
     return np.where(fix, y_true, y_pred)
+
+
+def gate_by_detector(y_pred: np.ndarray, anomalous: np.ndarray) -> np.ndarray:
+    """Predictions kept where the detector finds the sample off-nominal, nominal elsewhere.
+
+    The classifier names the failure; the detector, fitted to nominal runs only, says whether
+    there is one. Requiring both trades recall (anomalies inside the nominal family are not
+    reported) for far fewer false alarms. ``anomalous (M, T)`` is the detector's final
+    ``F_ovr > 1``, which a live graph knows only once the forward windows of a sample are
+    complete (up to the longest window's span, 100 samples = 46 s, after it).
+    """
+    y_pred = np.asarray(y_pred)
+    anomalous = np.asarray(anomalous, dtype=bool)
+    if anomalous.shape != y_pred.shape:
+        raise ValueError(
+            f"anomalous must have the shape of y_pred {y_pred.shape}, got {anomalous.shape}"
+        )
+    return np.where(anomalous, y_pred, NOMINAL).astype(y_pred.dtype)
 
 
 def confusion_counts(y_true: np.ndarray, y_pred: np.ndarray) -> np.ndarray:
