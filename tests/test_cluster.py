@@ -215,3 +215,15 @@ def test_experiment_runs_its_per_trial_work_on_the_cluster(cluster, tmp_path, ca
         Dataset.open(p).labels("relabeled") for p in (out / "dataset", tmp_path / "again")
     )
     assert np.asarray(stored).tobytes() == np.asarray(again).tobytes()
+
+
+def test_nested_pools_share_one_connection(cluster):
+    pool = parallel.TaskPool(scheduler=cluster.scheduler.address)
+    with pool:
+        client = pool.client
+        with pool:
+            assert pool.client is client
+        assert pool.client is client and client.status == "running"  # inner exit kept it
+        assert "2 workers, 2 threads" in pool.describe()
+        assert dict(pool.map(pow, {k: (k, 2) for k in range(5)})) == {k: k * k for k in range(5)}
+    assert pool.client is None and client.status == "closed"

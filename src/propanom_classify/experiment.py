@@ -13,6 +13,7 @@ cuda --epochs 750 --train-minutes 0`` is the paper-scale run.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shlex
@@ -62,29 +63,18 @@ def _save(out: Path, log: dict) -> None:
     (out / "experiment.json").write_text(json.dumps(log, indent=1, default=float))
 
 
-def run(args: argparse.Namespace) -> dict:
-    from propanom_classify import bag2data, evaluate
+def _per_trial_steps(args: argparse.Namespace, out: Path, log: dict, cluster):
+    """Generate, convert, fit the detector and relabel (each skipped where already done);
+    returns the dataset, its path and the detector. ``cluster``: a connected TaskPool or None.
+    """
+    from propanom_classify import bag2data
     from propanom_classify.dataset import Dataset
-    from propanom_classify.modelfile import load_model
-    from propanom_classify.train import TrainConfig, train
     from propanom_detect import MDistanceDetector
     from propanom_detect.cli import nominal_sensors, relabel_dataset
     from propanom_sim import generate
 
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    log_path = out / "experiment.json"
-    log: dict = json.loads(log_path.read_text()) if log_path.exists() else {}
-    log.setdefault("command", shlex.join(["propanom-experiment", *args.argv]))
-    log.setdefault("commit", _commit())
-    log["settings"] = {
-        k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items() if k != "argv"
-    }
-
     # Nominal runs weighted up: the detector is fitted on the training split's nominal runs.
     classes = [0] * args.nominal_weight + list(range(1, catalog.N_CLASSES))
-    # Per-trial work (generate, fit, relabel) on the Dask cluster if given, else here.
-    cluster = parallel.TaskPool(scheduler=args.scheduler) if args.scheduler else None
     with _step("generate", log):
         generate.generate(
             out / "bags",
@@ -115,6 +105,30 @@ def run(args: argparse.Namespace) -> dict:
         log["relabel"] = {"seconds": seconds, "classes": report.as_dicts()}
         (out / "relabel.md").write_text(report.to_table() + "\n")
         ds = Dataset.open(dataset_path)
+    return ds, dataset_path, detector
+
+
+def run(args: argparse.Namespace) -> dict:
+    from propanom_classify import evaluate
+    from propanom_classify.modelfile import load_model
+    from propanom_classify.train import TrainConfig, train
+
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "experiment.json"
+    log: dict = json.loads(log_path.read_text()) if log_path.exists() else {}
+    log.setdefault("command", shlex.join(["propanom-experiment", *args.argv]))
+    log.setdefault("commit", _commit())
+    log["settings"] = {
+        k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items() if k != "argv"
+    }
+
+    # Per-trial work (generate, fit, relabel) on the Dask cluster if given, else here.
+    cluster = parallel.TaskPool(scheduler=args.scheduler) if args.scheduler else None
+    with cluster if cluster is not None else contextlib.nullcontext():
+        if cluster is not None:
+            print(f"propanom-experiment: per-trial work on {cluster.describe()}", file=sys.stderr)
+        ds, dataset_path, detector = _per_trial_steps(args, out, log, cluster)
     if cluster is not None and cluster.retried:
         log.setdefault("retried", []).append(cluster.retry_summary())
         print(f"propanom-experiment: {cluster.retry_summary()}", file=sys.stderr)

@@ -100,6 +100,7 @@ def fit_main(argv: Sequence[str] | None = None) -> int:
         )
         start = time.perf_counter()
         with pool, _progress_bar(len(det.specs), "fit windows") as bar:
+            _say_where("propanom-fit-detector", pool)
             det.fit(sensors, catalog.CHANNELS, progress=bar.update, pool=pool)
         det.save(args.out)
     except (ValueError, OSError, parallel.SchedulerError) as exc:
@@ -111,6 +112,11 @@ def fit_main(argv: Sequence[str] | None = None) -> int:
         f"from {'; '.join(origin)} -> {args.out}"
     )
     return 0
+
+
+def _say_where(tool: str, pool: parallel.TaskPool) -> None:
+    if pool.scheduler is not None:
+        print(f"{tool}: per-trial work on {pool.describe()}", file=sys.stderr)
 
 
 def _report_retries(tool: str, pool: parallel.TaskPool, name=str) -> None:
@@ -164,6 +170,7 @@ def relabel_main(argv: Sequence[str] | None = None) -> int:
     try:
         detector = MDistanceDetector.load(args.detector)
         with pool:
+            _say_where("propanom-relabel", pool)
             report, seconds = relabel_dataset(
                 args.dataset, detector, progress=not args.quiet, pool=pool
             )

@@ -258,16 +258,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     pool = parallel.TaskPool(workers=args.workers, scheduler=args.scheduler)
     try:
-        manifest = generate(
-            args.out,
-            args.trials,
-            args.seed,
-            args.classes,
-            workers=args.workers,
-            shard_size=args.shard_size,
-            progress=not args.quiet,
-            pool=pool,
-        )
+        with pool:
+            if args.scheduler:
+                print(f"propanom-generate: simulating on {pool.describe()}", file=sys.stderr)
+            manifest = generate(
+                args.out,
+                args.trials,
+                args.seed,
+                args.classes,
+                workers=args.workers,
+                shard_size=args.shard_size,
+                progress=not args.quiet,
+                pool=pool,
+            )
     except (ValueError, parallel.SchedulerError) as exc:
         print(f"propanom-generate: error: {exc}", file=sys.stderr)
         return 2

@@ -38,7 +38,8 @@ class Retry:
 class TaskPool:
     """Runs tasks in-process (``workers <= 1``), on local processes, or on a Dask cluster.
 
-    Use as a context manager. ``client`` lets a caller pass a connected
+    Use as a context manager; nested ``with`` blocks share one connection (or process
+    pool), released when the outermost ends. ``client`` lets a caller pass a connected
     ``distributed.Client`` instead of an address (tests, notebooks); it is not closed.
     """
 
@@ -52,20 +53,25 @@ class TaskPool:
         self._own_client = False
         self._run = uuid.uuid4().hex[:8]
         self._shared: dict[int, tuple[Any, Any]] = {}
-
-    @property
-    def distributed(self) -> bool:
-        return self.client is not None or self.scheduler is not None
+        self._depth = 0  # nested with-blocks
 
     def describe(self) -> str:
+        """Where the tasks run, e.g. ``Dask cluster at tcp://10.0.0.5:8786 (16 workers, 16
+        threads)``; on a cluster, call it inside the ``with`` block."""
         if self.client is not None:
-            n = len(self.client.scheduler_info().get("workers", {}))
-            return f"Dask cluster at {self.client.scheduler.address} ({n} workers)"
+            threads = self.client.nthreads()
+            return (
+                f"Dask cluster at {self.client.scheduler.address} ({len(threads)} workers, "
+                f"{sum(threads.values())} threads)"
+            )
         if self.workers > 1:
             return f"{self.workers} local processes"
         return "this process"
 
     def __enter__(self) -> TaskPool:
+        self._depth += 1
+        if self._depth > 1:
+            return self
         if self.client is None and self.scheduler is not None:
             from distributed import Client
 
@@ -74,6 +80,7 @@ class TaskPool:
                 # DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT) for the scheduler.
                 self.client = Client(self.scheduler)
             except (OSError, TimeoutError) as exc:
+                self._depth -= 1
                 raise SchedulerError(
                     f"cannot reach the Dask scheduler at {self.scheduler}: {exc}"
                 ) from None
@@ -83,6 +90,9 @@ class TaskPool:
         return self
 
     def __exit__(self, *exc_info) -> None:
+        self._depth -= 1
+        if self._depth > 0:
+            return
         if self._pool is not None:
             self._pool.shutdown(cancel_futures=True)
             self._pool = None
