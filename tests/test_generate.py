@@ -101,3 +101,26 @@ def test_cli_reports_bad_input_in_one_line(tmp_path, capsys):
     )
     manifest = json.loads((tmp_path / "y" / "manifest.json").read_text())
     assert [t["class_id"] for t in manifest["trials"]] == [0, 0]
+
+
+def test_bags_are_zstd_chunks_by_default_and_read_the_same(tmp_path):
+    from mcap.reader import make_reader
+
+    small = generate.generate(tmp_path / "zstd", 2, seed=3, classes=[0, 5], progress=False)
+    plain = generate.generate(
+        tmp_path / "none", 2, seed=3, classes=[0, 5], progress=False, compression="none"
+    )
+    assert small["trials"] == plain["trials"] and small["compression"] == "zstd"
+    sizes = {}
+    for name in ("zstd", "none"):
+        (mcap_file,) = (tmp_path / name / "shard-00000").glob("*.mcap")
+        sizes[name] = mcap_file.stat().st_size
+        with mcap_file.open("rb") as f:
+            chunks = make_reader(f).get_summary().chunk_indexes
+        assert chunks and {c.compression for c in chunks} == {"zstd" if name == "zstd" else ""}
+    assert sizes["zstd"] < sizes["none"] / 3
+    a, b = _read_all(tmp_path / "zstd"), _read_all(tmp_path / "none")
+    for trial_id in a:
+        assert a[trial_id].sensors.tobytes() == b[trial_id].sensors.tobytes()
+    with pytest.raises(ValueError, match="different set"):  # no mixing in one set
+        generate.generate(tmp_path / "zstd", 2, seed=3, classes=[0, 5], compression="none")

@@ -2,8 +2,9 @@
 
 Draws a balanced set of trials (every requested class, nominal included, equally often),
 simulates them in parallel and writes them in shards: ``OUT/shard-00000/`` is a complete
-rosbag2 bag holding the same topics and messages the live sim node publishes, and
-``OUT/manifest.json`` lists every trial with its class, seed and settings.
+rosbag2 bag (mcap, zstd-compressed chunks by default) holding the same topics and messages
+the live sim node publishes, and ``OUT/manifest.json`` lists every trial with its class, seed
+and settings.
 
 Trial ``i`` of a run with seed ``S`` always gets the same class and seed (``trial_seed``), so a
 set is reproducible for any number of workers. A shard is written under a temporary name and
@@ -24,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from propanom_sim import catalog, parallel
+from propanom_sim import bags, catalog, parallel
 
 MANIFEST = "manifest.json"
 FORMAT = "propanom-generated-bags/1"
@@ -84,15 +85,15 @@ def simulate_plan(plan: TrialPlan):
     return settings, trial, run
 
 
-def build_shard(shard: int, plans: Sequence[TrialPlan]) -> tuple[dict[str, bytes], list[dict]]:
+def build_shard(
+    shard: int, plans: Sequence[TrialPlan], compression: str = "zstd"
+) -> tuple[dict[str, bytes], list[dict]]:
     """Simulate one shard into a private folder; returns its files' bytes and manifest entries.
 
     Runs on a worker: nothing is written where the caller can see it, so a task that dies
     or runs twice leaves no trace, and the caller writes each shard once (:func:`store_shard`).
     """
     import tempfile
-
-    from propanom_sim import bags
 
     entries = []
 
@@ -117,7 +118,7 @@ def build_shard(shard: int, plans: Sequence[TrialPlan]) -> tuple[dict[str, bytes
     with tempfile.TemporaryDirectory(prefix="propanom-shard-") as tmp:
         # rosbags names the .mcap file after its folder: build under the final name.
         folder = Path(tmp) / shard_name(shard)
-        bags.write_runs(folder, runs())
+        bags.write_runs(folder, runs(), compression)
         files = {path.name: path.read_bytes() for path in sorted(folder.iterdir())}
     files["trials.json"] = json.dumps(entries, indent=1).encode()
     return files, entries
@@ -138,9 +139,11 @@ def store_shard(out: Path, shard: int, files: dict[str, bytes]) -> bool:
     return True
 
 
-def write_shard(out: Path, shard: int, plans: Sequence[TrialPlan]) -> list[dict]:
+def write_shard(
+    out: Path, shard: int, plans: Sequence[TrialPlan], compression: str = "zstd"
+) -> list[dict]:
     """Simulate and write one shard in this process; returns its manifest entries."""
-    files, entries = build_shard(shard, plans)
+    files, entries = build_shard(shard, plans, compression)
     store_shard(out, shard, files)
     return entries
 
@@ -169,6 +172,7 @@ def generate(
     shard_size: int = 50,
     progress: bool = True,
     pool: parallel.TaskPool | None = None,
+    compression: str = "zstd",
 ) -> dict:
     """Generate a set into ``out`` (resuming if present); returns the manifest.
 
@@ -186,11 +190,14 @@ def generate(
         # As given: repeating a class weights it (e.g. more nominal runs for the detector).
         "classes": list(range(catalog.N_CLASSES)) if classes is None else [int(c) for c in classes],
         "shard_size": shard_size,
+        "compression": compression,
     }
     out.mkdir(parents=True, exist_ok=True)
     request_file = out / "request.json"
     if request_file.exists():
         previous = json.loads(request_file.read_text())
+        # Sets written before bags were compressed: either kind of shard reads the same.
+        previous.setdefault("compression", compression)
         if previous != request:
             raise ValueError(
                 f"{out} holds a different set ({previous}); choose another --out or delete it"
@@ -213,7 +220,8 @@ def generate(
             disable=not progress,
         ) as bar,
     ):
-        for k, (files, _entries) in pool.map(build_shard, {k: (k, shards[k]) for k in todo}):
+        tasks = {k: (k, shards[k], compression) for k in todo}
+        for k, (files, _entries) in pool.map(build_shard, tasks):
             if not store_shard(out, k, files):
                 raise RuntimeError(f"{shard_name(k)} was delivered twice")  # pragma: no cover
             bar.update(len(shards[k]))
@@ -254,6 +262,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parallel.add_arguments(parser, workers=os.cpu_count() or 1)
     parser.add_argument("--shard-size", type=int, default=50, help="trials per bag (default 50)")
+    parser.add_argument(
+        "--compression",
+        choices=bags.COMPRESSIONS,
+        default="zstd",
+        help="mcap chunk compression of the bags (default zstd)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     pool = parallel.TaskPool(workers=args.workers, scheduler=args.scheduler)
@@ -270,6 +284,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 shard_size=args.shard_size,
                 progress=not args.quiet,
                 pool=pool,
+                compression=args.compression,
             )
     except (ValueError, parallel.SchedulerError) as exc:
         print(f"propanom-generate: error: {exc}", file=sys.stderr)
