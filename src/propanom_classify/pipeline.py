@@ -394,9 +394,11 @@ def summary_lines(summary: dict) -> list[str]:
         d = summary["detection_delay_s"]
         lines.append(f"detection delay: {'not detected' if d is None else f'{d:.2f} s'}")
     if "first_reported_class" in summary:
+        at = summary["first_report_s"]
         lines.append(
-            f"first reported class: {summary['first_reported_class']} "
-            f"at {summary['first_report_s']}"
+            "first reported class: none"
+            if at is None
+            else f"first reported class: {summary['first_reported_class']} at {at:.2f} s"
         )
     for key in ("detector_vs_truth", "classifier_vs_truth_macro"):
         if key in summary:
