@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -37,11 +39,15 @@ def run_one(name: str, quick: bool, timeout_s: float, tmp: Path) -> tuple[list[R
     cmd = [sys.executable, str(HERE / f"{name}.py"), "--json", str(out)]
     cmd += ["--quick"] if quick else []
     with log.open("w") as f:
+        # Its own session, so a timeout stops what it started too (a LocalCluster's workers).
+        proc = subprocess.Popen(
+            cmd, cwd=REPO, stdout=f, stderr=subprocess.STDOUT, start_new_session=True
+        )
         try:
-            rc = subprocess.run(
-                cmd, cwd=REPO, stdout=f, stderr=subprocess.STDOUT, timeout=timeout_s
-            ).returncode
+            rc = proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
             rc = None
     if rc != 0 or not out.is_file():
         tail = "\n".join(log.read_text(errors="replace").splitlines()[-25:])
@@ -100,6 +106,8 @@ def main(argv: list[str] | None = None) -> int:
     names = benches()
     parser.add_argument("only", nargs="*", help=f"only these of {', '.join(names)}")
     args = parser.parse_args(argv)
+    if args.write and args.only:
+        parser.error("--write keeps the whole table: run every benchmark (no names) to write it")
     unknown = sorted(set(args.only) - set(names))
     if unknown:
         parser.error(f"unknown benchmark(s): {', '.join(unknown)}")

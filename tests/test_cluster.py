@@ -99,7 +99,7 @@ def test_a_killed_worker_loses_and_duplicates_nothing(cluster, tmp_path):
         except BaseException as exc:  # reported by the assertion below
             result["error"] = exc
 
-    runner = threading.Thread(target=run)
+    runner = threading.Thread(target=run, daemon=True)
     runner.start()
     deadline = time.monotonic() + DEADLINE_S
     victim = None
@@ -112,6 +112,7 @@ def test_a_killed_worker_loses_and_duplicates_nothing(cluster, tmp_path):
     os.kill(pids[victim], signal.SIGKILL)
     runner.join(DEADLINE_S)
     assert not runner.is_alive() and "error" not in result, result.get("error")
+    cluster.wait_for_workers(2, timeout=DEADLINE_S)  # the nanny restarts it, for the next tests
 
     manifest = result["manifest"]
     indices = [t["index"] for t in manifest["trials"]]
@@ -122,7 +123,7 @@ def test_a_killed_worker_loses_and_duplicates_nothing(cluster, tmp_path):
     assert not (out / ".partial").exists()
     # the run says which tasks ran again, and where
     assert pool.retried and {r.worker for r in pool.retried} == {victim}
-    summary = pool.retry_summary(generate.shard_name)
+    summary = pool.retry_summary()
     assert victim in summary and "shard-" in summary and "kept once" in summary
     # and the output is what an undisturbed run writes
     generate.generate(tmp_path / "calm", 16, seed=7, shard_size=2, progress=False)
@@ -164,9 +165,16 @@ def test_fit_and_relabel_on_the_cluster_are_the_same_bytes(cluster, trials, fold
     there = MDistanceDetector(cutoff_folds=folds).fit(nominal, pool=pool)
     assert _fit_bytes(here) == _fit_bytes(there)
 
+    local = parallel.TaskPool(workers=2)  # the local process pool, too
+    assert _fit_bytes(MDistanceDetector(cutoff_folds=folds).fit(nominal, pool=local)) == (
+        _fit_bytes(here)
+    )
+
     labels_here = detect_and_relabel(here, sensors, class_id, start, chunk_size=3)
     labels_there = detect_and_relabel(here, sensors, class_id, start, chunk_size=2, pool=pool)
     assert labels_here.tobytes() == labels_there.tobytes()
+    labels_local = detect_and_relabel(here, sensors, class_id, start, chunk_size=2, pool=local)
+    assert labels_here.tobytes() == labels_local.tobytes()
     assert (labels_here[class_id != catalog.NOMINAL] != catalog.NOMINAL).any()
     assert pool.retried == []
 
@@ -227,3 +235,40 @@ def test_nested_pools_share_one_connection(cluster):
         assert "2 workers, 2 threads" in pool.describe()
         assert dict(pool.map(pow, {k: (k, 2) for k in range(5)})) == {k: k * k for k in range(5)}
     assert pool.client is None and client.status == "closed"
+
+
+def test_a_task_that_cannot_run_there_is_one_schedulererror(cluster):
+    import importlib
+
+    pool = parallel.TaskPool(client=cluster)
+    with pytest.raises(parallel.SchedulerError, match=r"'probe' failed on Dask cluster.*Module"):
+        list(pool.map(importlib.import_module, {"probe": ("propanom_no_such_module",)}))
+
+
+def test_a_task_that_kills_every_worker_stops_the_run(cluster):
+    pool = parallel.TaskPool(client=cluster)
+    try:
+        with pytest.raises(parallel.SchedulerError, match="'suicide' killed every worker"):
+            list(pool.map(os._exit, {"suicide": (1,)}))
+        assert {r.task for r in pool.retried} == {"suicide"}
+    finally:
+        cluster.wait_for_workers(2, timeout=DEADLINE_S)
+
+
+def test_a_cluster_without_workers_is_refused():
+    with (
+        distributed.LocalCluster(
+            n_workers=0, host="127.0.0.1", dashboard_address=":0", silence_logs=50
+        ) as empty,
+        pytest.raises(parallel.SchedulerError, match="no workers after 1 s"),
+        parallel.TaskPool(scheduler=empty.scheduler_address, worker_timeout_s=1),
+    ):
+        pass
+
+
+def test_workers_with_other_versions_are_named():
+    here = parallel._versions()
+    assert here["propanom"] and here["numba"]  # installed, so compared
+    assert parallel.version_mismatch(here, dict(here)) == ""
+    there = {**here, "numba": "0.0"}
+    assert parallel.version_mismatch(here, there) == f"numba {here['numba']} here, 0.0 there"

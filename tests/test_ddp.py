@@ -32,7 +32,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 RUN_TIMEOUT_S = 120.0  # one torchrun start-up + 3 tiny epochs takes about 10 s here
 EPOCHS, BATCH, SEED, LR = 3, 5, 5, 1e-2
 #: 1 vs 2 ranks (same global batches, float summation order differs); measured on the 2-core
-#: CPU: losses 2.5e-7 relative, weights 6.9e-5 absolute (Adam turns rounding noise in tiny
+#: CPU: losses 1.7e-7 relative, weights 6.9e-5 absolute (Adam turns rounding noise in tiny
 #: gradients into steps up to lr), macro F1 equal (docs/classifier.md).
 LOSS_RTOL, WEIGHT_ATOL, F1_ATOL = 1e-5, 1e-3, 1e-3
 

@@ -21,10 +21,15 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from propanom_sim import catalog, parallel
+
+if TYPE_CHECKING:
+    from propanom_classify.dataset import Dataset
+    from propanom_detect import MDistanceDetector
 
 #: Defaults sized for the 90-minute budget on 2 CPU cores (docs/experiment.md).
 DEFAULT_TRIALS = 1000
@@ -63,7 +68,9 @@ def _save(out: Path, log: dict) -> None:
     (out / "experiment.json").write_text(json.dumps(log, indent=1, default=float))
 
 
-def _per_trial_steps(args: argparse.Namespace, out: Path, log: dict, cluster):
+def _per_trial_steps(
+    args: argparse.Namespace, out: Path, log: dict, cluster: parallel.TaskPool | None
+) -> tuple[Dataset, Path, MDistanceDetector]:
     """Generate, convert, fit the detector and relabel (each skipped where already done);
     returns the dataset, its path and the detector. ``cluster``: a connected TaskPool or None.
     """
@@ -125,13 +132,13 @@ def run(args: argparse.Namespace) -> dict:
 
     # Per-trial work (generate, fit, relabel) on the Dask cluster if given, else here.
     cluster = parallel.TaskPool(scheduler=args.scheduler) if args.scheduler else None
-    with cluster if cluster is not None else contextlib.nullcontext():
+    with cluster or contextlib.nullcontext():
         if cluster is not None:
-            print(f"propanom-experiment: per-trial work on {cluster.describe()}", file=sys.stderr)
+            parallel.say_where("propanom-experiment", cluster)
         ds, dataset_path, detector = _per_trial_steps(args, out, log, cluster)
     if cluster is not None and cluster.retried:
         log.setdefault("retried", []).append(cluster.retry_summary())
-        print(f"propanom-experiment: {cluster.retry_summary()}", file=sys.stderr)
+        parallel.say_retries("propanom-experiment", cluster)
     _save(out, log)
 
     todo = [
@@ -303,7 +310,7 @@ def _evaluated_at(log: dict) -> str:
     trained, evaluated = str(log.get("commit", ""))[:7], str(log.get("evaluation_commit", ""))[:7]
     if not evaluated or evaluated == trained:
         return ""
-    return f"; evaluated (`--reevaluate`) at `{evaluated}`"
+    return f"; evaluated at `{evaluated}`"
 
 
 def trial_figures(out: Path, ds, detector, models: dict) -> list[str]:

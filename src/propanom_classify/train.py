@@ -264,14 +264,15 @@ def shard_loss(
     bf16: bool = False,
     weight: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, float]:
-    """This rank's loss for the global batch ``idx``; (loss to backpropagate, batch mean loss).
+    """This rank's loss for the global batch ``idx``: (loss to backpropagate, this rank's share
+    of the batch's mean loss, a 0-d tensor; the shares of all ranks sum to the mean).
 
     The rank takes its slice of ``idx`` and returns its summed (weighted) cross-entropy times
     ``world_size / normalizer``, the whole batch's denominator: DDP's gradient mean over the
     ranks is then exactly the gradient of the whole batch's mean loss, however unevenly the
     trials (and their weights) fall. A rank left without trials (batch < ranks) still runs
     forward and backward, on the batch's first trial with a zero factor, so every rank joins
-    every gradient all-reduce. The batch mean loss (for the log) is reduced over the ranks.
+    every gradient all-reduce.
     """
     mine, factor = ranks.shard(idx), ranks.world_size / normalizer
     if len(mine) == 0:
@@ -286,8 +287,10 @@ def shard_loss(
         weight=weight,
         reduction="sum",
     )
-    (total,) = ranks.sum([loss_sum.item() if factor else 0.0])
-    return loss_sum * factor, total / normalizer
+    # This rank's share of the batch mean, kept on the device: summed over the ranks once per
+    # epoch, not per step (a step then costs no host sync beyond DDP's own all-reduce).
+    share = loss_sum.detach() * (1.0 if factor else 0.0) / normalizer
+    return loss_sum * factor, share
 
 
 @torch.no_grad()
@@ -457,6 +460,7 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
         model.train()
         t0 = time.perf_counter()
         tot, n_scored = 0.0, 0
+        tot_share = torch.zeros((), dtype=torch.float64, device=device)
         batches = _batches(train_idx, cfg.batch_size, np.random.default_rng([cfg.seed, epoch]))
         bar = tqdm(
             batches,
@@ -487,9 +491,14 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
             optim.zero_grad(set_to_none=True)
             loss.backward()
             optim.step()
-            tot += (loss.item() if value is None else value) * n
             n_scored += n
-            bar.set_postfix(loss=f"{tot / n_scored:.4f}")
+            if value is None:
+                tot += loss.item() * n
+                bar.set_postfix(loss=f"{tot / n_scored:.4f}")
+            else:  # the ranks' shares, reduced after the epoch
+                tot_share = tot_share + value * n
+        if ranks.distributed:
+            (tot,) = ranks.sum([float(tot_share)])
         train_s = time.perf_counter() - t0
         val_loss, val_f1 = validate(
             net,

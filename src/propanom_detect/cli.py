@@ -100,28 +100,18 @@ def fit_main(argv: Sequence[str] | None = None) -> int:
         )
         start = time.perf_counter()
         with pool, _progress_bar(len(det.specs), "fit windows") as bar:
-            _say_where("propanom-fit-detector", pool)
+            parallel.say_where("propanom-fit-detector", pool)
             det.fit(sensors, catalog.CHANNELS, progress=bar.update, pool=pool)
         det.save(args.out)
     except (ValueError, OSError, parallel.SchedulerError) as exc:
         print(f"propanom-fit-detector: error: {exc}", file=sys.stderr)
         return 1
-    _report_retries("propanom-fit-detector", pool)
+    parallel.say_retries("propanom-fit-detector", pool)
     print(
         f"fitted on {len(sensors)} nominal trials in {time.perf_counter() - start:.1f} s "
         f"from {'; '.join(origin)} -> {args.out}"
     )
     return 0
-
-
-def _say_where(tool: str, pool: parallel.TaskPool) -> None:
-    if pool.scheduler is not None:
-        print(f"{tool}: per-trial work on {pool.describe()}", file=sys.stderr)
-
-
-def _report_retries(tool: str, pool: parallel.TaskPool, name=str) -> None:
-    if pool.retried:
-        print(f"{tool}: {pool.retry_summary(name)}", file=sys.stderr)
 
 
 def relabel_dataset(
@@ -170,14 +160,14 @@ def relabel_main(argv: Sequence[str] | None = None) -> int:
     try:
         detector = MDistanceDetector.load(args.detector)
         with pool:
-            _say_where("propanom-relabel", pool)
+            parallel.say_where("propanom-relabel", pool)
             report, seconds = relabel_dataset(
                 args.dataset, detector, progress=not args.quiet, pool=pool
             )
     except (ValueError, OSError, parallel.SchedulerError) as exc:
         print(f"propanom-relabel: error: {exc}", file=sys.stderr)
         return 1
-    _report_retries("propanom-relabel", pool, lambda k: f"chunk {k}")
+    parallel.say_retries("propanom-relabel", pool)
     print(report.to_table())
     print(f"relabeled {args.dataset} in {seconds:.1f} s")
     if args.report:

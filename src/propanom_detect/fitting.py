@@ -113,6 +113,7 @@ class NominalSet:
 
     @property
     def n_trials(self) -> int:
+        """Nominal trials in all folds."""
         return sum(len(f) for f in self.folds)
 
     @classmethod
@@ -123,8 +124,9 @@ class NominalSet:
         folds, blocks = [], []
         for k in range(max(n_folds, 1)):
             idx = np.flatnonzero(fold == k)
-            folds.append(np.ascontiguousarray(xn[idx] - center))
-            xt = xn[idx].transpose(1, 2, 0)  # (P, n, N_k)
+            xk = xn[idx]
+            folds.append(np.ascontiguousarray(xk - center))
+            xt = xk.transpose(1, 2, 0)  # (P, n, N_k)
             blocks.append(
                 [
                     np.ascontiguousarray(xt[:, :, lo : lo + block])
@@ -179,6 +181,11 @@ def fit_window(
     from propanom_sim.parallel import TaskPool
 
     pool = TaskPool() if pool is None else pool
+    with pool:
+        return _fit_window(nominal, spec, theta, pool)
+
+
+def _fit_window(nominal: NominalSet, spec: WindowSpec, theta: float, pool: TaskPool):
     center, n_folds, n_trials = nominal.center, nominal.n_folds, nominal.n_trials
     # Task keys name the work (a lost worker's tasks are reported by key).
     sums_key = [f"window {spec.size} fold {k} sums" for k in range(len(nominal.folds))]

@@ -16,6 +16,7 @@ import numpy as np
 from propanom_sim.catalog import CLASSES, NOMINAL, SAMPLE_PERIOD
 
 if TYPE_CHECKING:
+    from propanom_detect.detector import MDistanceDetector
     from propanom_sim.parallel import TaskPool
 
 
@@ -152,7 +153,10 @@ def relabel_report(
 
 
 def relabel_chunk(
-    detector, sensors: np.ndarray, class_id: np.ndarray, anomaly_start_index: np.ndarray
+    detector: MDistanceDetector,
+    sensors: np.ndarray,
+    class_id: np.ndarray,
+    anomaly_start_index: np.ndarray,
 ) -> np.ndarray:
     """Relabeled labels ``(M, n)`` of a chunk of anomalous trials: one task of a relabel run."""
     anom = detector.anomalous(np.asarray(sensors), chunk_size=64)
@@ -186,10 +190,15 @@ def detect_and_relabel(
     if progress is not None and len(idx) < n_trials:
         progress(n_trials - len(idx))
     chunks = [idx[lo : lo + chunk_size] for lo in range(0, len(idx), chunk_size)]
-    shared = pool.share(detector)
-    tasks = ((k, (shared, sensors[sel], class_id[sel], start[sel])) for k, sel in enumerate(chunks))
-    for k, chunk_labels in pool.map(relabel_chunk, tasks):
-        labels[chunks[k]] = chunk_labels
-        if progress is not None:
-            progress(len(chunks[k]))
+    with pool:
+        shared = pool.share(detector)
+        tasks = (
+            (f"relabel chunk {k}", (shared, sensors[sel], class_id[sel], start[sel]))
+            for k, sel in enumerate(chunks)
+        )
+        for key, chunk_labels in pool.map(relabel_chunk, tasks):
+            sel = chunks[int(key.rsplit(" ", 1)[1])]
+            labels[sel] = chunk_labels
+            if progress is not None:
+                progress(len(sel))
     return labels

@@ -32,7 +32,7 @@ class BagError(ValueError):
 COMPRESSIONS = ("zstd", "none")
 
 
-def open_writer(path: Path, compression: str = "none") -> Writer:
+def open_writer(path: Path, compression: str = "zstd") -> Writer:
     """A rosbag2 v9 writer with mcap storage (what `ros2 bag record` writes in Jazzy)."""
     if compression not in COMPRESSIONS:
         raise ValueError(

@@ -125,10 +125,16 @@ def build_shard(
 
 
 def store_shard(out: Path, shard: int, files: dict[str, bytes]) -> bool:
-    """Write a built shard into ``out`` atomically; False if it is already there."""
+    """Write a built shard into ``out`` atomically; False if a complete one is already there.
+
+    A folder of that name without its bag (not written by this module, which renames
+    complete shards into place) is replaced.
+    """
     final = out / shard_name(shard)
     if final.exists():
-        return False
+        if _is_complete(final):
+            return False
+        shutil.rmtree(final)
     partial = out / ".partial" / shard_name(shard)
     if partial.exists():
         shutil.rmtree(partial)
@@ -139,28 +145,19 @@ def store_shard(out: Path, shard: int, files: dict[str, bytes]) -> bool:
     return True
 
 
-def write_shard(
-    out: Path, shard: int, plans: Sequence[TrialPlan], compression: str = "zstd"
-) -> list[dict]:
-    """Simulate and write one shard in this process; returns its manifest entries."""
-    files, entries = build_shard(shard, plans, compression)
-    store_shard(out, shard, files)
-    return entries
-
-
 def _json_float(value) -> float | None:
     if value is None or not np.isfinite(value):
         return None
     return float(value)
 
 
+def _is_complete(path: Path) -> bool:
+    return (path / "trials.json").is_file() and (path / "metadata.yaml").is_file()
+
+
 def completed_shards(out: Path) -> set[int]:
     """Shards already on disk (renamed into place, so complete)."""
-    done = set()
-    for path in out.glob("shard-*"):
-        if (path / "trials.json").is_file() and (path / "metadata.yaml").is_file():
-            done.add(int(path.name.split("-")[1]))
-    return done
+    return {int(path.name.split("-")[1]) for path in out.glob("shard-*") if _is_complete(path)}
 
 
 def generate(
@@ -196,8 +193,9 @@ def generate(
     request_file = out / "request.json"
     if request_file.exists():
         previous = json.loads(request_file.read_text())
-        # Sets written before bags were compressed: either kind of shard reads the same.
-        previous.setdefault("compression", compression)
+        if "compression" not in previous:  # written before bags were compressed: stay plain
+            request["compression"] = compression = previous["compression"] = "none"
+            request_file.write_text(json.dumps(request, indent=1))
         if previous != request:
             raise ValueError(
                 f"{out} holds a different set ({previous}); choose another --out or delete it"
@@ -220,10 +218,12 @@ def generate(
             disable=not progress,
         ) as bar,
     ):
-        tasks = {k: (k, shards[k], compression) for k in todo}
-        for k, (files, _entries) in pool.map(build_shard, tasks):
+        # Keyed by name: a lost worker's tasks are reported by key.
+        tasks = {shard_name(k): (k, shards[k], compression) for k in todo}
+        for name, (files, _entries) in pool.map(build_shard, tasks):
+            k = int(name.split("-")[1])
             if not store_shard(out, k, files):
-                raise RuntimeError(f"{shard_name(k)} was delivered twice")  # pragma: no cover
+                raise RuntimeError(f"{name} was delivered twice")  # pragma: no cover
             bar.update(len(shards[k]))
     shutil.rmtree(out / ".partial", ignore_errors=True)
     return write_manifest(out, request)
@@ -273,8 +273,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     pool = parallel.TaskPool(workers=args.workers, scheduler=args.scheduler)
     try:
         with pool:
-            if args.scheduler:
-                print(f"propanom-generate: simulating on {pool.describe()}", file=sys.stderr)
+            parallel.say_where("propanom-generate", pool)
             manifest = generate(
                 args.out,
                 args.trials,
@@ -286,14 +285,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                 pool=pool,
                 compression=args.compression,
             )
-    except (ValueError, parallel.SchedulerError) as exc:
+    except (ValueError, OSError, parallel.SchedulerError) as exc:
         print(f"propanom-generate: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("propanom-generate: interrupted; run the same command to resume", file=sys.stderr)
         return 130
-    if pool.retried:
-        print(f"propanom-generate: {pool.retry_summary(shard_name)}", file=sys.stderr)
+    parallel.say_retries("propanom-generate", pool)
     print(f"{manifest['n_trials']} trials in {len(shard_paths(args.out))} bags under {args.out}")
     return 0
 

@@ -4,9 +4,10 @@ The batch tools (``propanom-generate``, ``propanom-fit-detector``, ``propanom-re
 ``propanom-experiment``) split their work into tasks that are pure functions of their
 arguments, and combine the results on the caller in a fixed order. That makes the output the
 same bytes whoever ran the tasks: one process, ``workers`` local processes, or the workers of
-a Dask distributed cluster given by ``scheduler`` (``tcp://host:8786``). Workers need only the
-installed package: tasks carry their data and return their results, nothing is shared
-through a filesystem.
+a Dask distributed cluster given by ``scheduler`` (``tcp://host:8786``), provided the workers
+run the same versions of the packages that compute (checked on connecting, :data:`PINNED`).
+Workers need only the installed package: tasks carry their data and return their results,
+nothing is shared through a filesystem.
 
 On a cluster a worker can die mid-task. Dask then runs the task again on another worker (up
 to ``distributed.scheduler.allowed-failures`` times); the caller receives each result once
@@ -15,15 +16,36 @@ and :attr:`TaskPool.retried` names the tasks that were re-run, and on which lost
 
 from __future__ import annotations
 
+import contextlib
+import itertools
+import multiprocessing
+import pickle
+import sys
+import time
 import uuid
 from collections.abc import Callable, Hashable, Iterable, Iterator, Mapping
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, CancelledError, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any
 
+#: Distributions whose versions decide the bytes of a result: workers must match the caller.
+PINNED = ("propanom", "numpy", "numba", "scipy", "rosbags", "backports.zstd", "mcap")
+#: Seconds a run waits for a cluster with no workers (at the start, or after losing them all).
+WORKER_TIMEOUT_S = 60.0
+#: Failures of a task's environment rather than of its inputs: reported in one line.
+_ENVIRONMENT_ERRORS = (
+    ImportError,
+    pickle.PickleError,
+    EOFError,
+    BrokenProcessPool,
+    CancelledError,
+)
+
 
 class SchedulerError(RuntimeError):
-    """The Dask scheduler could not be reached, or a task kept killing its workers."""
+    """The cluster cannot run the work: unreachable, no workers, other package versions, or a
+    task that failed for reasons of its environment (or kept killing its workers)."""
 
 
 @dataclass(frozen=True)
@@ -38,20 +60,24 @@ class Retry:
 class TaskPool:
     """Runs tasks in-process (``workers <= 1``), on local processes, or on a Dask cluster.
 
-    Use as a context manager; nested ``with`` blocks share one connection (or process
-    pool), released when the outermost ends. ``client`` lets a caller pass a connected
-    ``distributed.Client`` instead of an address (tests, notebooks); it is not closed.
+    Use as a context manager; nested ``with`` blocks share one connection (or process pool),
+    released when the outermost ends, and :meth:`map` enters it for its own duration if the
+    caller did not. ``client`` lets a caller pass a connected ``distributed.Client`` instead of
+    an address (tests, notebooks); it is not closed. Task keys (the ``tasks`` mapping's keys)
+    should say what the task is: they name the tasks that ran again after a worker was lost.
     """
 
     workers: int = 1
     scheduler: str | None = None
     client: Any = None
+    worker_timeout_s: float = WORKER_TIMEOUT_S
     retried: list[Retry] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self._pool: ProcessPoolExecutor | None = None
         self._own_client = False
-        self._run = uuid.uuid4().hex[:8]
+        self._run = uuid.uuid4().hex
+        self._keys = itertools.count()  # unique Dask keys over every map of this pool
         self._shared: dict[int, tuple[Any, Any]] = {}
         self._depth = 0  # nested with-blocks
 
@@ -72,22 +98,61 @@ class TaskPool:
         self._depth += 1
         if self._depth > 1:
             return self
-        if self.client is None and self.scheduler is not None:
-            from distributed import Client
-
-            try:
-                # Waits distributed.comm.timeouts.connect (30 s; environment variable
-                # DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT) for the scheduler.
-                self.client = Client(self.scheduler)
-            except (OSError, TimeoutError) as exc:
-                self._depth -= 1
-                raise SchedulerError(
-                    f"cannot reach the Dask scheduler at {self.scheduler}: {exc}"
-                ) from None
-            self._own_client = True
-        elif self.client is None and self.workers > 1:
-            self._pool = ProcessPoolExecutor(max_workers=self.workers)
+        try:
+            if self.client is None and self.scheduler is not None:
+                self._connect()
+            elif self.client is None and self.workers > 1:
+                # forkserver: children start clean, whatever threads (numba, OpenMP) the
+                # caller has running.
+                self._pool = ProcessPoolExecutor(
+                    max_workers=self.workers, mp_context=multiprocessing.get_context("forkserver")
+                )
+        except BaseException:
+            self._depth -= 1
+            raise
         return self
+
+    def _connect(self) -> None:
+        from distributed import Client
+
+        try:
+            # Waits distributed.comm.timeouts.connect (30 s; environment variable
+            # DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT) for the scheduler.
+            self.client = Client(self.scheduler)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise SchedulerError(
+                f"cannot reach the Dask scheduler at {self.scheduler}: {exc}"
+            ) from None
+        self._own_client = True
+        try:
+            self._check_workers()
+        except BaseException:
+            self._close_client()
+            raise
+
+    def _check_workers(self) -> None:
+        """At least one worker within the timeout, and the caller's :data:`PINNED` versions."""
+        try:
+            self.client.wait_for_workers(1, timeout=self.worker_timeout_s)
+        except TimeoutError:
+            raise SchedulerError(
+                f"the Dask scheduler at {self.scheduler} has no workers after "
+                f"{self.worker_timeout_s:.0f} s"
+            ) from None
+        mine = _versions()
+        for worker, theirs in self.client.run(_versions).items():
+            differ = version_mismatch(mine, theirs)
+            if differ:
+                raise SchedulerError(
+                    f"worker {worker} runs other package versions ({differ}): results would "
+                    "not be the same bytes; install the same environment on the workers"
+                )
+
+    def _close_client(self) -> None:
+        if self._own_client:
+            self.client.close()
+            self.client = None
+            self._own_client = False
 
     def __exit__(self, *exc_info) -> None:
         self._depth -= 1
@@ -97,18 +162,18 @@ class TaskPool:
             self._pool.shutdown(cancel_futures=True)
             self._pool = None
         self._shared.clear()
-        if self._own_client:
-            self.client.close()
-            self.client = None
-            self._own_client = False
+        self._close_client()
 
     def share(self, value: Any) -> Any:
-        """A handle to pass ``value`` (a detector) to many tasks.
+        """A handle to pass ``value`` (a detector) to many tasks of this ``with`` block.
 
         On a cluster it is sent to every worker (so a lost worker loses no copy), once per
-        value and pool; elsewhere it is the value itself.
+        value object; elsewhere it is the value itself. Changing the value afterwards does
+        not change what the workers hold.
         """
         if self.client is None:
+            if self.scheduler is not None:
+                raise RuntimeError("TaskPool.share() needs the pool's with block (connected)")
             return value
         if id(value) not in self._shared:
             handle = self.client.scatter(value, broadcast=True, hash=False)
@@ -126,123 +191,197 @@ class TaskPool:
         Results come as tasks finish (in order in-process); every key is yielded exactly once.
         ``tasks`` is consumed lazily, a few tasks ahead of the running ones, so a generator
         can read each task's data (a memmap chunk) only when it is sent. A task's arguments
-        travel with it: keep each to tens of MB and let the number of tasks carry the volume.
-        ``progress(key, result)`` is called before each yield.
+        travel with it (and stay on the scheduler while it runs): keep each to tens of MB and
+        let the number of tasks carry the volume. ``progress(key, result)`` is called before
+        each yield. A task that fails for reasons of its environment (a worker without the
+        package, a killed local process) raises :class:`SchedulerError`.
         """
         items = iter(tasks.items() if isinstance(tasks, Mapping) else tasks)
-        if self.client is None and self._pool is None:
-            for key, args in items:
-                result = fn(*args)
-                if progress is not None:
-                    progress(key, result)
-                yield key, result
-            return
+        with self:
+            if self.client is None and self._pool is None:
+                for key, args in items:
+                    result = fn(*args)
+                    if progress is not None:
+                        progress(key, result)
+                    yield key, result
+                return
+            yield from self._map_pool(fn, items, progress)
+
+    def _map_pool(self, fn, items, progress):
         if self.client is not None:
-            submit, wait_any, limit = self._dask_backend(fn)
+            import dask
+
+            backend = _DaskBackend(self, fn)
+            # Task data travels with the task (no shared filesystem, and a retry re-runs from
+            # it), so a task may be larger than Dask's 10 MB "large graph" warning.
+            config = dask.config.set({"distributed.admin.large-graph-warning-threshold": "1GB"})
         else:
-            pool = self._pool
-
-            def submit(key, fn, *args):
-                return pool.submit(fn, *args)
-
-            wait_any, limit = _wait_any, 2 * self.workers
-        started = self._now() if self.client is not None else 0.0
+            backend = _LocalBackend(self._pool, self.workers, fn)
+            config = contextlib.nullcontext()
         pending: dict[Any, Hashable] = {}
-        dask_keys: dict[str, Hashable] = {}  # to name the tasks a lost worker held
 
         def submit_next() -> None:
             item = next(items, None)
             if item is not None:
                 key, args = item
-                future = submit(key, fn, *args)
-                pending[future] = key
-                if self.client is not None:
-                    dask_keys[future.key] = key
+                pending[backend.submit(key, *args)] = key
 
-        for _ in range(limit):
-            submit_next()
-        try:
-            while pending:
-                for future in wait_any(pending):
-                    key = pending.pop(future)
-                    result = self._result(key, future)
-                    submit_next()
-                    if progress is not None:
-                        progress(key, result)
-                    yield key, result
-        finally:
-            for future in pending:
-                future.cancel()
-        if self.client is not None:
-            self.retried.extend(self._retries(dask_keys, started))
-
-    def _dask_backend(self, fn):
-        import dask
-        from distributed import wait as dask_wait
-
-        name = getattr(fn, "__name__", "task")
-        counter = iter(range(1 << 62))
-
-        def submit(key, fn, *args):
-            # Task data travels with the task (no shared filesystem, and a retry re-runs from
-            # it), so a task may be larger than Dask's 10 MB "large graph" warning.
-            with dask.config.set({"distributed.admin.large-graph-warning-threshold": "1GB"}):
-                return self.client.submit(
-                    fn, *args, key=f"propanom-{name}-{self._run}-{next(counter)}", pure=False
-                )
-
-        def wait_any(pending):
-            done = dask_wait(list(pending), return_when="FIRST_COMPLETED").done
-            return [f for f in pending if f in done]
-
-        threads = sum(self.client.nthreads().values()) or 1
-        return submit, wait_any, max(4, 2 * threads)
+        with config:
+            for _ in range(backend.limit):
+                submit_next()
+            try:
+                while pending:
+                    for future in backend.wait_any(pending):
+                        key = pending.pop(future)
+                        result = self._result(key, future)
+                        submit_next()
+                        if progress is not None:
+                            progress(key, result)
+                        yield key, result
+            finally:
+                for future in pending:
+                    future.cancel()
+                backend.finish()
 
     def _result(self, key: Hashable, future: Any) -> Any:
-        if self.client is None:
-            return future.result()
-        from distributed.client import FutureCancelledError
-        from distributed.scheduler import KilledWorker
-
         try:
             result = future.result()
-        except KilledWorker as exc:
+        except _ENVIRONMENT_ERRORS as exc:
             raise SchedulerError(
-                f"task {key!r} killed every worker it ran on ({exc}); giving up"
+                f"task {key!r} failed on {self.describe()}: {type(exc).__name__}: {exc}"
             ) from None
-        except FutureCancelledError:
-            raise SchedulerError(f"task {key!r} was cancelled on the cluster") from None
-        future.release()
+        except Exception as exc:
+            if self.client is not None:
+                _raise_cluster_error(key, exc)
+            raise
+        if self.client is not None:
+            future.release()
         return result
 
-    def _now(self) -> float:
-        return self.client.run_on_scheduler(_scheduler_time)
-
-    def _retries(self, ours: Mapping[str, Hashable], since: float) -> list[Retry]:
-        """Tasks that were running on (or whose result was held by) a worker that left."""
-        lost = self.client.run_on_scheduler(_lost_tasks, since=since, keys=list(ours))
-        return [Retry(ours[key], worker) for key, worker in lost]
-
-    def retry_summary(self, name: Callable[[Hashable], str] = str) -> str | None:
-        """One line naming the lost workers and the re-run tasks (``name(key)``), or None."""
+    def retry_summary(self) -> str | None:
+        """One line naming the lost workers and the re-run tasks, or None if none were."""
         if not self.retried:
             return None
         workers = sorted({r.worker for r in self.retried})
-        tasks = ", ".join(name(r.task) for r in self.retried)
+        tasks = ", ".join(str(r.task) for r in self.retried)
         return (
             f"{len(workers)} worker(s) lost ({', '.join(workers)}); rescheduled "
             f"{len(self.retried)} task(s) on the others: {tasks}; every result was kept once"
         )
 
 
-def _wait_any(pending: Iterable[Future]) -> set[Future]:
-    return wait(pending, return_when=FIRST_COMPLETED).done
+def _raise_cluster_error(key: Hashable, exc: Exception) -> None:
+    """Raise :class:`SchedulerError` for the cluster's own failures; return for others."""
+    from distributed.client import FutureCancelledError
+    from distributed.scheduler import KilledWorker
+
+    if isinstance(exc, KilledWorker):
+        raise SchedulerError(
+            f"task {key!r} killed every worker it ran on ({exc}); giving up"
+        ) from None
+    if isinstance(exc, FutureCancelledError):
+        raise SchedulerError(f"task {key!r} was cancelled on the cluster") from None
+
+
+class _LocalBackend:
+    """Submits to a local process pool."""
+
+    def __init__(self, pool: ProcessPoolExecutor, workers: int, fn: Callable[..., Any]) -> None:
+        self.pool, self.limit, self.fn = pool, 2 * workers, fn
+
+    def submit(self, key: Hashable, *args) -> Future:
+        return self.pool.submit(self.fn, *args)
+
+    def wait_any(self, pending: Iterable[Future]) -> set[Future]:
+        return wait(pending, return_when=FIRST_COMPLETED).done
+
+    def finish(self) -> None:
+        pass
+
+
+class _DaskBackend:
+    """Submits to a Dask cluster; watches for lost workers and for a cluster left empty."""
+
+    def __init__(self, pool: TaskPool, fn: Callable[..., Any]) -> None:
+        self.pool, self.client, self.fn = pool, pool.client, fn
+        self.name = getattr(fn, "__name__", "task")
+        threads = self.client.nthreads()
+        self.limit = max(4, 2 * sum(threads.values()))
+        self.workers = set(threads)
+        self.since = self.client.run_on_scheduler(_scheduler_time)
+        self.keys: dict[str, Hashable] = {}  # Dask key -> task key, to name lost tasks
+        self.reported: set[tuple[str, str]] = set()
+
+    def submit(self, key: Hashable, *args) -> Any:
+        dask_key = f"propanom-{self.name}-{self.pool._run}-{next(self.pool._keys)}"
+        self.keys[dask_key] = key
+        return self.client.submit(self.fn, *args, key=dask_key, pure=False)
+
+    def wait_any(self, pending: Mapping[Any, Hashable]) -> list[Any]:
+        from distributed import wait as dask_wait
+
+        empty_since = None
+        while True:
+            try:
+                done = dask_wait(list(pending), timeout=5.0, return_when="FIRST_COMPLETED").done
+            except TimeoutError:
+                done = set()
+            self._watch_workers()
+            if done:
+                return [f for f in pending if f in done]
+            if self.workers:
+                empty_since = None
+            elif empty_since is None:
+                empty_since = time.monotonic()
+            elif time.monotonic() - empty_since > self.pool.worker_timeout_s:
+                raise SchedulerError(
+                    f"{self.pool.describe()}: no workers left for "
+                    f"{self.pool.worker_timeout_s:.0f} s; run the same command to resume"
+                )
+
+    def _watch_workers(self) -> None:
+        """Read the lost tasks whenever a worker left (the scheduler's event log is finite)."""
+        now = set(self.client.nthreads())
+        if self.workers - now:
+            self._collect_retries()
+        self.workers = now
+
+    def _collect_retries(self) -> None:
+        lost = self.client.run_on_scheduler(_lost_tasks, since=self.since, keys=list(self.keys))
+        for dask_key, worker in lost:
+            if (dask_key, worker) not in self.reported:
+                self.reported.add((dask_key, worker))
+                self.pool.retried.append(Retry(self.keys[dask_key], worker))
+
+    def finish(self) -> None:
+        self._collect_retries()
+
+
+def version_mismatch(mine: Mapping[str, str | None], theirs: Mapping[str, str | None]) -> str:
+    """The :data:`PINNED` packages whose versions differ, e.g. ``numba 0.61 here, 0.60 there``
+    ('' when none do)."""
+    return ", ".join(
+        f"{name} {mine.get(name)} here, {theirs.get(name)} there"
+        for name in PINNED
+        if mine.get(name) != theirs.get(name)
+    )
+
+
+def _versions() -> dict[str, str | None]:
+    """Installed versions of :data:`PINNED` (None: not installed)."""
+    from importlib import metadata
+
+    out: dict[str, str | None] = {}
+    for name in PINNED:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
 
 
 def _scheduler_time(dask_scheduler=None) -> float:
-    from time import time
-
-    return time()
+    return time.time()
 
 
 def _lost_tasks(since: float, keys: list[str], dask_scheduler=None) -> list[tuple[str, str]]:
@@ -261,6 +400,18 @@ def _lost_tasks(since: float, keys: list[str], dask_scheduler=None) -> list[tupl
         held = set(event.get("processing-tasks", ())) | set(event.get("lost-computed-tasks", ()))
         lost += [(key, str(event.get("worker", "?"))) for key in sorted(held & wanted)]
     return lost
+
+
+def say_where(tool: str, pool: TaskPool) -> None:
+    """``TOOL: per-trial work on <where>`` on stderr, for runs on a cluster (inside ``with``)."""
+    if pool.client is not None:
+        print(f"{tool}: per-trial work on {pool.describe()}", file=sys.stderr)
+
+
+def say_retries(tool: str, pool: TaskPool) -> None:
+    """``TOOL: <retry summary>`` on stderr, if any task ran again."""
+    if pool.retried:
+        print(f"{tool}: {pool.retry_summary()}", file=sys.stderr)
 
 
 def add_arguments(parser, workers: int | None = None) -> None:
