@@ -201,26 +201,34 @@ def class_weights(labels: np.ndarray, indices: np.ndarray, kind: str) -> torch.T
 
 
 def scored_loss(
-    net: LSTMNet,
+    net: LSTMNet | torch.nn.Module,
     x: torch.Tensor,
     y: torch.Tensor,
     scheme: WindowScheme,
     *,
     bf16: bool = False,
     weight: torch.Tensor | None = None,
+    reduction: str = "mean",
 ) -> tuple[torch.Tensor, int]:
-    """Mean cross-entropy over the scored samples of every window; (loss, n scored samples).
+    """Cross-entropy over the scored samples of every window; (loss, n scored samples).
 
     Unscored samples (the first ``length - stride`` of each window, except per
     ``score_first``) never reach the loss, so their labels have no effect on it.
-    ``weight`` (per class) gives the weighted mean.
+    ``weight`` (per class) gives the weighted mean; ``reduction="sum"`` the (weighted) sum.
+    ``net`` is the network, or a module that returns its scored logits (DDP's wrapper).
     """
     plan = scheme.plan(x.shape[1])
     with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=bf16):
-        logits = predict_logits(net, x, scheme, scored=True)
+        if isinstance(net, LSTMNet):
+            logits = predict_logits(net, x, scheme, scored=True)
+        else:
+            logits = net(x)
     target = y[:, plan.tensors(y.device)["scored_samples"]]
     loss = F.cross_entropy(
-        logits.float().reshape(-1, logits.shape[-1]), target.reshape(-1), weight=weight
+        logits.float().reshape(-1, logits.shape[-1]),
+        target.reshape(-1),
+        weight=weight,
+        reduction=reduction,
     )
     return loss, target.numel()
 
@@ -263,7 +271,7 @@ def shard_loss(
     device: str,
     bf16: bool = False,
     weight: torch.Tensor | None = None,
-) -> tuple[torch.Tensor, float]:
+) -> tuple[torch.Tensor, torch.Tensor]:
     """This rank's loss for the global batch ``idx``: (loss to backpropagate, this rank's share
     of the batch's mean loss, a 0-d tensor; the shares of all ranks sum to the mean).
 
@@ -278,15 +286,7 @@ def shard_loss(
     if len(mine) == 0:
         mine, factor = idx[:1], 0.0
     x, y = _load(ds, labels, mine, device)
-    with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=bf16):
-        logits = model(x)
-    target = y[:, scheme.plan(x.shape[1]).tensors(y.device)["scored_samples"]]
-    loss_sum = F.cross_entropy(
-        logits.float().reshape(-1, logits.shape[-1]),
-        target.reshape(-1),
-        weight=weight,
-        reduction="sum",
-    )
+    loss_sum, _ = scored_loss(model, x, y, scheme, bf16=bf16, weight=weight, reduction="sum")
     # This rank's share of the batch mean, kept on the device: summed over the ranks once per
     # epoch, not per step (a step then costs no host sync beyond DDP's own all-reduce).
     share = loss_sum.detach() * (1.0 if factor else 0.0) / normalizer
