@@ -76,3 +76,8 @@ def test_summary_reports_alarm_report_and_scores(ros_context, twin_detector_file
     assert 0.0 <= summary["detector_vs_truth"]["f1"] <= 1.0
     assert "latency_ms" in summary and summary["latency_ms"]["p99"] > 0
     assert any(line.startswith("first alarm") for line in summary_lines(summary))
+    # a gated report needs the classifier and the detector at once: never before either
+    gated, plain = summary["first_gated_report_s"], summary["first_report_s"]
+    if gated is not None:
+        assert plain is not None and gated >= plain and gated >= summary["first_alarm_s"]
+    assert any("gated by the detector" in line for line in summary_lines(summary))

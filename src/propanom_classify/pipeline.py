@@ -351,7 +351,7 @@ def summarize(result: PipelineResult) -> dict:
         )
         out["detector_vs_truth"] = {"precision": p, "recall": r, "f1": f}
     if result.probabilities is not None:
-        from propanom_classify.metrics import first_reports
+        from propanom_classify.metrics import first_reports, gate_by_detector
 
         pred = np.argmax(result.probabilities, axis=1)
         cls, at = first_reports(pred[None], debounce=3)
@@ -359,6 +359,11 @@ def summarize(result: PipelineResult) -> dict:
         out["first_report_s"] = float(result.elapsed[at[0]]) if at[0] >= 0 else None
         if start is not None and at[0] >= 0:
             out["report_delay_s"] = float(result.elapsed[at[0]] - start)
+        # The same, only where the detector's final F_ovr > 1 (metrics.gate_by_detector).
+        gated = gate_by_detector(pred[None], (result.overall > 1.0)[None])
+        cls, at = first_reports(gated, debounce=3)
+        out["first_gated_class"] = catalog.CLASSES[cls[0]] if cls[0] >= 0 else None
+        out["first_gated_report_s"] = float(result.elapsed[at[0]]) if at[0] >= 0 else None
         if has_truth:
             labels = sorted(set(result.truth.tolist()) | set(pred.tolist()))
             p, r, f, _ = precision_recall_fscore_support(
@@ -393,13 +398,14 @@ def summary_lines(summary: dict) -> list[str]:
     if "detection_delay_s" in summary:
         d = summary["detection_delay_s"]
         lines.append(f"detection delay: {'not detected' if d is None else f'{d:.2f} s'}")
-    if "first_reported_class" in summary:
-        at = summary["first_report_s"]
-        lines.append(
-            "first reported class: none"
-            if at is None
-            else f"first reported class: {summary['first_reported_class']} at {at:.2f} s"
-        )
+    for key, what in (
+        ("first_report", "first reported class"),
+        ("first_gated_report", "first reported class gated by the detector"),
+    ):
+        if f"{key}_s" in summary:
+            at = summary[f"{key}_s"]
+            name = summary["first_reported_class" if key == "first_report" else "first_gated_class"]
+            lines.append(f"{what}: none" if at is None else f"{what}: {name} at {at:.2f} s")
     for key in ("detector_vs_truth", "classifier_vs_truth_macro"):
         if key in summary:
             s = summary[key]
