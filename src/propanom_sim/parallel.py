@@ -31,6 +31,8 @@ from typing import Any
 
 #: Distributions whose versions decide the bytes of a result: workers must match the caller.
 PINNED = ("propanom", "numpy", "numba", "scipy", "rosbags", "backports.zstd", "mcap")
+#: Modules the local pool's fork server imports once (the tasks' own, and what they import).
+PRELOAD = ("propanom_sim.generate", "propanom_detect.relabel", "propanom_detect.fitting")
 #: Seconds a run waits for a cluster with no workers (at the start, or after losing them all).
 WORKER_TIMEOUT_S = 60.0
 #: Failures of a task's environment rather than of its inputs: reported in one line.
@@ -102,11 +104,7 @@ class TaskPool:
             if self.client is None and self.scheduler is not None:
                 self._connect()
             elif self.client is None and self.workers > 1:
-                # forkserver: children start clean, whatever threads (numba, OpenMP) the
-                # caller has running.
-                self._pool = ProcessPoolExecutor(
-                    max_workers=self.workers, mp_context=multiprocessing.get_context("forkserver")
-                )
+                self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=_context())
         except BaseException:
             self._depth -= 1
             raise
@@ -268,6 +266,19 @@ class TaskPool:
             f"{len(workers)} worker(s) lost ({', '.join(workers)}); rescheduled "
             f"{len(self.retried)} task(s) on the others: {tasks}; every result was kept once"
         )
+
+
+def _context() -> multiprocessing.context.BaseContext:
+    """fork (children start at once, with the caller's modules and compiled kernels), unless
+    numba's parallel threads already run here: OpenMP is not fork-safe, so then forkserver,
+    with the task modules imported once in the server (the caller's ``__main__`` needs the
+    ``if __name__ == "__main__":`` guard, as for any forkserver or spawn pool)."""
+    parallel = sys.modules.get("numba.np.ufunc.parallel")
+    if parallel is None or not getattr(parallel, "_is_initialized", False):
+        return multiprocessing.get_context("fork")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(list(PRELOAD))  # no effect once the server runs
+    return ctx
 
 
 def _raise_cluster_error(key: Hashable, exc: Exception) -> None:
