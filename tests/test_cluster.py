@@ -272,3 +272,22 @@ def test_workers_with_other_versions_are_named():
     assert parallel.version_mismatch(here, dict(here)) == ""
     there = {**here, "numba": "0.0"}
     assert parallel.version_mismatch(here, there) == f"numba {here['numba']} here, 0.0 there"
+
+
+def test_local_pool_forks_unless_numba_threads_run_here():
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from propanom_sim import parallel\n"
+        "print(parallel._context().get_start_method())\n"
+        "from propanom_detect import MDistanceDetector\n"
+        "MDistanceDetector(cutoff_folds=0).fit(np.random.default_rng(0).normal(size=(6, 50, 2)))\n"
+        "print(parallel._context().get_start_method())\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=DEADLINE_S
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["fork", "forkserver"]
