@@ -283,7 +283,7 @@ def test_local_pool_forks_unless_numba_threads_run_here():
         "from propanom_sim import parallel\n"
         "print(parallel._context().get_start_method())\n"
         "from propanom_detect import MDistanceDetector\n"
-        "MDistanceDetector(cutoff_folds=0).fit(np.random.default_rng(0).normal(size=(6, 50, 2)))\n"
+        "MDistanceDetector(cutoff_folds=0).fit(np.random.default_rng(0).normal(size=(6, 300, 2)))\n"
         "print(parallel._context().get_start_method())\n"
     )
     out = subprocess.run(
