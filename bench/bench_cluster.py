@@ -114,9 +114,10 @@ def rows(quick: bool = True) -> list[Row]:
     """Dask against the process pool and this process; Dask 2 workers against 1."""
     n, shard = (40, 4) if quick else (160, 8)
     n_relabel = 768 if quick else 3072
-    inputs = _relabel_inputs(n_relabel)
-    _generate_rate(4, 2, workers=2)  # warm the caches and numba's
+    _generate_rate(4, 2)  # warm the caches and numba's, in this process
+    # The pool first: once the detector's parallel kernels ran here, the pool uses forkserver.
     local = _generate_rate(n, shard, workers=2)
+    inputs = _relabel_inputs(n_relabel)
     here, _ = _relabel_rates(inputs)
     rates = {}
     for workers in (1, 2):
