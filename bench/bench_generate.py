@@ -6,7 +6,8 @@ Rows, all measured in this run on this machine:
 - propanom-generate with 1 and with 2 worker processes (simulate, encode with the
   fixed-layout codec, write the bag);
 - the message encoding alone: the fixed-layout codec against serializing each message
-  through the rosbags typestore (the straightforward way), on the same trials.
+  through the rosbags typestore (the straightforward way), on the same trials;
+- propanom-bag2data (bags to the dataset) with 2 worker processes against this process.
 Target (issue 3): the paper's 15000 trials in under 10 minutes on 2 cores (25 trials/s; the
 paper took 11.4 h on 60 CPUs); the encoding should not be the bottleneck (its share of the
 1-worker generate time is shown).
@@ -134,6 +135,36 @@ def _encoding_row(n: int, generate_rate: float) -> Row:
     )
 
 
+def _bag2data_row(n: int) -> Row:
+    """propanom-bag2data on a generated set: 2 worker processes against this process."""
+    from propanom_classify import bag2data
+    from propanom_sim import generate, parallel
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-b2d-"))
+    try:
+        generate.generate(tmp / "set", n, seed=5, workers=2, shard_size=5, progress=False)
+        rates = {}
+        for workers in (1, 2):
+            start = time.perf_counter()
+            bag2data.convert(
+                [tmp / "set"],
+                tmp / f"ds-{workers}",
+                progress=False,
+                pool=parallel.TaskPool(workers=workers),
+            )
+            rates[workers] = n / (time.perf_counter() - start)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return row(
+        f"bag2data, 15000 trials (projected from {n})",
+        f"{15000 / rates[2] / 60:.1f} min, {rates[2]:.0f} trials/s (2 workers)",
+        f"{15000 / rates[1] / 60:.1f} min, {rates[1]:.0f} trials/s (this process)",
+        rates[2] / rates[1],
+        ">= 1.6x on 2 cores",
+        rates[2] / rates[1] >= 1.6,
+    )
+
+
 def rows(quick: bool = True) -> list[Row]:
     """The rows for bench/run.py. Each row is one ``_*_row`` function; a new comparison (say
     another executor against the process pool) is one more function and one more entry."""
@@ -143,6 +174,7 @@ def rows(quick: bool = True) -> list[Row]:
     return [
         _pool_row(rates, n),
         _encoding_row(8 if quick else 20, rates[1]),
+        _bag2data_row(60 if quick else 200),
     ]
 
 

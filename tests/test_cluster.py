@@ -291,3 +291,21 @@ def test_local_pool_forks_unless_numba_threads_run_here():
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["fork", "forkserver"]
+
+
+def test_bag2data_is_the_same_dataset_on_any_pool(cluster, tmp_path):
+    from propanom_classify import bag2data
+
+    generate.generate(tmp_path / "set", 9, seed=2, classes=[0, 4, 9], shard_size=2, progress=False)
+    pools = {
+        "here": None,
+        "local": parallel.TaskPool(workers=2),
+        "cluster": parallel.TaskPool(client=cluster),
+    }
+    for name, pool in pools.items():
+        ds, problems = bag2data.convert(
+            [tmp_path / "set"], tmp_path / name / "ds", progress=False, pool=pool
+        )
+        assert ds.n_trials == 9 and problems == []
+    files = {name: _files(tmp_path / name) for name in pools}
+    assert len(files["here"]) > 3 and files["here"] == files["local"] == files["cluster"]

@@ -93,7 +93,13 @@ def _per_trial_steps(
     dataset_path = out / "dataset"
     if not (dataset_path / "dataset.json").is_file():
         with _step("bag2data", log):
-            bag2data.convert([out / "bags"], dataset_path, split_seed=args.seed, overwrite=True)
+            bag2data.convert(
+                [out / "bags"],
+                dataset_path,
+                split_seed=args.seed,
+                overwrite=True,
+                pool=cluster or parallel.TaskPool(workers=args.workers),
+            )
     ds = Dataset.open(dataset_path)
     log["dataset"] = {"trials": ds.n_trials, **{k: len(v) for k, v in ds.split.items()}}
 

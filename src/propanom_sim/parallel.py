@@ -205,6 +205,28 @@ class TaskPool:
                 return
             yield from self._map_pool(fn, items, progress)
 
+    def map_ordered(
+        self,
+        fn: Callable[..., Any],
+        tasks: Mapping[Hashable, tuple] | Iterable[tuple[Hashable, tuple]],
+    ) -> Iterator[tuple[Hashable, Any]]:
+        """:meth:`map`, but the results in the order of ``tasks`` (buffered as they finish)."""
+        items = iter(tasks.items() if isinstance(tasks, Mapping) else tasks)
+        order: list[Hashable] = []
+
+        def recorded() -> Iterator[tuple[Hashable, tuple]]:
+            for key, args in items:
+                order.append(key)
+                yield key, args
+
+        done: dict[Hashable, Any] = {}
+        sent = 0
+        for key, result in self.map(fn, recorded()):
+            done[key] = result
+            while sent < len(order) and order[sent] in done:
+                yield order[sent], done.pop(order[sent])
+                sent += 1
+
     def _map_pool(self, fn, items, progress):
         if self.client is not None:
             import dask
