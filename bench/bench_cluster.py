@@ -84,7 +84,8 @@ def _relabel_inputs(n_anomalous: int):
     start = np.array(
         [round((trials[i]["anomaly_start"] or 0.0) / catalog.SAMPLE_PERIOD) for i in pick]
     )
-    return detector, sensors[pick], class_id[pick], start
+    # float32, as propanom-relabel reads them from the dataset (half the bytes of float64)
+    return detector, sensors[pick].astype(np.float32), class_id[pick], start
 
 
 def _relabel_rates(inputs, **pool_args) -> tuple[float, float]:
