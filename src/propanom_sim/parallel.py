@@ -32,7 +32,12 @@ from typing import Any
 #: Distributions whose versions decide the bytes of a result: workers must match the caller.
 PINNED = ("propanom", "numpy", "numba", "scipy", "rosbags", "backports.zstd", "mcap")
 #: Modules the local pool's fork server imports once (the tasks' own, and what they import).
-PRELOAD = ("propanom_sim.generate", "propanom_detect.relabel", "propanom_detect.fitting")
+PRELOAD = (
+    "propanom_sim.generate",
+    "propanom_classify.bag2data",
+    "propanom_detect.relabel",
+    "propanom_detect.fitting",
+)
 #: Seconds a run waits for a cluster with no workers (at the start, or after losing them all).
 WORKER_TIMEOUT_S = 60.0
 #: Failures of a task's environment rather than of its inputs: reported in one line.
