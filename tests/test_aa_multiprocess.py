@@ -69,8 +69,9 @@ def test_separate_processes_give_one_final_per_sample_equal_to_batch(
         stdout=log,
         stderr=subprocess.STDOUT,
     )
+    n = catalog.N_SAMPLES
+    incomplete = None
     try:
-        n = catalog.N_SAMPLES
         spin_until(
             lambda: (
                 collector.counts[interfaces.DETECTION.name] >= n
@@ -80,6 +81,8 @@ def test_separate_processes_give_one_final_per_sample_equal_to_batch(
             what=lambda: f"{n} finals and {n} class probabilities; got {collector.counts}",
         )
         executor.spin_once(timeout_sec=0.5)
+    except pytest.fail.Exception as exc:
+        incomplete = exc
     finally:
         for proc in (sim, detector, classifier):
             if proc.poll() is None:
@@ -90,6 +93,8 @@ def test_separate_processes_give_one_final_per_sample_equal_to_batch(
                     proc.kill()
                     proc.wait()
         log.close()
+    if incomplete is not None:  # with the nodes' own counts, logged as they exited
+        pytest.fail(f"{incomplete}\ngraph log:\n{(tmp_path / 'graph.log').read_text()[-4000:]}")
     assert collector.counts[interfaces.DETECTION.name] == n
     assert collector.counts[interfaces.CLASSIFICATION.name] == n
     assert collector.counts[interfaces.SENSORS.name] == n

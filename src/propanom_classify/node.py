@@ -127,6 +127,10 @@ class ClassifierNode(Node):
         n = self._expected.get(self._trial_id, catalog.N_SAMPLES)
         self.live = self._new_stream(max(n, offset + 1), offset)
 
+    def exit_counts(self) -> str:
+        """Frames received and probabilities published (logged when the node exits)."""
+        return f"{self.frames_received} sensor frames received, {self.published} published"
+
     def _on_trial(self, info) -> None:
         self._expected[info.trial_id] = int(info.n_samples)
         if info.sample_period > 0:

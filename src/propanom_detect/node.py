@@ -93,6 +93,10 @@ class DetectorNode(Node):
     def _publisher(self, topic: interfaces.Topic):
         return self.create_publisher(topic.msg_class(), topic.name, topic.qos.to_rclpy())
 
+    def exit_counts(self) -> str:
+        """Frames received and finals published (logged when the node exits)."""
+        return f"{self.frames_received} sensor frames received, {self.finals_published} finals"
+
     # -- callbacks ------------------------------------------------------------------------
     def _on_trial(self, info) -> None:
         self._expected[info.trial_id] = int(info.n_samples)

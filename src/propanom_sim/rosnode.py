@@ -5,6 +5,7 @@ Imports rclpy: only nodes and ROS tools import this module, never algorithm code
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -59,8 +60,17 @@ def spin(
                 executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:  # RCLError: a shutdown (SIGTERM) raced the executor's wait set
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
+            counts = getattr(node, "exit_counts", None)
+            if callable(counts):  # what went in and out, for whoever reads the log
+                if rclpy.ok():
+                    node.get_logger().info(f"exiting: {counts()}")
+                else:  # shut down by a signal: /rosout is gone, stderr is not
+                    print(f"[{node.get_name()}] exiting: {counts()}", file=sys.stderr)
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
