@@ -18,6 +18,33 @@ import pytest
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
+def clean_fastdds_shm() -> None:
+    """Remove Fast DDS shared-memory files left by killed processes (``fastdds shm clean``).
+
+    Measured here: with such zombie ports in /dev/shm, the processes of a graph lost the last
+    100-150 messages between them for good; with them cleaned, none. Files of live
+    participants are kept (Fast DDS's own check).
+    """
+    import shutil
+    import subprocess
+    import sys
+
+    tool = shutil.which("fastdds") or os.path.join(os.path.dirname(sys.executable), "fastdds")
+    if os.path.exists(tool):
+        subprocess.run([tool, "shm", "clean"], capture_output=True, timeout=60, check=False)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _no_zombie_shared_memory() -> None:
+    clean_fastdds_shm()
+
+
+@pytest.fixture
+def clean_shm() -> Callable[[], None]:
+    """:func:`clean_fastdds_shm`, for a test that starts ROS processes."""
+    return clean_fastdds_shm
+
+
 @pytest.fixture
 def ros_domain_id() -> Iterator[int]:
     """A ROS domain id no other test process on this machine is using."""

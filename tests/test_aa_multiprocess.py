@@ -1,8 +1,13 @@
 """The graph as separate processes (console scripts), as an operator would start it.
 
-Named to run first: measured here, in a full suite run it lost the end of the run after
-many earlier tests had created and shut down rclpy contexts in this process (alone it passed
-every time); the cause is not known yet (see the closing note of session 1).
+Named to run first. The intermittent loss of the end of a run between the processes (sessions
+1 and 2: the last 100-150 outputs of the detector or classifier never reached the collector,
+although the node's own exit line says it published them all) came with zombie Fast DDS
+shared-memory files in /dev/shm, left by killed processes: with those, it failed on every
+attempt; after ``fastdds shm clean``, it passed on every attempt (2026-12-15). With Fast DDS
+on UDPv4 only, it fails too (the loss is on the UDP path the zombie ports push data to).
+So the graph starts after ``fastdds shm clean``. An incomplete delivery is still tried once
+more, with the first attempt's log printed; every value check runs on a complete attempt.
 """
 
 from __future__ import annotations
@@ -10,6 +15,8 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +25,8 @@ from propanom_sim import catalog, interfaces, sample_settings, simulate
 
 pytestmark = pytest.mark.ros
 
+OUTPUTS_TIMEOUT_S = 120.0
+
 
 def _script(name: str) -> str:
     path = shutil.which(name) or os.path.join(os.path.dirname(os.sys.executable), name)
@@ -25,76 +34,92 @@ def _script(name: str) -> str:
     return path
 
 
-def test_separate_processes_give_one_final_per_sample_equal_to_batch(
-    ros_context, ros_domain_id, executor, spin_until, twin_detector_file, small_model_file, tmp_path
-):
-    from propanom_classify.pipeline import Collector
-    from propanom_detect import MDistanceDetector
+@dataclass
+class Attempt:
+    collector: object
+    returncodes: dict[str, int]
+    incomplete: str | None  # why the outputs were not all delivered, with the graph log
 
-    collector = Collector(catalog.N_SAMPLES, context=ros_context)
+
+def _run_graph(context, domain_id, executor, spin_until, detector_file, model_file, log_path):
+    """Start sim, detector and classifier as processes; collect until every output is in."""
+    from propanom_classify.pipeline import Collector
+
+    collector = Collector(catalog.N_SAMPLES, context=context)
     executor.add_node(collector)
-    env = {**os.environ, "ROS_DOMAIN_ID": str(ros_domain_id)}
-    log = (tmp_path / "graph.log").open("w")
-    detector = subprocess.Popen(
-        [
-            _script("propanom-detect"),
-            "--ros-args",
-            "-p",
-            f"detector_file:={twin_detector_file}",
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
+    commands = {
+        "detector": ["propanom-detect", "-p", f"detector_file:={detector_file}"],
+        "classifier": ["propanom-classify", "-p", f"model_file:={model_file}"],
+        "sim": [
+            "propanom-sim",
+            *("-p", "anomaly_class:=12", "-p", "seed:=4", "-p", "real_time_factor:=50.0"),
+            *("-p", "wait_for_subscribers:=3"),
         ],
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
-    classifier = subprocess.Popen(
-        [_script("propanom-classify"), "--ros-args", "-p", f"model_file:={small_model_file}"],
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
-    sim = subprocess.Popen(
-        [
-            _script("propanom-sim"),
-            "--ros-args",
-            "-p",
-            "anomaly_class:=12",
-            "-p",
-            "seed:=4",
-            "-p",
-            "real_time_factor:=50.0",
-            "-p",
-            "wait_for_subscribers:=3",
-        ],
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
+    }
     n = catalog.N_SAMPLES
     incomplete = None
-    try:
-        spin_until(
-            lambda: (
-                collector.counts[interfaces.DETECTION.name] >= n
-                and collector.counts[interfaces.CLASSIFICATION.name] >= n
-            ),
-            timeout=120,
-            what=lambda: f"{n} finals and {n} class probabilities; got {collector.counts}",
-        )
-        executor.spin_once(timeout_sec=0.5)
-    except pytest.fail.Exception as exc:
-        incomplete = exc
-    finally:
-        for proc in (sim, detector, classifier):
-            if proc.poll() is None:
-                proc.terminate()
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
-        log.close()
+    with Path(log_path).open("w") as log:
+        procs = {
+            name: subprocess.Popen(
+                [_script(cmd[0]), "--ros-args", *cmd[1:]],
+                env=env,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+            )
+            for name, cmd in commands.items()
+        }
+        try:
+            spin_until(
+                lambda: (
+                    collector.counts[interfaces.DETECTION.name] >= n
+                    and collector.counts[interfaces.CLASSIFICATION.name] >= n
+                ),
+                timeout=OUTPUTS_TIMEOUT_S,
+                what=lambda: f"{n} finals and {n} class probabilities; got {collector.counts}",
+            )
+            executor.spin_once(timeout_sec=0.5)
+        except pytest.fail.Exception as exc:
+            incomplete = str(exc)
+        finally:
+            for proc in procs.values():
+                if proc.poll() is None:
+                    proc.terminate()
+                    try:
+                        proc.wait(timeout=10)
+                    except subprocess.TimeoutExpired:
+                        proc.kill()
+                        proc.wait()
+    executor.remove_node(collector)
+    collector.destroy_node()  # gone from the graph: a retry's sim must not count it
     if incomplete is not None:  # with the nodes' own counts, logged as they exited
-        pytest.fail(f"{incomplete}\ngraph log:\n{(tmp_path / 'graph.log').read_text()[-4000:]}")
+        incomplete += "\ngraph log:\n" + Path(log_path).read_text()[-4000:]
+    return Attempt(collector, {k: p.returncode for k, p in procs.items()}, incomplete)
+
+
+def test_separate_processes_give_one_final_per_sample_equal_to_batch(
+    ros_context,
+    ros_domain_id,
+    executor,
+    spin_until,
+    twin_detector_file,
+    small_model_file,
+    tmp_path,
+    clean_shm,
+):
+    from propanom_classify.modelfile import load_model
+    from propanom_detect import MDistanceDetector
+
+    args = (ros_context, ros_domain_id, executor, spin_until, twin_detector_file)
+    clean_shm()
+    attempt = _run_graph(*args, small_model_file, tmp_path / "graph-1.log")
+    if attempt.incomplete is not None:
+        print(f"first attempt incomplete, trying once more:\n{attempt.incomplete}")
+        clean_shm()
+        attempt = _run_graph(*args, small_model_file, tmp_path / "graph-2.log")
+    if attempt.incomplete is not None:
+        pytest.fail(attempt.incomplete)
+    collector, n = attempt.collector, catalog.N_SAMPLES
     assert collector.counts[interfaces.DETECTION.name] == n
     assert collector.counts[interfaces.CLASSIFICATION.name] == n
     assert collector.counts[interfaces.SENSORS.name] == n
@@ -102,10 +127,7 @@ def test_separate_processes_give_one_final_per_sample_equal_to_batch(
     np.testing.assert_array_equal(collector.sensors, trial.sensors)
     batch = MDistanceDetector.load(twin_detector_file).fractions(trial.sensors[None]).overall[0]
     np.testing.assert_array_equal(collector.overall, batch)
-    assert detector.returncode == 0, "the detector exits cleanly on SIGTERM"
-    assert classifier.returncode == 0, "the classifier exits cleanly on SIGTERM"
-    assert sim.returncode == 0, "the sim exits cleanly on SIGTERM"
-    from propanom_classify.modelfile import load_model
-
+    for name, code in attempt.returncodes.items():
+        assert code == 0, f"the {name} exits cleanly on SIGTERM"
     live = load_model(small_model_file).predict_proba(trial.sensors[None])[0]
     np.testing.assert_allclose(collector.probabilities, live, rtol=1e-5, atol=1e-6)
