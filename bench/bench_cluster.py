@@ -23,6 +23,7 @@ import numpy as np
 
 from _table import Row, div, row
 from _table import main as bench_main
+from bench_generate import generate_rate
 
 WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}  # one core per worker process
 
@@ -45,22 +46,9 @@ def _cluster(n_workers: int):
 
 
 def _generate_rate(n: int, shard_size: int, **pool_args) -> float:
-    from propanom_sim import generate, parallel
+    from propanom_sim import parallel
 
-    out = Path(tempfile.mkdtemp(prefix="bench-cluster-"))
-    try:
-        start = time.perf_counter()
-        generate.generate(
-            out / "set",
-            n,
-            seed=321,
-            shard_size=shard_size,
-            pool=parallel.TaskPool(**pool_args),
-            progress=False,
-        )
-        return n / (time.perf_counter() - start)
-    finally:
-        shutil.rmtree(out, ignore_errors=True)
+    return generate_rate(n, shard_size=shard_size, pool=parallel.TaskPool(**pool_args), seed=321)
 
 
 def _relabel_inputs(n_anomalous: int):

@@ -24,11 +24,14 @@ from pathlib import Path
 from _table import Row, row
 from _table import main as bench_main
 
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 TARGET_RATE = 15000 / 600  # trials/s: 15000 trials in 10 minutes
 
 
-def _generate_rate(n: int, workers: int) -> float:
+def generate_rate(
+    n: int, workers: int = 1, shard_size: int | None = None, pool=None, seed: int = 123
+) -> float:
+    """Trials/s of propanom-generate for ``n`` trials on ``workers`` local processes (or on
+    ``pool``, a TaskPool), into a temporary folder removed afterwards."""
     from propanom_sim import generate
 
     out = Path(tempfile.mkdtemp(prefix="bench-gen-"))
@@ -37,10 +40,11 @@ def _generate_rate(n: int, workers: int) -> float:
         generate.generate(
             out / "set",
             n,
-            seed=123,
+            seed=seed,
             workers=workers,
-            shard_size=max(1, n // (2 * workers)),
+            shard_size=shard_size or max(1, n // (2 * workers)),
             progress=False,
+            pool=pool,
         )
         return n / (time.perf_counter() - start)
     finally:
@@ -168,9 +172,10 @@ def _bag2data_row(n: int) -> Row:
 def rows(quick: bool = True) -> list[Row]:
     """The rows for bench/run.py. Each row is one ``_*_row`` function; a new comparison (say
     another executor against the process pool) is one more function and one more entry."""
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")  # before numba loads (not at import)
     n = 60 if quick else 200
-    _generate_rate(2, 1)  # compile and warm the caches
-    rates = {workers: _generate_rate(n, workers) for workers in (1, 2)}
+    generate_rate(2, 1)  # compile and warm the caches
+    rates = {workers: generate_rate(n, workers) for workers in (1, 2)}
     return [
         _pool_row(rates, n),
         _encoding_row(8 if quick else 20, rates[1]),
