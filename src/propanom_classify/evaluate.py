@@ -68,6 +68,13 @@ def predict_split(
     return pred, nll / count
 
 
+def detector_flags(detector, ds: Dataset, indices: np.ndarray) -> np.ndarray:
+    """``(M, T)`` bool: the detector's final ``F_ovr > 1`` on trials ``indices``, 64 at a time."""
+    return np.concatenate(
+        [detector.anomalous(ds.sensors[indices[i : i + 64]]) for i in range(0, len(indices), 64)]
+    )
+
+
 def evaluate(
     model: Classifier,
     ds: Dataset,
@@ -80,10 +87,12 @@ def evaluate(
     max_trials: int | None = None,
     progress: bool = False,
     detector=None,
+    anomalous: np.ndarray | None = None,
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Metrics dict (JSON-ready) and the arrays behind the figures (confusion counts, delays).
 
-    With a fitted ``detector`` (MDistanceDetector) the 'gated' variant is added.
+    With a fitted ``detector`` (MDistanceDetector) the 'gated' variant is added; its flags on
+    the split (:func:`detector_flags`) may be given as ``anomalous`` when already computed.
     """
     if split not in SPLITS:
         raise CliError(f"--split must be one of {SPLITS}, got {split!r}")
@@ -119,12 +128,8 @@ def evaluate(
         "first_report": reports,
     }
     if detector is not None:
-        anomalous = np.concatenate(
-            [
-                detector.anomalous(ds.sensors[indices[i : i + 64]])
-                for i in range(0, len(indices), 64)
-            ]
-        )
+        if anomalous is None:
+            anomalous = detector_flags(detector, ds, indices)
         y_gated = gate_by_detector(y_pred, anomalous)
         gated_reports = trial_reports(y_gated, class_ids, start[indices], ds.times, debounce)
         gated_reports.pop("per_trial")

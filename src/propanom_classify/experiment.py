@@ -213,10 +213,12 @@ def run(args: argparse.Namespace) -> dict:
         return log
     with _step("evaluate", log):
         results = {}
+        # The detector's flags on the test split, once for the four evaluations.
+        flags = evaluate.detector_flags(detector, ds, ds.split["test"])
         for model_labels, model in models.items():
             for eval_labels in ("truth", "relabeled"):
                 res, arrays = evaluate.evaluate(
-                    model, ds, split="test", labels=eval_labels, detector=detector
+                    model, ds, split="test", labels=eval_labels, detector=detector, anomalous=flags
                 )
                 key = f"{model_labels}-model/{eval_labels}-labels"
                 results[key] = res

@@ -189,15 +189,17 @@ def detect_and_relabel(
     idx = np.flatnonzero(class_id != NOMINAL)
     if progress is not None and len(idx) < n_trials:
         progress(n_trials - len(idx))
-    chunks = [idx[lo : lo + chunk_size] for lo in range(0, len(idx), chunk_size)]
+    chunks = {
+        f"relabel chunk {k}": idx[lo : lo + chunk_size]
+        for k, lo in enumerate(range(0, len(idx), chunk_size))
+    }
     with pool:
         shared = pool.share(detector)
         tasks = (
-            (f"relabel chunk {k}", (shared, sensors[sel], class_id[sel], start[sel]))
-            for k, sel in enumerate(chunks)
+            (key, (shared, sensors[sel], class_id[sel], start[sel])) for key, sel in chunks.items()
         )
         for key, chunk_labels in pool.map(relabel_chunk, tasks):
-            sel = chunks[int(key.rsplit(" ", 1)[1])]
+            sel = chunks[key]
             labels[sel] = chunk_labels
             if progress is not None:
                 progress(len(sel))

@@ -219,9 +219,10 @@ def generate(
         ) as bar,
     ):
         # Keyed by name: a lost worker's tasks are reported by key.
-        tasks = {shard_name(k): (k, shards[k], compression) for k in todo}
+        index = {shard_name(k): k for k in todo}
+        tasks = {name: (k, shards[k], compression) for name, k in index.items()}
         for name, (files, _entries) in pool.map(build_shard, tasks):
-            k = int(name.split("-")[1])
+            k = index[name]
             if not store_shard(out, k, files):
                 raise RuntimeError(f"{name} was delivered twice")  # pragma: no cover
             bar.update(len(shards[k]))
