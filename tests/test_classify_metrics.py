@@ -25,7 +25,11 @@ def test_scores_match_hand_computed():
     p = (1 / 2 + 2 / 3 + 1) / 3
     r = (1 / 2 + 1 + 1 / 2) / 3
     f = (1 / 2 + 4 / 5 + 2 / 3) / 3
-    assert s["macro"] == pytest.approx({"precision": p, "recall": r, "f1": f})
+    # macro is over all 25 classes: the 22 absent ones count as zero, never dropped
+    assert s["macro"] == pytest.approx(
+        {"precision": 3 * p / N_CLASSES, "recall": 3 * r / N_CLASSES, "f1": 3 * f / N_CLASSES}
+    )
+    assert s["macro_present"] == pytest.approx({"precision": p, "recall": r, "f1": f})
     assert s["weighted"] == pytest.approx({"precision": p, "recall": r, "f1": f})  # equal support
     assert s["micro"] == pytest.approx({"precision": 4 / 6, "recall": 4 / 6, "f1": 4 / 6})
     pc = s["per_class"]
@@ -43,7 +47,17 @@ def test_weighted_differs_with_unequal_support():
     s = timestep_scores(np.array([0, 0, 0, 1]), np.array([0, 0, 1, 1]))
     # class 0: P 1 R 2/3 F 4/5 (support 3); class 1: P 1/2 R 1 F 2/3 (support 1)
     assert s["weighted"]["f1"] == pytest.approx((3 * 4 / 5 + 2 / 3) / 4)
-    assert s["macro"]["f1"] == pytest.approx((4 / 5 + 2 / 3) / 2)
+    assert s["macro"]["f1"] == pytest.approx((4 / 5 + 2 / 3) / N_CLASSES)
+    assert s["macro_present"]["f1"] == pytest.approx((4 / 5 + 2 / 3) / 2)
+
+
+def test_macro_counts_a_class_only_predicted_or_only_labeled_as_zero():
+    # class 7 predicted once where the label is 0: P 0, R 0 for 7 (no positives), counted
+    s = timestep_scores(np.array([0, 0, 0, 1]), np.array([0, 0, 7, 1]))
+    f0 = 2 * 1 * (2 / 3) / (1 + 2 / 3)
+    assert s["macro"]["f1"] == pytest.approx((f0 + 1.0) / N_CLASSES)
+    assert s["macro_present"]["f1"] == pytest.approx((f0 + 1.0) / 3)
+    assert s["per_class"][7]["precision"] == 0.0 and s["per_class"][7]["support"] == 0
 
 
 TIMES = np.arange(10, dtype=float)  # sample k at k seconds

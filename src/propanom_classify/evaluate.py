@@ -8,6 +8,8 @@ into DIR:
   per-trial first-report summary (first-reported-class accuracy, detection delay); with
   ``--detector FILE`` also 'gated' (metrics.gate_by_detector: a class only where the detector
   finds the sample off-nominal) with its own first-report summary;
+  ``operator`` (``operator_gated``): the per-run figures of metrics.operator_scores
+  (alarmed, first class right, delay, false alarms per nominal run);
 - ``trials.json``: per trial, its id, class, reported class, report time and delay;
 - ``confusion.png``, ``confusion_corrected.png``: row-normalized 25 x 25 matrices (Fig. 7);
 - ``first_report.png``: per-class first-report accuracy and the detection-delay histogram.
@@ -33,6 +35,7 @@ from propanom_classify.metrics import (
     correct_post_failure,
     gate_by_detector,
     normalize_rows,
+    operator_scores,
     timestep_scores,
     trial_reports,
 )
@@ -113,6 +116,8 @@ def evaluate(
     corrected = timestep_scores(y_true, y_corr)
     reports = trial_reports(y_pred, class_ids, start[indices], ds.times, debounce)
     per_trial = reports.pop("per_trial")
+    operator = operator_scores(y_pred, class_ids, start[indices], ds.times).to_dict()
+    operator.pop("per_trial")
     result = {
         "model": model.header.get("training", {}),
         "dataset": str(ds.path),
@@ -126,6 +131,7 @@ def evaluate(
         "corrected": corrected,
         "corrected_samples": int((y_corr != y_pred).sum()),
         "first_report": reports,
+        "operator": operator,
     }
     if detector is not None:
         if anomalous is None:
@@ -133,11 +139,14 @@ def evaluate(
         y_gated = gate_by_detector(y_pred, anomalous)
         gated_reports = trial_reports(y_gated, class_ids, start[indices], ds.times, debounce)
         gated_reports.pop("per_trial")
+        gated_operator = operator_scores(y_gated, class_ids, start[indices], ds.times).to_dict()
+        gated_operator.pop("per_trial")
         result |= {
             "detector": detector.fingerprint,
             "gated": timestep_scores(y_true, y_gated),
             "gated_samples": int((y_gated != y_pred).sum()),
             "first_report_gated": gated_reports,
+            "operator_gated": gated_operator,
         }
     trials = [
         {

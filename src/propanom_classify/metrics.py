@@ -1,14 +1,20 @@
-"""Per-timestep classification metrics, the post-failure correction, detector gating, and
-per-trial reports.
+"""Per-timestep classification metrics, the post-failure correction, detector gating,
+per-trial reports, and the operator's per-run figures.
 
-All precision/recall/F1 numbers come from ``sklearn.metrics.precision_recall_fscore_support``.
-Averages (macro, weighted, micro) are over the classes present in the labels or the
-predictions (scikit-learn's default label set), with ``zero_division=0``; the per-class table
-lists all 25 classes with their support.
+All precision/recall/F1 numbers come from ``sklearn.metrics.precision_recall_fscore_support``
+over ALL 25 classes (``labels=range(25)``, ``zero_division=0``): a class absent from a split
+counts as zero in the macro average instead of being dropped, so a model that never names a
+class is not rewarded for a split that happens to lack it. (``macro_present`` keeps the old
+average over the classes present in labels or predictions, for comparison.) The per-class
+table lists all 25 classes with their support.
+
+:func:`operator_scores` is what an operator reads off a run: was there an alarm, was the first
+reported class right, how late, and how often nominal runs alarm.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -19,15 +25,27 @@ from propanom_sim.catalog import CLASSES, N_CLASSES, NOMINAL, confusable_set
 
 
 def timestep_scores(y_true: np.ndarray, y_pred: np.ndarray) -> dict[str, Any]:
-    """Precision, recall, F1 (macro, weighted, micro) and per-class values over all samples."""
+    """Precision, recall, F1 (macro, weighted, micro) and per-class values over all samples.
+
+    Averages are over all 25 classes (absent ones count as zero); ``macro_present`` is the
+    macro average over the classes present in labels or predictions (scikit-learn's default).
+    """
     t = np.asarray(y_true).ravel()
     p = np.asarray(y_pred).ravel()
     if t.shape != p.shape:
         raise ValueError(f"y_true and y_pred differ in size: {t.shape} vs {p.shape}")
     out: dict[str, Any] = {"n_samples": int(t.size)}
-    for avg in ("macro", "weighted", "micro"):
-        pr, rc, f1, _ = precision_recall_fscore_support(t, p, average=avg, zero_division=0)
-        out[avg] = {"precision": float(pr), "recall": float(rc), "f1": float(f1)}
+    every = np.arange(N_CLASSES)
+    for key, avg, labels in (
+        ("macro", "macro", every),
+        ("weighted", "weighted", every),
+        ("micro", "micro", every),
+        ("macro_present", "macro", None),
+    ):
+        pr, rc, f1, _ = precision_recall_fscore_support(
+            t, p, labels=labels, average=avg, zero_division=0
+        )
+        out[key] = {"precision": float(pr), "recall": float(rc), "f1": float(f1)}
     pr, rc, f1, sup = precision_recall_fscore_support(
         t, p, labels=np.arange(N_CLASSES), average=None, zero_division=0
     )
@@ -212,3 +230,165 @@ def trial_reports(
             "delay_s": [None if not np.isfinite(x) else float(x) for x in delay],
         },
     }
+
+
+#: ``operator_scores`` state for "an anomaly of unknown class": an alarm, but no class.
+UNKNOWN = -1
+
+
+def _share(hits: np.ndarray, of: np.ndarray) -> float | None:
+    n = int(of.sum())
+    return float((hits & of).sum() / n) if n else None
+
+
+def _delay_stats(d: np.ndarray) -> dict[str, float | None]:
+    d = d[np.isfinite(d)]
+    return {
+        "median": float(np.median(d)) if d.size else None,
+        "p90": float(np.percentile(d, 90)) if d.size else None,
+    }
+
+
+@dataclass
+class OperatorScores:
+    """What :func:`operator_scores` returns: overall, per-class (1..24) and nominal figures.
+
+    Shares of anomalous trials: ``alarmed``, ``first_class_right`` (exact) and
+    ``first_class_confusable`` (within ``confusable(c)``), the last two also ``*_of_alarmed``
+    (over the alarmed trials only). Delays [s]: first alarm - anomaly start, ``median`` and
+    ``p90`` over the alarmed anomalous trials; ``n_early``: those with a negative delay (an
+    alarm before the fault began: it still counts as the report, its class is judged). Nominal
+    trials: ``false_alarm_rate`` = share alarmed (per run).
+    """
+
+    overall: dict[str, Any]
+    per_class: list[dict[str, Any]]
+    nominal: dict[str, Any]
+    per_trial: dict[str, list[Any]] = field(repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: overall, nominal, per_class and per_trial."""
+        return {
+            "overall": self.overall,
+            "nominal": self.nominal,
+            "per_class": self.per_class,
+            "per_trial": self.per_trial,
+        }
+
+    def to_table(self) -> str:
+        """Markdown: one row per anomaly class (names from catalog.CLASSES), then all, nominal."""
+
+        def pct(x: float | None) -> str:
+            return "—" if x is None else f"{100 * x:.0f} %"
+
+        def sec(x: float | None) -> str:
+            return "—" if x is None else f"{x:.1f}"
+
+        head = (
+            "| class | trials | alarmed | first class right | right (confusable) | "
+            "right of alarmed | delay median [s] | delay p90 [s] | early |\n"
+            "|---|---|---|---|---|---|---|---|---|"
+        )
+        lines = [head]
+        for r in [*self.per_class, {**self.overall, "class_id": None, "name": "all anomalies"}]:
+            label = r["name"] if r["class_id"] is None else f"{r['class_id']} {r['name']}"
+            lines.append(
+                f"| {label} | {r['n_trials']} | {pct(r['alarmed'])} | "
+                f"{pct(r['first_class_right'])} | {pct(r['first_class_confusable'])} | "
+                f"{pct(r['first_class_right_of_alarmed'])} | {sec(r['delay_s']['median'])} | "
+                f"{sec(r['delay_s']['p90'])} | {r['n_early']} |"
+            )
+        n = self.nominal
+        lines.append(
+            f"| 0 {CLASSES[NOMINAL]} (false alarms per run) | {n['n_trials']} | "
+            f"{pct(n['false_alarm_rate'])} | | | | | | |"
+        )
+        return "\n".join(lines)
+
+
+def operator_scores(
+    states: np.ndarray,
+    class_ids: np.ndarray,
+    anomaly_start_s: np.ndarray,
+    times: np.ndarray,
+    confusable: Any = confusable_set,
+) -> OperatorScores:
+    """Per-run figures an operator reads, from per-sample reported states.
+
+    ``states (M, T)`` int: 0 nominal, 1..24 a reported class, -1 an anomaly of unknown class
+    (an alarm, but no class). Per trial: alarmed (any state != 0); the first reported class
+    (the first state in 1..24; -1 states are skipped for the class, so a trial with only -1
+    states is alarmed without a class and never right); exact-right and right within
+    ``confusable(class_id)``; delay [s] = time of the first state != 0 - anomaly start (a
+    negative delay is an early report: counted, and its class judged all the same).
+    ``class_ids (M,)``, ``anomaly_start_s (M,)`` (NaN for nominal), ``times (T,)`` [s].
+    """
+    s = np.asarray(states)
+    if s.ndim != 2:
+        raise ValueError(f"states must be (M, T), got {s.shape}")
+    if not np.issubdtype(s.dtype, np.integer):
+        raise ValueError(f"states must be integers, got {s.dtype}")
+    if s.size and (s.min() < UNKNOWN or s.max() >= N_CLASSES):
+        raise ValueError(f"states must be in -1..{N_CLASSES - 1}, got {s.min()}..{s.max()}")
+    m, t = s.shape
+    class_ids = np.asarray(class_ids).astype(np.int64)
+    start = np.asarray(anomaly_start_s, dtype=np.float64)
+    times = np.asarray(times, dtype=np.float64)
+    if class_ids.shape != (m,) or start.shape != (m,) or times.shape != (t,):
+        raise ValueError("class_ids and anomaly_start_s must be (M,), times (T,)")
+    alarm = s != NOMINAL
+    alarmed = alarm.any(1)
+    first_alarm = np.where(alarmed, alarm.argmax(1), -1)
+    named = s > NOMINAL
+    has_class = named.any(1)
+    first_named = np.where(has_class, named.argmax(1), -1)
+    reported = np.where(has_class, s[np.arange(m), np.maximum(first_named, 0)], UNKNOWN)
+    anomalous = class_ids != NOMINAL
+    exact = anomalous & has_class & (reported == class_ids)
+    conf = np.array(
+        [
+            bool(a and h and int(r) in confusable(int(c)))
+            for a, h, r, c in zip(anomalous, has_class, reported, class_ids, strict=True)
+        ],
+        dtype=bool,
+    )
+    with np.errstate(invalid="ignore"):
+        delay = np.where(anomalous & alarmed, times[np.maximum(first_alarm, 0)] - start, np.nan)
+        early = np.isfinite(delay) & (delay < 0)
+
+    def figures(sel: np.ndarray) -> dict[str, Any]:
+        al = sel & alarmed
+        return {
+            "n_trials": int(sel.sum()),
+            "n_alarmed": int(al.sum()),
+            "alarmed": _share(alarmed, sel),
+            "first_class_right": _share(exact, sel),
+            "first_class_confusable": _share(conf, sel),
+            "first_class_right_of_alarmed": _share(exact, al),
+            "first_class_confusable_of_alarmed": _share(conf, al),
+            "n_unknown_only": int((al & ~has_class).sum()),
+            "delay_s": _delay_stats(delay[sel]),
+            "n_early": int((early & sel).sum()),
+        }
+
+    per_class = [
+        {"class_id": k, "name": CLASSES[k], **figures(class_ids == k)} for k in range(1, N_CLASSES)
+    ]
+    nominal = ~anomalous
+    return OperatorScores(
+        overall=figures(anomalous),
+        per_class=per_class,
+        nominal={
+            "n_trials": int(nominal.sum()),
+            "n_alarmed": int((nominal & alarmed).sum()),
+            "false_alarm_rate": _share(alarmed, nominal),
+        },
+        per_trial={
+            "alarmed": alarmed.tolist(),
+            "first_alarm_index": first_alarm.tolist(),
+            "reported_class": reported.tolist(),
+            "right": exact.tolist(),
+            "right_confusable": conf.tolist(),
+            "delay_s": [None if not np.isfinite(x) else float(x) for x in delay],
+        },
+    )
