@@ -11,6 +11,8 @@ Layout (format ``propanom-dataset``, version 1; docs/classifier.md has the full 
       valve_position.npy    (N, T, 5) float32, columns = catalog.VALVES
       valve_command.npy     (N, T, 5) bool
       lrv_lockup.npy        (N, T) bool
+      valve_features.npy    (N, T, 26) float32, optional: the causal valve-telemetry
+                            features (catalog.VALVE_FEATURES, propanom_sim.valve_features)
       times.npy             (T,) float64, elapsed time of each sample [s]
       trials.json           per trial: trial_id, class_id, seed, anomaly_start/end [s],
                             settings, source
@@ -38,8 +40,10 @@ from propanom_sim.catalog import (
     CHANNELS,
     CLASSES,
     DURATION,
+    INPUT_SETS,
     N_CLASSES,
     N_SAMPLES,
+    VALVE_FEATURES,
     VALVES,
     sample_times,
 )
@@ -58,6 +62,10 @@ _FIELDS: dict[str, tuple[tuple[int, ...], np.dtype]] = {
     "valve_position": ((len(VALVES),), np.dtype(np.float32)),
     "valve_command": ((len(VALVES),), np.dtype(np.bool_)),
     "lrv_lockup": ((), np.dtype(np.bool_)),
+}
+#: Optional fields: written when the writer is asked for them, None in a dataset without them.
+_OPTIONAL: dict[str, tuple[tuple[int, ...], np.dtype]] = {
+    "valve_features": ((len(VALVE_FEATURES),), np.dtype(np.float32)),
 }
 
 
@@ -162,6 +170,7 @@ class DatasetWriter:
         *,
         times: np.ndarray | None = None,
         overwrite: bool = False,
+        valve_features: bool = False,
     ) -> None:
         if n_trials < 1 or n_samples < 1:
             raise DatasetError(f"n_trials and n_samples must be >= 1, got {n_trials}, {n_samples}")
@@ -171,6 +180,10 @@ class DatasetWriter:
         self.path.mkdir(parents=True, exist_ok=True)
         (self.path / HEADER).unlink(missing_ok=True)
         (self.path / "labels_relabeled.npy").unlink(missing_ok=True)  # stale from an overwrite
+        (self.path / "valve_features.npy").unlink(missing_ok=True)
+        self._fields = dict(_FIELDS)
+        if valve_features:
+            self._fields["valve_features"] = _OPTIONAL["valve_features"]
         self.n_trials = int(n_trials)
         self.n_samples = int(n_samples)
         if times is None:
@@ -191,9 +204,9 @@ class DatasetWriter:
                 dtype=dtype,
                 shape=(self.n_trials, self.n_samples, *tail),
             )
-            for name, (tail, dtype) in _FIELDS.items()
+            for name, (tail, dtype) in self._fields.items()
         }
-        self._hashes = {name: _digest() for name in _FIELDS}
+        self._hashes = {name: _digest() for name in self._fields}
         self._trials: list[dict[str, Any]] = []
         self._ids: set[str] = set()
         self._closed = False
@@ -214,6 +227,7 @@ class DatasetWriter:
         lrv_lockup: np.ndarray,
         class_id: int,
         anomaly_start: float | None,
+        valve_features: np.ndarray | None = None,
         anomaly_end: float | None,
         seed: int | None = None,
         settings: Mapping[str, Any] | None = None,
@@ -240,9 +254,14 @@ class DatasetWriter:
             "valve_position": valve_position,
             "valve_command": valve_command,
             "lrv_lockup": lrv_lockup,
+            "valve_features": valve_features,
         }
+        if valve_features is not None and "valve_features" not in self._fields:
+            raise DatasetError(f"{where}: valve_features given to a writer without them")
         checked: dict[str, np.ndarray] = {}
-        for name, (tail, dtype) in _FIELDS.items():
+        for name, (tail, dtype) in self._fields.items():
+            if given[name] is None:
+                raise DatasetError(f"{where}: field '{name}' is required by this writer")
             a = np.asarray(given[name])
             want = (self.n_samples, *tail)
             field = "labels" if name == "labels_truth" else name
@@ -290,8 +309,14 @@ class DatasetWriter:
                 settings = asdict(s)
             elif isinstance(s, Mapping):
                 settings = s
+        features = None
+        if "valve_features" in self._fields:
+            from propanom_sim.valve_features import trial_valve_features
+
+            features = trial_valve_features(trial)
         return self.add(
             trial_id=trial_id,
+            valve_features=features,
             sensors=trial.sensors,
             labels=trial.labels,
             valve_position=trial.valve_position,
@@ -339,6 +364,9 @@ class DatasetWriter:
             "n_samples": self.n_samples,
             "channels": list(CHANNELS),
             "valves": list(VALVES),
+            **(
+                {"valve_features": list(VALVE_FEATURES)} if "valve_features" in self._fields else {}
+            ),
             "classes": list(CLASSES),
             "arrays": {
                 name: {
@@ -346,7 +374,7 @@ class DatasetWriter:
                     "dtype": dtype.str,
                     "digest": self._hashes[name].hexdigest(),
                 }
-                for name, (tail, dtype) in _FIELDS.items()
+                for name, (tail, dtype) in self._fields.items()
             },
             "label_sets": ["truth"],
         }
@@ -389,6 +417,7 @@ class Dataset:
     split: dict[str, np.ndarray]
     split_info: dict[str, Any]
     labels_relabeled: np.ndarray | None = None
+    valve_features: np.ndarray | None = None
 
     @classmethod
     def open(cls, path: str | os.PathLike[str]) -> Dataset:
@@ -424,6 +453,8 @@ class Dataset:
             raise DatasetError(
                 f"{path}: trials.json has {len(trials)} trials, header says {header['n_trials']}"
             )
+        if "valve_features" in arrays and tuple(header.get("valve_features", ())) != VALVE_FEATURES:
+            raise DatasetError(f"{path}: valve features differ from propanom_sim.catalog")
         relabeled = arrays.pop("labels_relabeled", None)
         return cls(
             path=path,
@@ -458,6 +489,18 @@ class Dataset:
             [np.nan if t["anomaly_end"] is None else t["anomaly_end"] for t in self.trials]
         )
         return start, end
+
+    def inputs(self, input_set: str = "sensors") -> InputView:
+        """The model/detector inputs of ``input_set`` (catalog.INPUT_SETS), read lazily."""
+        if input_set not in INPUT_SETS:
+            raise DatasetError(f"input set must be one of {tuple(INPUT_SETS)}, got {input_set!r}")
+        if input_set == "sensors":
+            return InputView((self.sensors,), INPUT_SETS[input_set])
+        if self.valve_features is None:
+            raise DatasetError(
+                f"{self.path}: has no valve_features (made from bags without valve telemetry)"
+            )
+        return InputView((self.sensors, self.valve_features), INPUT_SETS[input_set])
 
     def labels(self, which: str = "truth") -> np.ndarray:
         """The (N, T) label array of a label set: ``truth`` or ``relabeled``."""
@@ -517,6 +560,32 @@ class Dataset:
         for name, spec in self.header["arrays"].items():
             if _hash_array_chunks(getattr(self, name)) != spec["digest"]:
                 raise DatasetError(f"{self.path}: {name}.npy digest mismatch (file changed)")
+
+
+class InputView:
+    """Columns of several (N, T, C_i) arrays side by side, read per index as float32.
+
+    ``view[idx]`` indexes the leading (trial, sample) axes of every part and concatenates
+    the channels, so a memory-mapped set is read only where asked.
+    """
+
+    def __init__(self, parts: Sequence[np.ndarray], names: Sequence[str]) -> None:
+        self.parts = tuple(parts)
+        self.names = tuple(names)
+        n = sum(p.shape[-1] for p in self.parts)
+        if n != len(self.names):
+            raise DatasetError(f"input parts have {n} channels, names {len(self.names)}")
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return (*self.parts[0].shape[:-1], len(self.names))
+
+    def __len__(self) -> int:
+        return self.parts[0].shape[0]
+
+    def __getitem__(self, idx: Any) -> np.ndarray:
+        blocks = [np.asarray(p[idx], dtype=np.float32) for p in self.parts]
+        return blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=-1)
 
 
 def _none_if_nan(x: Any) -> float | None:

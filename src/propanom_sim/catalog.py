@@ -7,7 +7,7 @@ tools and docs import them from here; nothing else spells a channel or class nam
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import StrEnum
+from enum import IntEnum, StrEnum
 
 import numpy as np
 
@@ -177,3 +177,65 @@ PHASES: tuple[tuple[str, float, float], ...] = (
 def sample_times() -> np.ndarray:
     """The output grid, s: k * 1250 / 2720 for k = 0..2720 (exact at integer seconds)."""
     return np.arange(N_SAMPLES, dtype=np.float64) * DURATION / (N_SAMPLES - 1)
+
+
+# --- Valve telemetry: the discrete instruments a ground system records (docs/plant.md) -------
+
+#: Valves with a controller command (open/close); the LRV is self-actuated (relief), and only
+#: its lockup is commanded.
+COMMANDED_VALVES: tuple[str, ...] = ("SOV-TOW", "SOV-HB", "SOV-PT1", "SOV-PT2")
+
+#: Limit-switch thresholds on the poppet position (0 closed .. 1 open): the closed switch is
+#: made at or below the first, the open switch at or above the second.
+CLOSED_SWITCH_POSITION: float = 0.02
+OPEN_SWITCH_POSITION: float = 0.98
+
+#: Time resolution of discrete-event timestamps, s (1 kHz change-of-state acquisition).
+EVENT_RESOLUTION_S: float = 1.0e-3
+
+
+class ValveEvent(IntEnum):
+    """Kinds of discrete valve-telemetry events (``ValveStates.event_kinds`` values)."""
+
+    COMMAND_OPEN = 0
+    COMMAND_CLOSE = 1
+    LOCKUP = 2
+    UNLOCK = 3
+    CLOSED_SWITCH_BREAK = 4
+    CLOSED_SWITCH_MAKE = 5
+    OPEN_SWITCH_MAKE = 6
+    OPEN_SWITCH_BREAK = 7
+
+
+def _valve_feature_names() -> tuple[tuple[str, str], ...]:
+    out: list[tuple[str, str]] = []
+    for v in COMMANDED_VALVES:
+        key = v.lower().replace("-", "_")
+        out += [
+            (f"{key}_open_delay_excess", "s"),
+            (f"{key}_open_travel_excess", "s"),
+            (f"{key}_close_delay_excess", "s"),
+            (f"{key}_close_travel_excess", "s"),
+            (f"{key}_uncommanded", "s"),
+        ]
+    out += [
+        ("lrv_open_travel_excess", "s"),
+        ("lrv_close_travel_excess", "s"),
+        ("lrv_uncommanded", "s"),
+        ("lrv_partial_stroke", "s"),
+        ("lrv_crack_shift", "Pa"),
+        ("lrv_reseat_shift", "Pa"),
+    ]
+    return tuple(out)
+
+
+#: Features derived causally from the valve telemetry at every sample (propanom_sim.valve_features):
+#: stroke-time excesses over the design stroke, uncommanded excursions, LRV crack/reseat shifts.
+VALVE_FEATURES: tuple[str, ...] = tuple(n for n, _ in _valve_feature_names())
+VALVE_FEATURE_UNITS: tuple[str, ...] = tuple(u for _, u in _valve_feature_names())
+
+#: Model and detector input sets: the paper's 7 channels, or those plus the valve features.
+INPUT_SETS: dict[str, tuple[str, ...]] = {
+    "sensors": CHANNELS,
+    "sensors+valves": CHANNELS + VALVE_FEATURES,
+}
