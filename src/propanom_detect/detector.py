@@ -6,6 +6,11 @@ nominal mean and covariance give a Mahalanobis distance ``d^p`` (with ``theta^2 
 the covariance); ``d = max_p d^p``; the cutoff of a window start is the ``P*`` quantile of the
 nominal ``d`` (cross-fitted by default); ``F = d / cutoff``; per sample the forward and backward
 windows are combined by a minimum and the window sizes by a maximum.
+
+Product mode (``cutoff="per-channel"``): each channel is scaled by its own cutoff before the
+channel maximum, ``F = max_p d^p / cutoff^p``, so a heavy-tailed channel cannot set the cutoff
+of the quiet ones. :meth:`MDistanceDetector.causal_fractions` gives the causal (backward-window)
+fractions that a live alarm must use.
 """
 
 from __future__ import annotations
@@ -41,6 +46,10 @@ if TYPE_CHECKING:
 #: Smallest cutoff: where all nominal distances of a window are 0 (a sample that has no
 #: dispersion on every channel), F = d / 1e-12 flags any deviation.
 CUTOFF_FLOOR = 1e-12
+
+#: Cutoff modes: "max" (the paper, Eq. 2: one cutoff on the channel maximum) and
+#: "per-channel" (each channel divided by its own cutoff, then the maximum).
+CUTOFF_MODES = ("max", "per-channel")
 
 #: Progress callback: called with the number of trials just finished.
 Progress = Callable[[int], object]
@@ -108,6 +117,11 @@ class MDistanceDetector:
     cutoff_folds
         0: cutoffs from in-sample nominal distances (the paper). K >= 2: each nominal trial's
         distance comes from the moments fitted without its fold (trial i in fold i % K).
+    cutoff
+        ``"max"`` (the paper): ``F = max_p d^p / quantile(max_p d^p)``. ``"per-channel"``
+        (product mode): ``F = max_p (d^p / cutoff^p)`` with ``cutoff^p`` the ``P*`` quantile of
+        channel p's own nominal ``d^p``, so a heavy-tailed channel does not blind the others.
+        Both are applied per window, before the forward-backward minimum.
     """
 
     def __init__(
@@ -117,6 +131,7 @@ class MDistanceDetector:
         theta: float = 1e-4,
         p_star: float = 0.99,
         cutoff_folds: int = 5,
+        cutoff: str = "max",
     ) -> None:
         self.specs = make_windows(tuple(windows), tuple(strides))
         if len({s.size for s in self.specs}) != len(self.specs):
@@ -127,6 +142,9 @@ class MDistanceDetector:
             raise ValueError(f"p_star must be in (0, 1), got {p_star}")
         if cutoff_folds == 1 or cutoff_folds < 0:
             raise ValueError(f"cutoff_folds must be 0 (in-sample) or >= 2, got {cutoff_folds}")
+        if cutoff not in CUTOFF_MODES:
+            raise ValueError(f"cutoff must be one of {CUTOFF_MODES}, got {cutoff!r}")
+        self.cutoff = str(cutoff)
         self.theta = float(theta)
         self.p_star = float(p_star)
         self.cutoff_folds = int(cutoff_folds)
@@ -165,7 +183,16 @@ class MDistanceDetector:
             "theta": self.theta,
             "p_star": self.p_star,
             "cutoff_folds": self.cutoff_folds,
+            "cutoff": self.cutoff,
         }
+
+    def identity_settings(self) -> dict:
+        """The settings that enter the fingerprint: ``cutoff`` only in per-channel mode, so
+        the paper's mode keeps the fingerprints of detectors fitted before the option."""
+        out = self.settings()
+        if out["cutoff"] == "max":
+            del out["cutoff"]
+        return out
 
     # ------------------------------------------------------------------ fitting
     def fit(
@@ -224,7 +251,7 @@ class MDistanceDetector:
         self.n_nominal = n_trials
         self.norm_mean, self.norm_std = mean, std
         self.fits = fits
-        self.fingerprint = _fingerprint(nominal, channels, self.settings())
+        self.fingerprint = _fingerprint(nominal, channels, self.identity_settings())
         return self
 
     # ------------------------------------------------------------------ scoring
@@ -257,10 +284,17 @@ class MDistanceDetector:
         out = []
         for fit in self.fits:
             dist = score_block(xb, fit.mu, fit.chol, fit.spec)  # (P, S, C)
-            frac = (dist.max(axis=0) / fit.cutoff[:, None]).T
+            scaled = None
+            if self.cutoff == "max":
+                frac = (dist.max(axis=0) / fit.cutoff[:, None]).T
+            else:
+                scaled = dist / fit.cutoff_channel[:, :, None]
+                frac = scaled.max(axis=0).T
             chan = None
             if per_channel:
-                chan = (dist / fit.cutoff_channel[:, :, None]).transpose(2, 0, 1)
+                if scaled is None:
+                    scaled = dist / fit.cutoff_channel[:, :, None]
+                chan = scaled.transpose(2, 0, 1)
             out.append(WindowFractions(fit.spec, np.ascontiguousarray(frac), chan))
         return out
 
@@ -307,6 +341,38 @@ class MDistanceDetector:
             if progress is not None:
                 progress(hi - lo)
         return DetectionResult(overall, fb_all, pc_all)
+
+    def causal_fractions(
+        self,
+        x: np.ndarray,
+        channels: Sequence[str] | None = None,
+        chunk_size: int = 64,
+        progress: Progress | None = None,
+        allow_nan: bool = False,
+    ) -> np.ndarray:
+        """``(M, n)`` causal fractions of trials ``x (M, n, P)``: what a live alarm may use.
+
+        At sample t, the maximum over window sizes of the *backward* window (the one ending at
+        t; window sizes whose span exceeds t are skipped): the stream's provisional
+        ``overall``, bit for bit. It needs no future sample, unlike ``F_FB`` (up to the
+        largest span later). NaN where a window that exists touches bad data.
+        """
+        x = self._check_input(x, channels)
+        n_trials, n, _ = x.shape
+        out = np.empty((n_trials, n))
+        spans = [s.span for s in self.specs]
+        has_b = np.stack([np.arange(n) >= span for span in spans])
+        for lo in range(0, n_trials, chunk_size):
+            hi = min(lo + chunk_size, n_trials)
+            chunk = np.asarray(x[lo:hi], dtype=np.float64)
+            if not allow_nan:
+                _check_finite("x", chunk, offset=lo)
+            wf = self._window_fractions(self.normalize(chunk), per_channel=False)
+            back = np.stack([_win.backward(w.fraction, w.spec.span, n) for w in wf], axis=1)
+            out[lo:hi] = overall_fraction(back, has_b)
+            if progress is not None:
+                progress(hi - lo)
+        return out
 
     def anomalous(
         self,

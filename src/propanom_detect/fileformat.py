@@ -1,11 +1,14 @@
 """The detector file: a NumPy ``.npz`` archive read with ``allow_pickle=False``.
 
-Layout (format version 1), all arrays float64 unless noted:
+Layout (format version 1; version 2 is the same layout for a per-channel-cutoff detector, so
+that a reader that predates the ``cutoff`` option refuses it instead of scoring it as
+``"max"``), all arrays float64 unless noted:
 
 - ``header``: uint8, UTF-8 JSON object with ``format`` (``"propanom-mdistance-detector"``),
-  ``format_version`` (1), ``channels``, ``windows``, ``strides``, ``theta``, ``p_star``,
-  ``cutoff_folds``, ``n_nominal``, ``n_samples``, ``fingerprint`` (sha256 of the nominal
-  data and settings), ``normalization`` and ``propanom_version``.
+  ``format_version`` (1 or 2), ``channels``, ``windows``, ``strides``, ``theta``, ``p_star``,
+  ``cutoff_folds``, ``cutoff`` (``"max"`` or ``"per-channel"``; absent in files written
+  before the option, which load as ``"max"``), ``n_nominal``, ``n_samples``, ``fingerprint``
+  (sha256 of the nominal data and settings), ``normalization`` and ``propanom_version``.
 - ``norm_mean``, ``norm_std``: ``(P,)`` channel normalization.
 - per window size ``k`` (in ``windows`` order), with ``S`` starts and ``m`` points:
   ``w{k}_mu (S, P, m)``; ``w{k}_chol (S, P, m(m+1)/2)``, the upper Cholesky factor U of
@@ -31,6 +34,10 @@ if TYPE_CHECKING:
 
 FORMAT = "propanom-mdistance-detector"
 FORMAT_VERSION = 1
+#: Version written for per-channel cutoffs (same layout; older readers refuse it).
+FORMAT_VERSION_PER_CHANNEL = 2
+#: Versions this code reads.
+READ_VERSIONS = (FORMAT_VERSION, FORMAT_VERSION_PER_CHANNEL)
 
 
 def save_detector(det: MDistanceDetector, path: str | Path) -> None:
@@ -43,7 +50,7 @@ def save_detector(det: MDistanceDetector, path: str | Path) -> None:
         pkg_version = "unknown"
     header = {
         "format": FORMAT,
-        "format_version": FORMAT_VERSION,
+        "format_version": (FORMAT_VERSION if det.cutoff == "max" else FORMAT_VERSION_PER_CHANNEL),
         "channels": list(det.channels or ()),
         **det.settings(),
         "n_nominal": det.n_nominal,
@@ -83,9 +90,19 @@ def load_detector(path: str | Path) -> MDistanceDetector:
         raise DetectorFileError(f"{path}: not a detector file ({exc})") from exc
     with z:
         h = _header(z, path)
-        det = MDistanceDetector(
-            h["windows"], h["strides"], h["theta"], h["p_star"], h["cutoff_folds"]
-        )
+        cutoff = h.get("cutoff", "max")
+        expected_version = FORMAT_VERSION if cutoff == "max" else FORMAT_VERSION_PER_CHANNEL
+        if h["format_version"] != expected_version:
+            raise DetectorFileError(
+                f"{path}: format version {h['format_version']} with cutoff {cutoff!r}; "
+                f"expected version {expected_version}"
+            )
+        try:
+            det = MDistanceDetector(
+                h["windows"], h["strides"], h["theta"], h["p_star"], h["cutoff_folds"], cutoff
+            )
+        except ValueError as exc:
+            raise DetectorFileError(f"{path}: bad settings in the header ({exc})") from exc
         try:
             det.channels = tuple(h["channels"])
             det.n_samples = int(h["n_samples"])
@@ -111,9 +128,10 @@ def _header(z: np.lib.npyio.NpzFile, path: str | Path) -> dict:
         raise DetectorFileError(f"{path}: unreadable header ({exc})") from exc
     if h.get("format") != FORMAT:
         raise DetectorFileError(f"{path}: format {h.get('format')!r}, expected {FORMAT!r}")
-    if h.get("format_version") != FORMAT_VERSION:
+    if h.get("format_version") not in READ_VERSIONS:
         raise DetectorFileError(
-            f"{path}: format version {h.get('format_version')}, this code reads {FORMAT_VERSION}"
+            f"{path}: format version {h.get('format_version')}, this code reads "
+            f"{' and '.join(str(v) for v in READ_VERSIONS)}"
         )
     return h
 

@@ -120,6 +120,12 @@ class NominalSet:
     def build(cls, xn: np.ndarray, n_folds: int, block: int = 64) -> NominalSet:
         """From normalized nominal trials ``xn (N, P, n)``."""
         center = xn.mean(axis=0)
+        # Where every trial holds the same value (a channel without dispersion there), the
+        # mean can be off by rounding; the exact value makes a matching input score d = 0.
+        # Data with any dispersion at a sample keep the computed mean (same bytes as before).
+        same = (xn == xn[:1]).all(axis=0)
+        if same.any():
+            center = np.where(same, xn[0], center)
         fold = fold_assignment(xn.shape[0], n_folds)
         folds, blocks = [], []
         for k in range(max(n_folds, 1)):

@@ -89,6 +89,7 @@ class DetectionStream:
         self._mean = detector.norm_mean
         self._std = detector.norm_std
         self._scratch = np.empty(len(self.channels))
+        self._per_channel = detector.cutoff == "per-channel"
         self.reset()
 
     def reset(self) -> None:
@@ -214,8 +215,13 @@ class DetectionStream:
             if a < 0:
                 continue
             stream_window(self._buf, a, fit.spec.stride, fit.mu[a], fit.chol[a], self._scratch)
-            self._frac[w][a] = self._scratch.max() / fit.cutoff[a]
-            self._chan[w][:, a] = self._scratch / fit.cutoff_channel[:, a]
+            scaled = self._scratch / fit.cutoff_channel[:, a]
+            self._chan[w][:, a] = scaled
+            # The same arithmetic as the batch path, per cutoff mode (bit-identical).
+            if self._per_channel:
+                self._frac[w][a] = scaled.max()
+            else:
+                self._frac[w][a] = self._scratch.max() / fit.cutoff[a]
 
     def _provisional(self, lo: int, hi: int) -> StreamFractions:
         ts = np.arange(lo, hi + 1)

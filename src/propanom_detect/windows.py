@@ -95,6 +95,19 @@ def forward_backward(
     return forward, backward, fb
 
 
+def backward(window_fraction: np.ndarray, span: int, n_samples: int) -> np.ndarray:
+    """``(..., n_samples)``: the fraction of the window ending at each sample (causal).
+
+    NaN before ``span`` (no window ends there yet). The stream's provisional per-window value.
+    """
+    n_starts = window_fraction.shape[-1]
+    if n_starts != n_samples - span:
+        raise ValueError(f"{n_starts} window starts do not match n={n_samples}, span={span}")
+    out = np.full((*window_fraction.shape[:-1], n_samples), np.nan)
+    out[..., span:] = window_fraction
+    return out
+
+
 def window_exists(spec: WindowSpec, n_samples: int) -> np.ndarray:
     """``(n_samples,)`` bool: whether sample t has a forward or a backward window."""
     t = np.arange(n_samples)
