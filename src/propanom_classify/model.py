@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from propanom_classify.windows import WindowScheme, from_windows, to_windows
-from propanom_sim.catalog import CHANNELS, N_CLASSES
+from propanom_sim.catalog import CHANNELS, INPUT_SETS, N_CLASSES
 
 HIDDEN: tuple[int, ...] = (100, 75, 50)
 
@@ -88,9 +88,11 @@ class LSTMNet(nn.Module):
         self.mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
         self.std.copy_(torch.as_tensor(std, dtype=torch.float32))
 
-    def normalize(self, x: torch.Tensor, start: int = 0) -> torch.Tensor:
+    def normalize(self, x: torch.Tensor, start: int | torch.Tensor = 0) -> torch.Tensor:
         """Normalized inputs of (B, L, C) SI samples whose first one has index ``start``.
 
+        ``start`` is one index for the whole batch, or a (B,) tensor: each row's own first
+        sample index (a batch of windows cut from different places in their runs).
         Per-channel mode: (x - mean) / std. Per-sample mode: the z-score against the nominal
         ensemble at the same sample index (what the detector's one-sample window sees),
         compressed with asinh so a large residual stays finite and ordered; indices past the
@@ -98,6 +100,15 @@ class LSTMNet(nn.Module):
         """
         if not self.norm_samples:
             return (x - self.mean) / self.std
+        if isinstance(start, torch.Tensor) and start.ndim == 1:
+            if start.shape[0] != x.shape[0]:
+                raise ValueError(f"start must be (B,) = ({x.shape[0]},), got {tuple(start.shape)}")
+            offsets = torch.arange(x.shape[1], device=x.device)
+            index = (start.to(x.device, torch.long)[:, None] + offsets[None, :]).clamp_(
+                0, self.norm_samples - 1
+            )  # (B, L): the stats of each row's samples, gathered
+            return torch.asinh((x - self.mean[index]) / self.std[index])
+        start = int(start)
         index = torch.arange(start, start + x.shape[1], device=x.device)
         index = index.clamp_(max=self.norm_samples - 1)
         return torch.asinh((x - self.mean[index]) / self.std[index])
@@ -108,7 +119,7 @@ class LSTMNet(nn.Module):
             z, _ = lstm(z)
         return self.head(z)
 
-    def forward(self, x: torch.Tensor, start: int = 0) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, start: int | torch.Tensor = 0) -> torch.Tensor:
         return self.core(self.normalize(x, start))
 
 
@@ -192,6 +203,20 @@ class Classifier:
     def n_classes(self) -> int:
         return self.net.n_classes
 
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        """Input channel names, in column order (header ``inputs``; a file without: sensors)."""
+        return tuple(self.header.get("inputs", CHANNELS))
+
+    @property
+    def input_set(self) -> str:
+        """The catalog.INPUT_SETS key of :attr:`inputs` ("custom" if none matches)."""
+        return next((k for k, v in INPUT_SETS.items() if tuple(v) == self.inputs), "custom")
+
+    def describe_inputs(self) -> str:
+        """'(C,) = <input set>' for error messages: what one sample must hold."""
+        return f"{self.net.n_channels} values per sample, input set {self.input_set!r}"
+
     @torch.inference_mode()
     def predict_proba(
         self,
@@ -200,7 +225,10 @@ class Classifier:
         batch_size: int = 32,
         context: str = "window",
     ) -> np.ndarray:
-        """Class probabilities (M, T, 25) float32 for sensors (M, T, 7) in SI units.
+        """Class probabilities (M, T, 25) float32 for inputs (M, T, C) in SI units.
+
+        C = ``len(self.inputs)``: the 7 sensor channels, or those and the valve features for a
+        "sensors+valves" model (``Dataset.inputs(model.input_set)[idx]`` gives them).
 
         ``context="window"``: the training scheme (each sample from the window where it is in
         the last 50). ``context="live"``: each sample from the last ``min(t+1, 100)`` samples,
@@ -211,7 +239,8 @@ class Classifier:
             x = x[None]
         if x.ndim != 3 or x.shape[-1] != self.net.n_channels:
             raise ValueError(
-                f"sensors must be (M, T, {self.net.n_channels}), got {np.shape(sensors)}"
+                f"inputs must be (M, T, {self.net.n_channels}) ({self.describe_inputs()}), "
+                f"got {np.shape(sensors)}"
             )
         if context not in ("window", "live"):
             raise ValueError(f"context must be 'window' or 'live', got {context!r}")
@@ -251,7 +280,10 @@ class Classifier:
         """
         r = np.array(recent, dtype=np.float32)
         if r.ndim != 2 or r.shape[1] != self.net.n_channels or r.shape[0] < 1:
-            raise ValueError(f"recent must be (n >= 1, {self.net.n_channels}), got {r.shape}")
+            raise ValueError(
+                f"recent must be (n >= 1, {self.net.n_channels}) ({self.describe_inputs()}), "
+                f"got {r.shape}"
+            )
         r = r[-self.scheme.length :]
         last = len(recent) - 1 if last_index is None else int(last_index)
         xb = torch.from_numpy(r).to(self.device)[None]
@@ -290,7 +322,10 @@ class LiveClassifier:
         """
         s = np.asarray(sample, dtype=np.float32)
         if s.shape != (self.classifier.net.n_channels,):
-            raise ValueError(f"sample must be ({self.classifier.net.n_channels},), got {s.shape}")
+            raise ValueError(
+                f"sample must be ({self.classifier.net.n_channels},) "
+                f"({self.classifier.describe_inputs()}), got {s.shape}"
+            )
         if not np.isfinite(s).all():
             raise ValueError("sample is not finite")
         index = self._last + 1 if sample_index is None else int(sample_index)
@@ -353,7 +388,12 @@ class WindowStream:
         if t >= len(self._predictor):
             raise ValueError(f"sample {sample_index} is past the run of {self.n_samples}")
         s = np.asarray(sample, dtype=np.float32)
-        if s.shape != (net.n_channels,) or not np.isfinite(s).all():
+        if s.shape != (net.n_channels,):
+            raise ValueError(
+                f"sample must be ({net.n_channels},) ({self.classifier.describe_inputs()}), "
+                f"got {s.shape}"
+            )
+        if not np.isfinite(s).all():
             raise ValueError(f"sample must be {net.n_channels} finite values, got {s}")
         k_new = self._starting.get(t)
         if k_new is not None:  # a window starts here: its slot restarts from a zero state

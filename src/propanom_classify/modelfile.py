@@ -3,7 +3,8 @@
 Contents (a dict, loaded with ``torch.load(weights_only=True)``, so loading never unpickles
 code): ``{"format": "propanom-lstm", "version": 1, "header": <JSON str>, "state_dict":
 {name: tensor}}``. The header records what a reader needs to use and trust the weights:
-channels, classes, hidden sizes, normalization, window scheme, the training data fingerprint
+channels, input names (``inputs``; absent in older files: the 7 sensor channels), classes,
+hidden sizes, normalization, window scheme, the training data fingerprint
 and label set, metrics, the command that produced it, and the torch version. safetensors is
 not a project dependency, so the file uses torch's restricted loader instead.
 """
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +21,7 @@ import torch
 
 from propanom_classify.model import Classifier, LSTMNet
 from propanom_classify.windows import WindowScheme
-from propanom_sim.catalog import CHANNELS, CLASSES
+from propanom_sim.catalog import CHANNELS, CLASSES, INPUT_SETS
 
 FORMAT = "propanom-lstm"
 VERSION = 1
@@ -29,10 +31,19 @@ class ModelFileError(ValueError):
     """A model file that is missing, malformed or does not match the catalog."""
 
 
-def build_header(net: LSTMNet, scheme: WindowScheme, **extra: Any) -> dict[str, Any]:
-    """The header fields every model file carries, plus ``extra`` (data, metrics, command)."""
+def build_header(
+    net: LSTMNet, scheme: WindowScheme, *, inputs: Sequence[str] = CHANNELS, **extra: Any
+) -> dict[str, Any]:
+    """The header fields every model file carries, plus ``extra`` (data, metrics, command).
+
+    ``inputs``: the names of the network's input columns (a catalog.INPUT_SETS value).
+    """
+    inputs = list(inputs)
+    if len(inputs) != net.n_channels:
+        raise ValueError(f"{len(inputs)} input names for a network of {net.n_channels} inputs")
     return {
         "channels": list(CHANNELS),
+        "inputs": inputs,
         "classes": list(CLASSES),
         "hidden": list(net.hidden),
         "normalization": (
@@ -66,7 +77,7 @@ def load_model(path: str | os.PathLike[str], device: str = "cpu") -> Classifier:
     """Load a model file into a :class:`Classifier` ready for ``predict_proba``."""
     header, state = _read(path)
     norm_samples = int(header.get("normalization", {}).get("samples", 0))
-    net = LSTMNet(len(header["channels"]), header["hidden"], len(header["classes"]), norm_samples)
+    net = LSTMNet(len(header["inputs"]), header["hidden"], len(header["classes"]), norm_samples)
     try:
         net.load_state_dict(state)
     except RuntimeError as e:
@@ -89,4 +100,10 @@ def _read(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[str, torch
     header = json.loads(blob["header"])
     if tuple(header["channels"]) != CHANNELS or tuple(header["classes"]) != CLASSES:
         raise ModelFileError(f"{path}: channels or classes differ from propanom_sim.catalog")
+    # Files written before input sets existed take the 7 sensor channels.
+    header.setdefault("inputs", list(CHANNELS))
+    if tuple(header["inputs"]) not in {tuple(v) for v in INPUT_SETS.values()}:
+        raise ModelFileError(
+            f"{path}: inputs are none of catalog.INPUT_SETS ({', '.join(INPUT_SETS)})"
+        )
     return header, blob["state_dict"]

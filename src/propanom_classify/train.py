@@ -8,11 +8,21 @@
 - ``MODEL-stem.log.csv``: one row per epoch (epoch, train_loss, val_loss, val_macro_f1,
   seconds, samples_per_s, lr).
 
-A batch is ``--batch-size`` whole trials, cut into their overlapping windows (windows.py);
-the loss is the mean cross-entropy over each window's scored samples only. Shuffling uses
-``numpy.random.default_rng([seed, epoch])``, so an epoch's order does not depend on the
-epochs before it and ``--resume`` continues exactly; on CPU, a run is deterministic given
-the seed and the thread count.
+Two samplers (``--sampler``):
+
+- ``trials`` (the default, the paper's): a batch is ``--batch-size`` whole trials, cut into
+  their overlapping windows (windows.py); the loss is the mean cross-entropy over each
+  window's scored samples only.
+- ``windows``: an epoch is ``--windows-per-epoch`` windows of ``--window`` samples drawn by
+  windows.WindowSampler (``--anomaly-fraction`` of them placed on labeled anomalies, the rest
+  uniform), ``--batch-size`` (default 256) windows a step, each scoring its last ``--scored``
+  samples: each sample computed once per draw instead of twice, and the anomalies no longer
+  8 % of the loss. Validation is the same in both (whole trials through the window scheme).
+
+Randomness uses ``numpy.random.default_rng([seed, epoch])``, so an epoch's order does not
+depend on the epochs before it and ``--resume`` continues exactly; on CPU, a run is
+deterministic given the seed and the thread count. ``--inputs`` picks the input columns
+(catalog.INPUT_SETS: the 7 sensors, or those and the 26 valve-telemetry features).
 
 Under ``torchrun --nproc-per-node K`` (distributed.py) the K processes train one model with
 DistributedDataParallel: every step's batch is the same ``--batch-size`` trials as in one
@@ -46,11 +56,18 @@ from propanom_classify.distributed import Ranks, process_group
 from propanom_classify.metrics import timestep_scores
 from propanom_classify.model import HIDDEN, LSTMNet, channel_stats, predict_logits, sample_stats
 from propanom_classify.modelfile import build_header, save_model
-from propanom_classify.windows import WindowScheme
-from propanom_sim.catalog import CHANNELS, N_CLASSES, NOMINAL
+from propanom_classify.windows import WindowSampler, WindowScheme
+from propanom_sim.catalog import INPUT_SETS, N_CLASSES, NOMINAL
 
 CKPT_FORMAT = "propanom-train-checkpoint"
 PRECISIONS = ("auto", "fp32", "bf16")
+SAMPLERS = ("trials", "windows")
+CLASS_WEIGHTS = ("sqrt-inverse", "none")
+#: Default batch size per sampler: trials per step, windows per step.
+DEFAULT_BATCH = {"trials": 8, "windows": 256}
+#: Default class weights per sampler: the windows sampler's anomaly windows already balance.
+DEFAULT_CLASS_WEIGHTS = {"trials": "sqrt-inverse", "windows": "none"}
+IGNORE = -100  # target of an unscored window position (F.cross_entropy's ignore_index)
 LOG_FIELDS = ("epoch", "train_loss", "val_loss", "val_macro_f1", "seconds", "samples_per_s", "lr")
 #: Debugging and tests: when set to a directory, every rank writes ``rank<R>.pt`` there at the
 #: end (its final weights and history), so ranks can be compared; nothing else reads it.
@@ -65,7 +82,7 @@ class TrainConfig:
     out: str
     labels: str = "truth"
     epochs: int = 100
-    batch_size: int = 8
+    batch_size: int | None = None  # None: DEFAULT_BATCH of the sampler (8 trials, 256 windows)
     device: str = "cpu"
     threads: int | None = None
     patience: int = 10
@@ -82,10 +99,32 @@ class TrainConfig:
     command: str | None = None
     max_minutes: float | None = None  # stop after the epoch that passes this wall-time budget
     normalization: str = "per-sample"  # or "per-channel" (the paper's); see model.normalize
-    class_weights: str = "sqrt-inverse"  # or "none" (the paper's plain cross-entropy)
+    # "sqrt-inverse" or "none" (the paper's plain cross-entropy); None: DEFAULT_CLASS_WEIGHTS
+    class_weights: str | None = None
+    sampler: str = "trials"  # or "windows" (windows.WindowSampler)
+    windows_per_epoch: int | None = None  # None: as many scored samples as the trials
+    scored: int = 50  # windows sampler: scored samples at the end of each window
+    anomaly_fraction: float = 0.5  # windows sampler: share of windows placed on anomalies
+    inputs: str = "sensors"  # a catalog.INPUT_SETS key
+
+    def resolved(self) -> TrainConfig:
+        """The config with the per-sampler defaults filled in (what identity() records)."""
+        if self.sampler not in SAMPLERS:
+            raise CliError(f"--sampler must be one of {SAMPLERS}, got {self.sampler!r}")
+        return replace(
+            self,
+            batch_size=DEFAULT_BATCH[self.sampler] if self.batch_size is None else self.batch_size,
+            class_weights=DEFAULT_CLASS_WEIGHTS[self.sampler]
+            if self.class_weights is None
+            else self.class_weights,
+        )
 
     def identity(self) -> dict[str, Any]:
-        """The fields a resumed run must share with the checkpoint."""
+        """The fields a resumed run must share with the checkpoint.
+
+        The windows-sampler and input-set fields are added only when they differ from the
+        defaults, so a default run's identity (and checkpoint) is what it was before them.
+        """
         keys = (
             "labels",
             "batch_size",
@@ -99,10 +138,15 @@ class TrainConfig:
             "class_weights",
         )
         d = asdict(self)
-        return {
+        out = {
             k: list(d[k]) if isinstance(d[k], tuple) else d[k]
             for k in (*keys, "score_first", "precision")
         }
+        if self.sampler != "trials":
+            out |= {k: d[k] for k in ("sampler", "windows_per_epoch", "scored", "anomaly_fraction")}
+        if self.inputs != "sensors":
+            out["inputs"] = self.inputs
+        return out
 
 
 @dataclass
@@ -170,11 +214,35 @@ def _batches(
 
 
 def _load(
-    ds: Dataset, labels: np.ndarray, idx: np.ndarray, device: str
+    inputs: Any, labels: np.ndarray, idx: np.ndarray, device: str
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    x = torch.from_numpy(np.array(ds.sensors[idx], dtype=np.float32)).to(device)
+    """Whole trials ``idx``: inputs (B, T, C) float32 and labels (B, T) int64 on ``device``.
+
+    ``inputs`` is an (N, T, C) array or a ``Dataset.inputs(...)`` view."""
+    x = torch.from_numpy(np.array(inputs[idx], dtype=np.float32)).to(device)
     y = torch.from_numpy(np.array(labels[idx], dtype=np.int64)).to(device)
     return x, y
+
+
+def load_windows(
+    inputs: Any,
+    labels: np.ndarray,
+    trial: np.ndarray,
+    start: np.ndarray,
+    sampler: WindowSampler,
+    device: str,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Windows (trial, start): inputs (B, L, C), targets (B, L) with unscored positions
+    :data:`IGNORE`, and the (B,) starts (for per-sample normalization), on ``device``."""
+    pos = start[:, None] + np.arange(sampler.length)[None, :]
+    x = np.array(inputs[trial[:, None], pos], dtype=np.float32)
+    y = np.array(labels[trial[:, None], pos], dtype=np.int64)
+    y[~sampler.score_mask(start)] = IGNORE
+    return (
+        torch.from_numpy(x).to(device),
+        torch.from_numpy(y).to(device),
+        torch.from_numpy(np.asarray(start, dtype=np.int64)).to(device),
+    )
 
 
 def class_weights(labels: np.ndarray, indices: np.ndarray, kind: str) -> torch.Tensor | None:
@@ -192,6 +260,28 @@ def class_weights(labels: np.ndarray, indices: np.ndarray, kind: str) -> torch.T
     for i in range(0, len(indices), 256):
         block = np.asarray(labels[np.sort(indices)[i : i + 256]]).ravel()
         counts += np.bincount(block, minlength=N_CLASSES)[:N_CLASSES]
+    return _sqrt_inverse(counts)
+
+
+def window_class_weights(
+    labels: np.ndarray, sampler: WindowSampler, n: int, seed: int, kind: str
+) -> torch.Tensor | None:
+    """:func:`class_weights` over the scored samples of ``n`` windows the sampler draws
+    (a fixed draw, ``default_rng([seed, 0])``: epochs draw from ``[seed, epoch >= 1]``)."""
+    if kind == "none":
+        return None
+    if kind != "sqrt-inverse":
+        raise CliError(f"--class-weights must be none or sqrt-inverse, got {kind!r}")
+    trial, start = sampler.draw(n, np.random.default_rng([seed, 0]))
+    counts = np.zeros(N_CLASSES)
+    for i in range(0, len(trial), 4096):
+        tr, st = trial[i : i + 4096], start[i : i + 4096]
+        y = np.asarray(labels[tr[:, None], st[:, None] + np.arange(sampler.length)])
+        counts += np.bincount(y[sampler.score_mask(st)], minlength=N_CLASSES)[:N_CLASSES]
+    return _sqrt_inverse(counts)
+
+
+def _sqrt_inverse(counts: np.ndarray) -> torch.Tensor:
     freq = counts / counts.sum()
     present = counts > 0
     w = np.ones(N_CLASSES)
@@ -233,15 +323,45 @@ def scored_loss(
     return loss, target.numel()
 
 
+def window_loss(
+    net: LSTMNet | torch.nn.Module,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    start: torch.Tensor,
+    *,
+    bf16: bool = False,
+    weight: torch.Tensor | None = None,
+    reduction: str = "mean",
+) -> tuple[torch.Tensor, int]:
+    """Cross-entropy over the scored positions of sampled windows; (loss, n scored samples).
+
+    ``y`` (B, L) holds :data:`IGNORE` at the unscored positions; ``start`` (B,) is each
+    window's first sample index. ``net`` is the network or its DDP-wrapped forward.
+    """
+    with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=bf16):
+        logits = net(x, start)
+    loss = F.cross_entropy(
+        logits.float().reshape(-1, logits.shape[-1]),
+        y.reshape(-1),
+        weight=weight,
+        ignore_index=IGNORE,
+        reduction=reduction,
+    )
+    return loss, int((y != IGNORE).sum())
+
+
 class _ScoredLogits(torch.nn.Module):
-    """``predict_logits(net, x, scheme, scored=True)`` as a forward, so DDP can wrap it."""
+    """``predict_logits(net, x, scheme, scored=True)`` as a forward, so DDP can wrap it;
+    with ``start`` (sampled windows) the network's logits at every window position."""
 
     def __init__(self, net: LSTMNet, scheme: WindowScheme) -> None:
         super().__init__()
         self.net = net
         self.scheme = scheme
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, start: torch.Tensor | None = None) -> torch.Tensor:
+        if start is not None:
+            return self.net(x, start)
         return predict_logits(self.net, x, self.scheme, scored=True)
 
 
@@ -271,6 +391,7 @@ def shard_loss(
     device: str,
     bf16: bool = False,
     weight: torch.Tensor | None = None,
+    inputs: Any = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """This rank's loss for the global batch ``idx``: (loss to backpropagate, this rank's share
     of the batch's mean loss, a 0-d tensor; the shares of all ranks sum to the mean).
@@ -285,12 +406,46 @@ def shard_loss(
     mine, factor = ranks.shard(idx), ranks.world_size / normalizer
     if len(mine) == 0:
         mine, factor = idx[:1], 0.0
-    x, y = _load(ds, labels, mine, device)
+    x, y = _load(ds.sensors if inputs is None else inputs, labels, mine, device)
     loss_sum, _ = scored_loss(model, x, y, scheme, bf16=bf16, weight=weight, reduction="sum")
     # This rank's share of the batch mean, kept on the device: summed over the ranks once per
     # epoch, not per step (a step then costs no host sync beyond DDP's own all-reduce).
     share = loss_sum.detach() * (1.0 if factor else 0.0) / normalizer
     return loss_sum * factor, share
+
+
+def window_shard_loss(
+    model: torch.nn.Module,
+    inputs: Any,
+    labels: np.ndarray,
+    trial: np.ndarray,
+    start: np.ndarray,
+    sampler: WindowSampler,
+    ranks: Ranks,
+    *,
+    device: str,
+    bf16: bool = False,
+    weight: torch.Tensor | None = None,
+    weight_np: np.ndarray | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """:func:`shard_loss` for a batch of sampled windows: (loss to backpropagate, this rank's
+    share of the batch mean, the batch's scored samples).
+
+    Every rank draws the same batch; the denominator (sum of the class weights of all its
+    scored labels) comes from the whole batch's labels, the forward from this rank's slice of
+    the windows, so DDP's mean gradient is the whole batch's, as for trials.
+    """
+    pos = start[:, None] + np.arange(sampler.length)[None, :]
+    target = np.asarray(labels[trial[:, None], pos])[sampler.score_mask(start)]
+    n = int(target.size)
+    normalizer = float(n if weight_np is None else weight_np[target].sum(dtype=np.float64))
+    mine, factor = ranks.shard(np.arange(len(trial))), ranks.world_size / normalizer
+    if len(mine) == 0:
+        mine, factor = np.arange(1), 0.0
+    x, y, st = load_windows(inputs, labels, trial[mine], start[mine], sampler, device)
+    loss_sum, _ = window_loss(model, x, y, st, bf16=bf16, weight=weight, reduction="sum")
+    share = loss_sum.detach() * (1.0 if factor else 0.0) / normalizer
+    return loss_sum * factor, share, n
 
 
 @torch.no_grad()
@@ -306,8 +461,10 @@ def validate(
     bf16: bool = False,
     weight: torch.Tensor | None = None,
     ranks: Ranks | None = None,
+    inputs: Any = None,
 ) -> tuple[float, float]:
-    """Validation (mean scored loss, weighted as in training; per-timestep macro F1).
+    """Validation (mean scored loss, weighted as in training; per-timestep macro F1 over all
+    25 classes). ``inputs``: the dataset's input view (default: its sensors).
 
     With several ``ranks`` each validates its contiguous share of ``indices``; the loss sums
     are reduced and the predictions gathered (in rank order, i.e. the one-process order), so
@@ -321,8 +478,9 @@ def validate(
     preds, trues = [], []
     plan = scheme.plan(ds.n_samples)
     scored = plan.tensors(device)["scored_samples"]
+    source = ds.sensors if inputs is None else inputs
     for idx in _batches(indices, batch_size, None):
-        x, y = _load(ds, labels, idx, device)
+        x, y = _load(source, labels, idx, device)
         with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=bf16):
             logits = predict_logits(net, x, scheme).float()
         ls = logits[:, scored]
@@ -359,9 +517,21 @@ def train(cfg: TrainConfig) -> TrainResult:
     """
     if cfg.labels not in LABEL_SETS:
         raise CliError(f"--labels must be one of {LABEL_SETS}, got {cfg.labels!r}")
-    for name in ("epochs", "batch_size", "patience"):
+    cfg = cfg.resolved()
+    if cfg.inputs not in INPUT_SETS:
+        raise CliError(f"--inputs must be one of {tuple(INPUT_SETS)}, got {cfg.inputs!r}")
+    if cfg.class_weights not in CLASS_WEIGHTS:
+        raise CliError(f"--class-weights must be none or sqrt-inverse, got {cfg.class_weights!r}")
+    for name in ("epochs", "batch_size", "patience", "scored"):
         if getattr(cfg, name) < 1:
             raise CliError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
+    if cfg.sampler == "windows":
+        if cfg.windows_per_epoch is not None and cfg.windows_per_epoch < 1:
+            raise CliError(f"--windows-per-epoch must be >= 1, got {cfg.windows_per_epoch}")
+        if not 0.0 <= cfg.anomaly_fraction <= 1.0:
+            raise CliError(f"--anomaly-fraction must be in [0, 1], got {cfg.anomaly_fraction}")
+        if cfg.scored > cfg.window:
+            raise CliError(f"--scored ({cfg.scored}) must be <= the window length ({cfg.window})")
     with process_group(cfg.device) as ranks:
         return _train(cfg, ranks)
 
@@ -374,28 +544,50 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
     main_rank = ranks.is_main  # the one process that prints and writes files
     ds = Dataset.open(cfg.dataset)
     labels = ds.labels(cfg.labels)
+    inputs = ds.inputs(cfg.inputs)  # DatasetError for sensors+valves without valve features
     train_idx, val_idx = select_trials(ds, cfg.max_trials, cfg.seed)
     scheme = WindowScheme(cfg.window, cfg.stride, cfg.score_first)
+    sampler: WindowSampler | None = None
+    n_windows = 0
+    if cfg.sampler == "windows":
+        try:
+            sampler = WindowSampler(
+                labels,
+                train_idx,
+                length=cfg.window,
+                scored=cfg.scored,
+                anomaly_fraction=cfg.anomaly_fraction,
+                score_first=cfg.score_first,
+            )
+        except ValueError as e:
+            raise CliError(f"--sampler windows: {e}") from None
+        n_windows = cfg.windows_per_epoch or max(
+            1, round(len(train_idx) * ds.n_samples / cfg.scored)
+        )
     model_path, ckpt_path, log_path = run_paths(cfg.out)
     fingerprint = ds.fingerprint(cfg.labels)
     if main_rank:
         model_path.parent.mkdir(parents=True, exist_ok=True)
 
     torch.manual_seed(cfg.seed)
+    n_inputs = len(inputs.names)
     if cfg.normalization == "per-sample":
-        net = LSTMNet(len(CHANNELS), cfg.hidden, N_CLASSES, norm_samples=ds.n_samples)
+        net = LSTMNet(n_inputs, cfg.hidden, N_CLASSES, norm_samples=ds.n_samples)
         nominal = train_idx[ds.class_ids[train_idx] == NOMINAL]
-        net.set_normalization(*sample_stats(ds.sensors, nominal))
+        net.set_normalization(*sample_stats(inputs, nominal))
     elif cfg.normalization == "per-channel":
-        net = LSTMNet(len(CHANNELS), cfg.hidden, N_CLASSES)
-        net.set_normalization(*channel_stats(ds.sensors, train_idx))
+        net = LSTMNet(n_inputs, cfg.hidden, N_CLASSES)
+        net.set_normalization(*channel_stats(inputs, train_idx))
     else:
         raise CliError(
             f"--normalization must be per-sample or per-channel, got {cfg.normalization!r}"
         )
     net.to(device)
     optim = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    weight = class_weights(labels, train_idx, cfg.class_weights)
+    if sampler is None:
+        weight = class_weights(labels, train_idx, cfg.class_weights)
+    else:
+        weight = window_class_weights(labels, sampler, n_windows, cfg.seed, cfg.class_weights)
     weight_np = None if weight is None else weight.numpy()
     if weight is not None:
         weight = weight.to(device)
@@ -456,12 +648,19 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
     }
     if ranks.distributed:
         header_extra["training"]["world_size"] = ranks.world_size
+    header_extra["inputs"] = list(inputs.names)
+    val_batch = cfg.batch_size if sampler is None else DEFAULT_BATCH["trials"]
     for epoch in range(start_epoch, cfg.epochs + 1):
         model.train()
         t0 = time.perf_counter()
         tot, n_scored = 0.0, 0
         tot_share = torch.zeros((), dtype=torch.float64, device=device)
-        batches = _batches(train_idx, cfg.batch_size, np.random.default_rng([cfg.seed, epoch]))
+        rng = np.random.default_rng([cfg.seed, epoch])
+        if sampler is None:
+            batches = _batches(train_idx, cfg.batch_size, rng)
+        else:
+            w_trial, w_start = sampler.draw(n_windows, rng)
+            batches = list(range(0, n_windows, cfg.batch_size))
         bar = tqdm(
             batches,
             desc=f"epoch {epoch}/{cfg.epochs}",
@@ -470,7 +669,29 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
             dynamic_ncols=True,
         )
         for idx in bar:
-            if ranks.distributed:
+            if sampler is not None:
+                sl = slice(idx, idx + cfg.batch_size)
+                order = np.lexsort((w_start[sl], w_trial[sl]))  # memmap reads go forward
+                tr, st = w_trial[sl][order], w_start[sl][order]
+                if ranks.distributed:
+                    loss, value, n = window_shard_loss(
+                        model,
+                        inputs,
+                        labels,
+                        tr,
+                        st,
+                        sampler,
+                        ranks,
+                        device=device,
+                        bf16=bf16,
+                        weight=weight,
+                        weight_np=weight_np,
+                    )
+                else:
+                    x, y, st_t = load_windows(inputs, labels, tr, st, sampler, device)
+                    loss, n = window_loss(net, x, y, st_t, bf16=bf16, weight=weight)
+                    value = None
+            elif ranks.distributed:
                 normalizer, n = batch_normalizer(labels, idx, scheme, weight_np)
                 loss, value = shard_loss(
                     model,
@@ -483,9 +704,10 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
                     device=device,
                     bf16=bf16,
                     weight=weight,
+                    inputs=inputs,
                 )
             else:
-                x, y = _load(ds, labels, idx, device)
+                x, y = _load(inputs, labels, idx, device)
                 loss, n = scored_loss(net, x, y, scheme, bf16=bf16, weight=weight)
                 value = None
             optim.zero_grad(set_to_none=True)
@@ -506,11 +728,12 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
             labels,
             val_idx,
             scheme,
-            batch_size=cfg.batch_size,
+            batch_size=val_batch,
             device=device,
             bf16=bf16,
             weight=weight,
             ranks=ranks,
+            inputs=inputs,
         )
         seconds = time.perf_counter() - t0
         if ranks.distributed:  # rank 0's numbers everywhere: identical history and decisions
@@ -610,7 +833,12 @@ def build_parser() -> Parser:
     p.add_argument("--labels", choices=LABEL_SETS, default="truth")
     p.add_argument("--epochs", type=int, default=100)
     p.add_argument("--out", required=True, help="model file to write (best validation loss)")
-    p.add_argument("--batch-size", type=int, default=8, help="trials per step (default 8)")
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        default=None,
+        help="trials per step (default 8), or windows per step with --sampler windows (256)",
+    )
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
     p.add_argument("--patience", type=int, default=10, help="epochs without val improvement")
@@ -636,9 +864,42 @@ def build_parser() -> Parser:
     )
     p.add_argument(
         "--class-weights",
-        choices=("sqrt-inverse", "none"),
-        default="sqrt-inverse",
-        help="loss weights against the nominal majority (default) or none (the paper)",
+        choices=CLASS_WEIGHTS,
+        default=None,
+        help="loss weights against the nominal majority or none (the paper); default "
+        "sqrt-inverse for --sampler trials, none for windows (its anomaly windows balance)",
+    )
+    p.add_argument(
+        "--sampler",
+        choices=SAMPLERS,
+        default="trials",
+        help="trials: batches of whole trials (the paper); windows: random windows, "
+        "--anomaly-fraction of them on labeled anomalies",
+    )
+    p.add_argument(
+        "--windows-per-epoch",
+        type=int,
+        default=None,
+        help="--sampler windows: windows per epoch (default: as many scored samples as the "
+        "training trials hold)",
+    )
+    p.add_argument(
+        "--scored",
+        type=int,
+        default=50,
+        help="--sampler windows: scored samples at the end of each window (default 50)",
+    )
+    p.add_argument(
+        "--anomaly-fraction",
+        type=float,
+        default=0.5,
+        help="--sampler windows: share of windows placed on labeled anomalies (default 0.5)",
+    )
+    p.add_argument(
+        "--inputs",
+        choices=tuple(INPUT_SETS),
+        default="sensors",
+        help="network inputs: the 7 sensors (default) or those and the valve features",
     )
     p.add_argument(
         "--max-minutes",
@@ -675,6 +936,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             max_minutes=args.max_minutes,
             normalization=args.normalization,
             class_weights=args.class_weights,
+            sampler=args.sampler,
+            windows_per_epoch=args.windows_per_epoch,
+            scored=args.scored,
+            anomaly_fraction=args.anomaly_fraction,
+            inputs=args.inputs,
             command=shlex.join(["propanom-train", *(sys.argv[1:] if argv is None else argv)]),
         )
         res = train(cfg)

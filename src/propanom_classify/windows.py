@@ -129,3 +129,116 @@ def from_windows(y: torch.Tensor, plan: WindowPlan, n_runs: int, *, scored: bool
     y = y.reshape(n_runs, plan.n_windows, plan.window_length, *y.shape[2:])
     mask = plan.tensors(y.device)["score_mask" if scored else "predict_mask"]
     return y[:, mask]
+
+
+class WindowSampler:
+    """Training windows drawn at random from training trials (``propanom-train --sampler
+    windows``), each scoring its last ``scored`` positions, as the window scheme predicts.
+
+    Whole-trial batches are ~92 % nominal samples and compute each sample twice (100/50
+    windows); here an epoch is ``n`` independent windows of ``length`` samples. A window at
+    ``start`` scores its positions ``length - scored .. length - 1``, i.e. each scored sample
+    has ``length - scored`` to ``length - 1`` samples of context, exactly as at inference; a
+    window at start 0 scores all its positions when ``score_first`` (the run start, as in
+    :class:`WindowScheme`). Two kinds of windows:
+
+    - anomaly windows (``anomaly_fraction`` of them): a class uniformly among the anomaly
+      classes labeled in the training trials, a trial uniformly among those with samples of
+      that class, one such sample uniformly, and the window placed uniformly among those that
+      score it (so the scored part contains it); the anomaly classes come out balanced;
+    - uniform windows: a trial uniformly, a start uniformly, with the starts clipped at both
+      run ends so every sample, the first and last ones included, is scored about equally
+      often.
+
+    ``draw(n, rng)`` returns (trial index, start) arrays in random order (train.py sorts each
+    batch so memory-mapped reads go forward); reproducible from the generator (train.py:
+    ``default_rng([seed, epoch])``).
+    """
+
+    def __init__(
+        self,
+        labels: np.ndarray,
+        trials: np.ndarray,
+        *,
+        length: int = 100,
+        scored: int = 50,
+        anomaly_fraction: float = 0.5,
+        score_first: bool = True,
+        chunk: int = 256,
+    ) -> None:
+        self.trials = np.sort(np.asarray(trials, dtype=np.int64))
+        self.n_samples = int(labels.shape[1])
+        self.length, self.scored = int(length), int(scored)
+        self.anomaly_fraction = float(anomaly_fraction)
+        self.score_first = bool(score_first)
+        if not 0 < self.scored <= self.length:
+            raise ValueError(f"need 0 < scored <= window, got {self.scored}, {self.length}")
+        if self.length > self.n_samples:
+            raise ValueError(f"window {self.length} is longer than the runs ({self.n_samples})")
+        if not 0.0 <= self.anomaly_fraction <= 1.0:
+            raise ValueError(f"anomaly fraction must be in [0, 1], got {anomaly_fraction}")
+        if len(self.trials) == 0:
+            raise ValueError("no training trials to draw windows from")
+        # Per anomaly class: its trials, and the labeled samples of the class in each.
+        per_class: dict[int, list[tuple[int, np.ndarray]]] = {}
+        for i in range(0, len(self.trials), chunk):
+            idx = self.trials[i : i + chunk]
+            block = np.asarray(labels[idx])
+            rows, cols = np.nonzero(block != 0)
+            if rows.size == 0:
+                continue
+            cls = block[rows, cols]
+            key = rows.astype(np.int64) * 1024 + cls  # (trial row, class) groups, in order
+            order = np.argsort(key, kind="stable")
+            key, cols, cls, rows = key[order], cols[order], cls[order], rows[order]
+            cut = np.flatnonzero(np.diff(key)) + 1
+            for r, c, t in zip(
+                np.split(rows, cut), np.split(cls, cut), np.split(cols, cut), strict=True
+            ):
+                per_class.setdefault(int(c[0]), []).append((int(idx[r[0]]), t))
+        self.classes = np.array(sorted(per_class), dtype=np.int64)
+        self._class_trials = [np.array([m for m, _ in per_class[c]]) for c in self.classes]
+        self._class_offsets = [
+            np.concatenate([[0], np.cumsum([len(t) for _, t in per_class[c]])])
+            for c in self.classes
+        ]
+        self._class_samples = [np.concatenate([t for _, t in per_class[c]]) for c in self.classes]
+
+    def score_mask(self, starts: np.ndarray) -> np.ndarray:
+        """(n, length) bool: the scored positions of windows starting at ``starts``."""
+        mask = np.zeros((len(starts), self.length), dtype=bool)
+        mask[:, self.length - self.scored :] = True
+        if self.score_first:
+            mask[np.asarray(starts) == 0] = True
+        return mask
+
+    def draw(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` windows: (trial indices, start indices), in random order."""
+        n = int(n)
+        n_anom = round(n * self.anomaly_fraction) if len(self.classes) else 0
+        t_max = self.n_samples - self.length  # last valid start
+        warm = self.length - self.scored
+        # uniform: starts from [-warm, t_max + scored - 1], clipped: the end windows take the
+        # mass of the starts that would have scored the first / last samples
+        lo = -warm if self.score_first else 0
+        u_trial = self.trials[rng.integers(0, len(self.trials), n - n_anom)]
+        u_start = np.clip(rng.integers(lo, t_max + self.scored, n - n_anom), 0, t_max)
+        a_trial = np.empty(n_anom, dtype=np.int64)
+        a_sample = np.empty(n_anom, dtype=np.int64)
+        which = rng.integers(0, len(self.classes), n_anom) if n_anom else np.zeros(0, int)
+        u1, u2 = rng.random(n_anom), rng.random(n_anom)
+        for j in range(len(self.classes)):
+            sel = np.flatnonzero(which == j)
+            if sel.size == 0:
+                continue
+            trials, off = self._class_trials[j], self._class_offsets[j]
+            k = np.minimum((u1[sel] * len(trials)).astype(np.int64), len(trials) - 1)
+            count = off[k + 1] - off[k]
+            pick = off[k] + np.minimum((u2[sel] * count).astype(np.int64), count - 1)
+            a_trial[sel] = trials[k]
+            a_sample[sel] = self._class_samples[j][pick]
+        # the sample at a uniformly chosen one of the scored positions
+        pos = self.length - self.scored + rng.integers(0, self.scored, n_anom)
+        a_start = np.clip(a_sample - pos, 0, t_max)
+        order = rng.permutation(n)  # the two kinds mixed: every batch holds both
+        return np.concatenate([u_trial, a_trial])[order], np.concatenate([u_start, a_start])[order]
