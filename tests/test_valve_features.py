@@ -39,7 +39,7 @@ def test_nominal_features_stay_near_zero(nominal_runs):
     for trial in nominal_runs:
         f = trial_valve_features(trial)
         assert f.shape == (catalog.N_SAMPLES, len(VALVE_FEATURES))
-        assert np.abs(f[:, TIMING]).max() < 0.01  # within the switch jitter
+        assert np.all(f[:, TIMING] == 0.0)  # every stroke inside its acceptance band
         for name in ("sov_tow_uncommanded", "sov_hb_uncommanded", "lrv_uncommanded"):
             assert np.all(f[:, col(name)] == 0.0)
         assert np.all(f[:, col("lrv_partial_stroke")] == 0.0)

@@ -18,7 +18,8 @@ What an engineer reads off discrete valve telemetry, as numbers a detector and a
 Each value holds until the next measurement of its kind; while a stroke or excursion is
 still in progress past the design stroke plus a tolerance, the running value is shown
 instead, so a valve that does not move when commanded is seen at once. In nominal runs every
-feature stays within the switch jitter of 0; 0 also stands for "not measured yet".
+timing feature is exactly 0 (an excess inside :data:`TIMING_DEADBAND_S` reads 0), as are
+the uncommanded and partial-stroke features; 0 also stands for "not measured yet".
 """
 
 from __future__ import annotations
@@ -43,6 +44,10 @@ _N_FEATURES = len(catalog.VALVE_FEATURES)
 UNLOCK_RELIEF_S = 1.0
 #: Uncommanded excursions shorter than this are switch chatter, not a moving valve (s).
 UNCOMMANDED_MIN_S = 0.01
+#: Acceptance band of a measured stroke time: an excess within it is reported as 0 (s). Ten
+#: times the switch jitter, a tenth of the SOVs' 50 ms design stroke; the smallest injected
+#: slow opening (25 ms on SOV-PT) is five times it.
+TIMING_DEADBAND_S = 0.005
 
 
 def _tolerance(v: int) -> float:
@@ -75,7 +80,8 @@ class _Valve:
     def _finish(self, stage: str, t: float) -> None:
         t0 = self.pending.pop(stage, None)
         if t0 is not None:
-            self.held[stage] = t - t0 - self.nominal[stage]
+            excess = t - t0 - self.nominal[stage]
+            self.held[stage] = excess if abs(excess) > TIMING_DEADBAND_S else 0.0
 
     def _end_uncommanded(self, t: float) -> None:
         if self.unc_start is not None:
