@@ -3,6 +3,13 @@
 Inside an anomalous trial, a sample gets the trial's class where the detector finds it
 anomalous at or after the anomaly's start (this extends labels over lasting residuals), and
 nominal elsewhere; nominal trials stay nominal. Array in, array out, vectorized over trials.
+
+Paired (counterfactual) relabeling, :func:`relabel_paired` (design.md, "What the operator
+sees"): the twin gives every anomalous trial a counterfactual, the same seed simulated without
+its fault (``propanom_sim.settings.nominal_settings(seed)``). A sample is labeled with the class
+where the detector flags the trial and not its counterfactual, at or after the anomaly's start,
+in a run of such samples connected to the injected window. Flags the counterfactual shares are
+the seed's own nominal outliers, not the fault's.
 """
 
 from __future__ import annotations
@@ -61,6 +68,79 @@ def relabel(
     return np.where(keep, class_id[:, None], nominal).astype(np.int16)
 
 
+def relabel_paired(
+    class_id: np.ndarray,
+    anomalous: np.ndarray,
+    anomalous_counterfactual: np.ndarray,
+    start_index: np.ndarray,
+    end_index: np.ndarray,
+    nominal: int = NOMINAL,
+) -> np.ndarray:
+    """Per-sample labels from the detector's flags on each trial and on its fault-free twin.
+
+    Parameters
+    ----------
+    class_id
+        ``(M,)`` class of each trial.
+    anomalous, anomalous_counterfactual
+        ``(M, n)`` bool: the detector's flags on the trial and on the same seed without its
+        fault (ignored for nominal trials).
+    start_index, end_index
+        ``(M,)`` first and last sample of the injected window (inclusive; ``end_index >= n``
+        means to the end of the run; a start of ``n`` or more: the fault never shows).
+        Ignored for nominal trials.
+    nominal
+        The nominal class id.
+
+    Returns
+    -------
+    ``(M, n)`` int16: in an anomalous trial, the candidates are the samples at or after the
+    start flagged on the trial and not on the counterfactual; a maximal run of candidates is
+    labeled with the class if it overlaps ``[start, end]`` (an extension connected to the
+    injected window), and everything else is nominal. Nominal trials stay nominal.
+    """
+    class_id = np.asarray(class_id)
+    anomalous = np.asarray(anomalous, dtype=bool)
+    counter = np.asarray(anomalous_counterfactual, dtype=bool)
+    start = np.asarray(start_index)
+    end = np.asarray(end_index)
+    if anomalous.ndim != 2 or class_id.shape != (anomalous.shape[0],):
+        raise ValueError(
+            f"need class_id (M,) and anomalous (M, n); got {class_id.shape}, {anomalous.shape}"
+        )
+    if counter.shape != anomalous.shape:
+        raise ValueError(
+            f"anomalous_counterfactual shape {counter.shape} != anomalous {anomalous.shape}"
+        )
+    for name, a in (("start_index", start), ("end_index", end)):
+        if a.shape != class_id.shape:
+            raise ValueError(f"{name} shape {a.shape} != class_id {class_id.shape}")
+    is_anom = class_id != nominal
+    if np.any(is_anom & (start < 0)):
+        raise ValueError("anomalous trials need start_index >= 0")
+    bad = is_anom & (end < start)
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(
+            f"trial {i}: end_index {int(end[i])} < start_index {int(start[i])} "
+            f"({int(bad.sum())} such trial(s))"
+        )
+    m, n = anomalous.shape
+    t = np.arange(n)[None, :]
+    cand = anomalous & ~counter & (t >= start[:, None]) & is_anom[:, None]
+    # Number the maximal runs of candidates over the whole array (a run never crosses rows:
+    # every row's first candidate starts a run), then keep the runs with a sample in the
+    # injected window.
+    begins = cand.copy()
+    begins[:, 1:] &= ~cand[:, :-1]
+    run_id = np.cumsum(begins, axis=None).reshape(m, n)
+    in_window = cand & (t <= end[:, None])
+    keep_run = np.zeros(int(run_id[-1, -1]) + 1 if run_id.size else 1, dtype=bool)
+    keep_run[run_id[in_window]] = True
+    keep = cand & keep_run[run_id]
+    return np.where(keep, class_id[:, None], nominal).astype(np.int16)
+
+
 @dataclass
 class ClassRelabelStats:
     """How relabeling changed one class's labels.
@@ -68,7 +148,10 @@ class ClassRelabelStats:
     ``unseen_share``: share of the injected samples the detector did not see (relabeled
     nominal). ``extended_samples`` / ``extended_seconds``: labeled samples outside the
     injected window, total over the class and mean per trial. ``undetected_trials``: share of
-    the class's trials with no sample labeled at all.
+    the class's trials with no sample labeled at all. ``nominal_outlier_samples`` (only when
+    the report is given the paper rule's labels beside paired ones): samples the paper rule
+    labels and the paired rule does not, i.e. flags the counterfactual shares or that are not
+    connected to the injected window; total over the class.
     """
 
     class_id: int
@@ -80,6 +163,7 @@ class ClassRelabelStats:
     extended_samples_per_trial: float
     extended_seconds_per_trial: float
     undetected_trials: float
+    nominal_outlier_samples: int | None = None
 
 
 @dataclass
@@ -98,14 +182,20 @@ class RelabelReport:
             "| id | class | trials | injected | unseen | extended | ext/trial | ext s/trial "
             "| undetected trials |\n|---|---|---|---|---|---|---|---|---|"
         )
+        outliers = any(r.nominal_outlier_samples is not None for r in self.rows)
+        if outliers:
+            head = head.replace(" |\n|", " | nominal outliers |\n|") + "---|"
         lines = [head]
         for r in self.rows:
-            lines.append(
+            line = (
                 f"| {r.class_id} | {r.name} | {r.n_trials} | {r.injected_samples} | "
                 f"{r.unseen_share:.1%} | {r.extended_samples} | "
                 f"{r.extended_samples_per_trial:.1f} | {r.extended_seconds_per_trial:.2f} | "
                 f"{r.undetected_trials:.1%} |"
             )
+            if outliers:
+                line += f" {r.nominal_outlier_samples} |"
+            lines.append(line)
         return "\n".join(lines)
 
 
@@ -115,17 +205,28 @@ def relabel_report(
     class_id: np.ndarray,
     dt: float | None = SAMPLE_PERIOD,
     nominal: int = NOMINAL,
+    paper_labels: np.ndarray | None = None,
 ) -> RelabelReport:
     """Compare injected labels ``truth (M, n)`` with ``relabeled (M, n)``, per class.
 
     The injected window of a trial is where ``truth`` is not nominal. ``dt`` (seconds per
     sample, by default the twin's sample period) converts extensions to seconds (NaN if None).
+    ``paper_labels (M, n)``: the paper rule's labels (:func:`relabel`) when ``relabeled`` is
+    paired (:func:`relabel_paired`); fills ``nominal_outlier_samples``.
     """
     truth = np.asarray(truth)
     relabeled = np.asarray(relabeled)
     class_id = np.asarray(class_id)
     injected = truth != nominal
     labeled = relabeled != nominal
+    outlier = None
+    if paper_labels is not None:
+        paper_labels = np.asarray(paper_labels)
+        if paper_labels.shape != relabeled.shape:
+            raise ValueError(
+                f"paper_labels shape {paper_labels.shape} != relabeled {relabeled.shape}"
+            )
+        outlier = (paper_labels != nominal) & ~labeled
     rows = []
     for c in np.unique(class_id[class_id != nominal]):
         sel = class_id == c
@@ -147,6 +248,7 @@ def relabel_report(
                 extended_samples_per_trial=per_trial,
                 extended_seconds_per_trial=per_trial * dt if dt is not None else float("nan"),
                 undetected_trials=float((~lab.any(axis=1)).mean()),
+                nominal_outlier_samples=None if outlier is None else int(outlier[sel].sum()),
             )
         )
     return RelabelReport(rows, dt)
