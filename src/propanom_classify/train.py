@@ -56,7 +56,7 @@ from propanom_classify.distributed import Ranks, process_group
 from propanom_classify.metrics import timestep_scores
 from propanom_classify.model import HIDDEN, LSTMNet, channel_stats, predict_logits, sample_stats
 from propanom_classify.modelfile import build_header, save_model
-from propanom_classify.windows import WindowSampler, WindowScheme
+from propanom_classify.windows import WindowDraw, WindowSampler, WindowScheme
 from propanom_sim.catalog import INPUT_SETS, N_CLASSES, NOMINAL
 
 CKPT_FORMAT = "propanom-train-checkpoint"
@@ -224,24 +224,25 @@ def _load(
     return x, y
 
 
+def window_targets(labels: np.ndarray, w: WindowDraw, length: int) -> np.ndarray:
+    """(B, L) int64 labels of windows ``w``, :data:`IGNORE` at the unscored positions."""
+    pos = w.start[:, None] + np.arange(length)[None, :]
+    y = np.array(labels[w.trial[:, None], pos], dtype=np.int64)
+    y[~w.score_mask(length)] = IGNORE
+    return y
+
+
 def load_windows(
-    inputs: Any,
-    labels: np.ndarray,
-    trial: np.ndarray,
-    start: np.ndarray,
-    sampler: WindowSampler,
-    device: str,
+    inputs: Any, labels: np.ndarray, w: WindowDraw, length: int, device: str
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Windows (trial, start): inputs (B, L, C), targets (B, L) with unscored positions
+    """Windows ``w``: inputs (B, L, C), targets (B, L) with unscored positions
     :data:`IGNORE`, and the (B,) starts (for per-sample normalization), on ``device``."""
-    pos = start[:, None] + np.arange(sampler.length)[None, :]
-    x = np.array(inputs[trial[:, None], pos], dtype=np.float32)
-    y = np.array(labels[trial[:, None], pos], dtype=np.int64)
-    y[~sampler.score_mask(start)] = IGNORE
+    pos = w.start[:, None] + np.arange(length)[None, :]
+    x = np.array(inputs[w.trial[:, None], pos], dtype=np.float32)
     return (
         torch.from_numpy(x).to(device),
-        torch.from_numpy(y).to(device),
-        torch.from_numpy(np.asarray(start, dtype=np.int64)).to(device),
+        torch.from_numpy(window_targets(labels, w, length)).to(device),
+        torch.from_numpy(np.asarray(w.start, dtype=np.int64)).to(device),
     )
 
 
@@ -272,12 +273,11 @@ def window_class_weights(
         return None
     if kind != "sqrt-inverse":
         raise CliError(f"--class-weights must be none or sqrt-inverse, got {kind!r}")
-    trial, start = sampler.draw(n, np.random.default_rng([seed, 0]))
+    draw = sampler.draw(n, np.random.default_rng([seed, 0]))
     counts = np.zeros(N_CLASSES)
-    for i in range(0, len(trial), 4096):
-        tr, st = trial[i : i + 4096], start[i : i + 4096]
-        y = np.asarray(labels[tr[:, None], st[:, None] + np.arange(sampler.length)])
-        counts += np.bincount(y[sampler.score_mask(st)], minlength=N_CLASSES)[:N_CLASSES]
+    for i in range(0, len(draw), 4096):
+        y = window_targets(labels, draw[i : i + 4096].sorted(), sampler.length)
+        counts += np.bincount(y[y != IGNORE], minlength=N_CLASSES)[:N_CLASSES]
     return _sqrt_inverse(counts)
 
 
@@ -418,9 +418,8 @@ def window_shard_loss(
     model: torch.nn.Module,
     inputs: Any,
     labels: np.ndarray,
-    trial: np.ndarray,
-    start: np.ndarray,
-    sampler: WindowSampler,
+    w: WindowDraw,
+    length: int,
     ranks: Ranks,
     *,
     device: str,
@@ -435,14 +434,14 @@ def window_shard_loss(
     scored labels) comes from the whole batch's labels, the forward from this rank's slice of
     the windows, so DDP's mean gradient is the whole batch's, as for trials.
     """
-    pos = start[:, None] + np.arange(sampler.length)[None, :]
-    target = np.asarray(labels[trial[:, None], pos])[sampler.score_mask(start)]
+    target = window_targets(labels, w, length)
+    target = target[target != IGNORE]
     n = int(target.size)
     normalizer = float(n if weight_np is None else weight_np[target].sum(dtype=np.float64))
-    mine, factor = ranks.shard(np.arange(len(trial))), ranks.world_size / normalizer
+    mine, factor = ranks.shard(np.arange(len(w))), ranks.world_size / normalizer
     if len(mine) == 0:
         mine, factor = np.arange(1), 0.0
-    x, y, st = load_windows(inputs, labels, trial[mine], start[mine], sampler, device)
+    x, y, st = load_windows(inputs, labels, w[mine], length, device)
     loss_sum, _ = window_loss(model, x, y, st, bf16=bf16, weight=weight, reduction="sum")
     share = loss_sum.detach() * (1.0 if factor else 0.0) / normalizer
     return loss_sum * factor, share, n
@@ -659,7 +658,7 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
         if sampler is None:
             batches = _batches(train_idx, cfg.batch_size, rng)
         else:
-            w_trial, w_start = sampler.draw(n_windows, rng)
+            drawn = sampler.draw(n_windows, rng)
             batches = list(range(0, n_windows, cfg.batch_size))
         bar = tqdm(
             batches,
@@ -670,17 +669,14 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
         )
         for idx in bar:
             if sampler is not None:
-                sl = slice(idx, idx + cfg.batch_size)
-                order = np.lexsort((w_start[sl], w_trial[sl]))  # memmap reads go forward
-                tr, st = w_trial[sl][order], w_start[sl][order]
+                wb = drawn[idx : idx + cfg.batch_size].sorted()  # memmap reads go forward
                 if ranks.distributed:
                     loss, value, n = window_shard_loss(
                         model,
                         inputs,
                         labels,
-                        tr,
-                        st,
-                        sampler,
+                        wb,
+                        cfg.window,
                         ranks,
                         device=device,
                         bf16=bf16,
@@ -688,7 +684,7 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
                         weight_np=weight_np,
                     )
                 else:
-                    x, y, st_t = load_windows(inputs, labels, tr, st, sampler, device)
+                    x, y, st_t = load_windows(inputs, labels, wb, cfg.window, device)
                     loss, n = window_loss(net, x, y, st_t, bf16=bf16, weight=weight)
                     value = None
             elif ranks.distributed:

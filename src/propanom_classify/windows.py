@@ -131,28 +131,57 @@ def from_windows(y: torch.Tensor, plan: WindowPlan, n_runs: int, *, scored: bool
     return y[:, mask]
 
 
+@dataclass(frozen=True, eq=False)
+class WindowDraw:
+    """Sampled windows: trial index, first sample ``start``, and the scored positions
+    ``[lo, hi)`` of each (all (n,) int arrays); index it with a slice or an index array."""
+
+    trial: np.ndarray
+    start: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.trial)
+
+    def __getitem__(self, idx: slice | np.ndarray) -> WindowDraw:
+        return WindowDraw(self.trial[idx], self.start[idx], self.lo[idx], self.hi[idx])
+
+    def score_mask(self, length: int) -> np.ndarray:
+        """(n, length) bool: True at each window's scored positions."""
+        pos = np.arange(length)[None, :]
+        return (pos >= self.lo[:, None]) & (pos < self.hi[:, None])
+
+    def sorted(self) -> WindowDraw:
+        """By trial, then start (memory-mapped reads go forward)."""
+        return self[np.lexsort((self.start, self.trial))]
+
+
 class WindowSampler:
     """Training windows drawn at random from training trials (``propanom-train --sampler
-    windows``), each scoring its last ``scored`` positions, as the window scheme predicts.
+    windows``), scored as the window scheme predicts.
 
     Whole-trial batches are ~92 % nominal samples and compute each sample twice (100/50
-    windows); here an epoch is ``n`` independent windows of ``length`` samples. A window at
-    ``start`` scores its positions ``length - scored .. length - 1``, i.e. each scored sample
-    has ``length - scored`` to ``length - 1`` samples of context, exactly as at inference; a
-    window at start 0 scores all its positions when ``score_first`` (the run start, as in
-    :class:`WindowScheme`). Two kinds of windows:
+    windows); here an epoch is ``n`` independent windows of ``length`` samples. Placement uses
+    a *virtual* start v: the window scores the samples ``[v + length - scored, v + length)``
+    that exist, and runs from ``clip(v, 0, T - length)``. Inside the run that is the window at
+    v scoring its last ``scored`` positions (each scored sample has ``length - scored`` to
+    ``length - 1`` samples of context, as at inference); a v before 0 is the run-start window
+    scoring some of its first positions (1.. samples of context, as the scheme's first window
+    with ``score_first``), a v past the end the last window scoring some of its last ones.
+    Every sample then has the same number of virtual starts that score it, the first and last
+    ones included. ``score_first=False`` (the paper's literal scheme) never scores the first
+    ``length - scored`` samples (v >= 0). Two kinds of windows:
 
     - anomaly windows (``anomaly_fraction`` of them): a class uniformly among the anomaly
       classes labeled in the training trials, a trial uniformly among those with samples of
-      that class, one such sample uniformly, and the window placed uniformly among those that
-      score it (so the scored part contains it); the anomaly classes come out balanced;
-    - uniform windows: a trial uniformly, a start uniformly, with the starts clipped at both
-      run ends so every sample, the first and last ones included, is scored about equally
-      often.
+      that class, one such sample uniformly, and v uniformly among those that score it; the
+      anomaly classes come out balanced;
+    - uniform windows: a trial uniformly and v uniformly: every sample of every training
+      trial scored equally often.
 
-    ``draw(n, rng)`` returns (trial index, start) arrays in random order (train.py sorts each
-    batch so memory-mapped reads go forward); reproducible from the generator (train.py:
-    ``default_rng([seed, epoch])``).
+    ``draw(n, rng)`` returns a :class:`WindowDraw` in random order (train.py sorts each
+    batch for reading); reproducible from the generator (``default_rng([seed, epoch])``).
     """
 
     def __init__(
@@ -204,25 +233,15 @@ class WindowSampler:
         ]
         self._class_samples = [np.concatenate([t for _, t in per_class[c]]) for c in self.classes]
 
-    def score_mask(self, starts: np.ndarray) -> np.ndarray:
-        """(n, length) bool: the scored positions of windows starting at ``starts``."""
-        mask = np.zeros((len(starts), self.length), dtype=bool)
-        mask[:, self.length - self.scored :] = True
-        if self.score_first:
-            mask[np.asarray(starts) == 0] = True
-        return mask
-
-    def draw(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """``n`` windows: (trial indices, start indices), in random order."""
+    def draw(self, n: int, rng: np.random.Generator) -> WindowDraw:
+        """``n`` windows in random order (anomaly and uniform ones mixed)."""
         n = int(n)
         n_anom = round(n * self.anomaly_fraction) if len(self.classes) else 0
-        t_max = self.n_samples - self.length  # last valid start
-        warm = self.length - self.scored
-        # uniform: starts from [-warm, t_max + scored - 1], clipped: the end windows take the
-        # mass of the starts that would have scored the first / last samples
-        lo = -warm if self.score_first else 0
+        length, scored, t = self.length, self.scored, self.n_samples
+        v_lo = -(length - 1) if self.score_first else 0  # virtual starts scoring something
+        v_hi = t - length + scored - 1
         u_trial = self.trials[rng.integers(0, len(self.trials), n - n_anom)]
-        u_start = np.clip(rng.integers(lo, t_max + self.scored, n - n_anom), 0, t_max)
+        u_v = rng.integers(v_lo, v_hi + 1, n - n_anom)
         a_trial = np.empty(n_anom, dtype=np.int64)
         a_sample = np.empty(n_anom, dtype=np.int64)
         which = rng.integers(0, len(self.classes), n_anom) if n_anom else np.zeros(0, int)
@@ -237,8 +256,13 @@ class WindowSampler:
             pick = off[k] + np.minimum((u2[sel] * count).astype(np.int64), count - 1)
             a_trial[sel] = trials[k]
             a_sample[sel] = self._class_samples[j][pick]
-        # the sample at a uniformly chosen one of the scored positions
-        pos = self.length - self.scored + rng.integers(0, self.scored, n_anom)
-        a_start = np.clip(a_sample - pos, 0, t_max)
+        # v such that the sample is at a uniformly chosen one of the scored places
+        a_v = a_sample - (length - 1) + rng.integers(0, scored, n_anom)
+        a_v = np.clip(a_v, v_lo, v_hi)
         order = rng.permutation(n)  # the two kinds mixed: every batch holds both
-        return np.concatenate([u_trial, a_trial])[order], np.concatenate([u_start, a_start])[order]
+        trial = np.concatenate([u_trial, a_trial])[order]
+        v = np.concatenate([u_v, a_v])[order]
+        start = np.clip(v, 0, t - length)
+        lo = np.maximum(v + length - scored, 0) - start
+        hi = np.minimum(v + length, t) - start
+        return WindowDraw(trial, start, lo, hi)
