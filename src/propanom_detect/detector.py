@@ -8,7 +8,7 @@ nominal ``d`` (cross-fitted by default); ``F = d / cutoff``; per sample the forw
 windows are combined by a minimum and the window sizes by a maximum.
 
 Product mode (``cutoff="per-channel"``): each channel is scaled by its own cutoff before the
-channel maximum, ``F = max_p d^p / cutoff^p``, so a heavy-tailed channel cannot set the cutoff
+channel maximum, ``F = max_p (d^p / cutoff^p)``, so a heavy-tailed channel cannot set the cutoff
 of the quiet ones. :meth:`MDistanceDetector.causal_fractions` gives the causal (backward-window)
 fractions that a live alarm must use.
 """
