@@ -253,3 +253,24 @@ def test_single_process_ranks_change_nothing():
     assert Ranks(rank=1, world_size=2, local_world_size=2).threads(0) == max(1, cores // 2)
     assert Ranks(rank=1, world_size=2, local_world_size=2).threads(-1) == -1  # reported later
     assert Ranks(rank=1, world_size=2, local_rank=1, local_world_size=2).device("cuda") == "cuda:1"
+
+
+def test_windows_sampler_two_ranks_match_one_rank(dataset, tmp_path):
+    """--sampler windows under torchrun: each rank its slice of every batch of windows; the
+    last batch holds one window, so rank 1 runs a zero-weight dummy."""
+    extra = ("--sampler", "windows", "--windows-per-epoch", "51", "--batch-size", "25")
+    one = train.train(
+        _cfg(dataset, tmp_path / "one" / "m.pt", sampler="windows", windows_per_epoch=51,
+             batch_size=25, class_weights="sqrt-inverse")
+    )  # fmt: skip
+    out = tmp_path / "two" / "m.pt"
+    _finish(_torchrun(dataset, out, *extra, "--class-weights", "sqrt-inverse"))
+    two = json.loads(torch.load(run_paths(out)[1], weights_only=True)["history"])
+    assert len(two) == len(one.history) == EPOCHS
+    for a, b in zip(one.history, two, strict=True):
+        assert b["train_loss"] == pytest.approx(a["train_loss"], rel=LOSS_RTOL)
+        assert b["val_loss"] == pytest.approx(a["val_loss"], rel=LOSS_RTOL)
+    w1 = torch.load(run_paths(tmp_path / "one" / "m.pt")[1], weights_only=True)["net"]
+    for k, v in _net(run_paths(out)[1]).items():
+        torch.testing.assert_close(v, w1[k], atol=WEIGHT_ATOL, rtol=0)
+    assert read_header(out)["training"]["config"]["sampler"] == "windows"

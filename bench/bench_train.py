@@ -1,0 +1,113 @@
+"""Training-sampler benchmark: scored samples per second, windows sampler vs whole trials.
+
+Both modes train the default 100/75/50 model on the same small synthetic dataset (written to
+a temporary directory: 25 classes x 2 trials of 2721 samples; fewer with ``--quick``), in the
+same run, steps interleaved (one step of each per round, so a load change hits both alike),
+with the precision ``propanom-train`` would pick (``--precision auto``):
+
+- ours: ``--sampler windows``, 256 windows of 100 samples per step (train.WindowSampler,
+  half placed on labeled anomalies), each scoring its last 50 (every computed sample position
+  beyond the warm-up scored once);
+- baseline: ``--sampler trials``, 8 whole trials per step cut into 100/50 staggered windows
+  (each sample computed twice, scored once).
+
+A step is data loading (from the memory-mapped dataset) + forward + backward + Adam; the rate
+is scored samples over its wall time, median over the rounds (round 0 is warm-up).
+
+Target: windows > trials (the sampler computes each scored sample about once, not twice).
+
+Usage: ``.venv/bin/python bench/bench_train.py [--quick] [--json PATH] [--threads N]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+
+import numpy as np
+import torch
+
+from _table import Row, add_arguments, emit, row
+from propanom_classify import train
+from propanom_classify.dataset import Dataset
+from propanom_classify.model import LSTMNet, sample_stats
+from propanom_classify.synthetic import write_synthetic_dataset
+from propanom_classify.windows import WindowSampler, WindowScheme
+from propanom_sim.catalog import N_CLASSES, N_SAMPLES, NOMINAL
+
+
+def _net(ds: Dataset, idx: np.ndarray) -> LSTMNet:
+    torch.manual_seed(0)
+    net = LSTMNet(norm_samples=ds.n_samples)
+    net.set_normalization(*sample_stats(ds.sensors, idx[ds.class_ids[idx] == NOMINAL]))
+    return net
+
+
+def rates(ds: Dataset, rounds: int, bf16: bool) -> dict[str, float]:
+    """Median scored samples/s of a trials step and a windows step, interleaved."""
+    labels = ds.labels("truth")
+    idx = ds.split["train"]
+    inputs = ds.inputs("sensors")
+    scheme = WindowScheme()
+    sampler = WindowSampler(labels, idx)
+    draw = sampler.draw(256 * (rounds + 1), np.random.default_rng(0))
+    rng = np.random.default_rng(1)
+    states = {}
+    for name in ("trials", "windows"):
+        net = _net(ds, idx)
+        states[name] = (net, torch.optim.Adam(net.parameters(), lr=1e-3), [])
+    for r in range(rounds + 1):
+        for name, (net, opt, out) in states.items():
+            t0 = time.perf_counter()
+            if name == "trials":
+                x, y = train._load(inputs, labels, np.sort(rng.choice(idx, 8, False)), "cpu")
+                loss, n = train.scored_loss(net, x, y, scheme, bf16=bf16)
+            else:
+                wb = draw[256 * r : 256 * (r + 1)].sorted()
+                x, y, st = train.load_windows(inputs, labels, wb, sampler.length, "cpu")
+                loss, n = train.window_loss(net, x, y, st, bf16=bf16)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            if r:
+                out.append(n / (time.perf_counter() - t0))
+    return {name: float(np.median(s[2])) for name, s in states.items()}
+
+
+def rows(quick: bool = True, threads: int | None = None) -> list[Row]:
+    """One row: windows-sampler vs whole-trial training throughput."""
+    n = threads or os.cpu_count() or 1
+    torch.set_num_threads(n)
+    precision = train.resolve_precision("auto", "cpu")
+    rounds = 5 if quick else 12
+    with tempfile.TemporaryDirectory(prefix="bench-train-") as tmp:
+        ds = write_synthetic_dataset(
+            f"{tmp}/ds", trials_per_class=1 if quick else 2, n_samples=N_SAMPLES
+        )
+        r = rates(ds, rounds, precision == "bf16")
+    return [
+        row(
+            f"classifier: training, windows sampler (256 x 100) vs whole trials (8 x 2721), "
+            f"{precision}, {n} thread{'s' * (n > 1)}, {N_CLASSES} classes (median of {rounds})",
+            f"{r['windows']:.0f} scored samples/s",
+            f"{r['trials']:.0f} scored samples/s",
+            r["windows"] / r["trials"],
+            "> 1x (each sample computed ~once, not twice)",
+            r["windows"] > r["trials"],
+        )
+    ]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(p)
+    p.add_argument("--threads", type=int, default=os.cpu_count())
+    a = p.parse_args(argv)
+    emit(rows(a.quick, a.threads), a.json)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
