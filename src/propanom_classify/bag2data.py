@@ -8,6 +8,19 @@ A bag that cannot be read, a run without truth or with missing samples is report
 and skipped (``--strict``: refused, nothing written). Bags are decoded in parallel, one task
 per bag, on ``--workers`` local processes or a Dask cluster (``--scheduler``), and written in
 order: the same dataset bytes either way.
+
+Valve features: when every run carries the valve telemetry (ValveStates with limit switches
+and events, as generated, simulated live, recorded or replayed since they exist), the dataset
+gets ``valve_features`` (catalog.VALVE_FEATURES), computed per run with
+``valve_features(run.valve_telemetry, ullage)``. ``ullage`` is the bag's own ullage-pressure
+channel as the messages carry it, float64: the values the dataset's ``sensors`` are made from
+before its float32 rounding, the values a live node receives, and for a generated run
+``trial.sensors`` exactly, so the features equal ``trial_valve_features(trial)`` (what
+``DatasetWriter.add_trial`` writes) and a monitor node's per-message features bit for bit
+before the float32 store. (Recomputing them from the float32 ``Dataset.sensors`` would move
+the crack/reseat shifts by up to ~0.02 Pa.) Otherwise (a bag written before ValveStates had
+them, a source without them) the dataset is written without valve features, and one line
+says so.
 """
 
 from __future__ import annotations
@@ -18,8 +31,12 @@ import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+import numpy as np
+
 from propanom_classify.dataset import Dataset, DatasetError, DatasetWriter
-from propanom_sim import bags, interfaces, parallel
+from propanom_sim import bags, interfaces, parallel, telemetry
+
+_ULLAGE = "ullage_pressure"
 
 
 def expand_bag_paths(paths: Iterable[Path]) -> list[Path]:
@@ -37,14 +54,34 @@ def expand_bag_paths(paths: Iterable[Path]) -> list[Path]:
 
 def count_runs(path: Path) -> int:
     """Runs in a bag, from its metadata (the TrialInfo message count), without reading it."""
+    return scan_bag(path)[0]
+
+
+def scan_bag(path: Path) -> tuple[int, bool]:
+    """From a bag's metadata, without reading its messages: its runs (the TrialInfo message
+    count) and whether its ValveStates can carry valve telemetry (a topic whose definition
+    has the limit-switch and event fields; False for bags written before them)."""
     from rosbags.rosbag2 import Reader
 
     try:
         with Reader(path) as reader:
-            counts = [c.msgcount for c in reader.connections if c.topic == interfaces.TRIAL.name]
+            conns = reader.connections
+            counts = [c.msgcount for c in conns if c.topic == interfaces.TRIAL.name]
+            valves = [c for c in conns if c.topic == interfaces.VALVES.name]
+            fields = bool(valves) and all(
+                telemetry.has_valve_telemetry_fields(
+                    interfaces.decoding_typestore(c.msgtype, getattr(c.msgdef, "data", "") or "")
+                )
+                for c in valves
+                if c.msgtype == interfaces.VALVES.msgtype
+            )
     except Exception:
-        return 1
-    return max(sum(counts), 1)
+        return 1, True  # decode_bag reports what is wrong with it
+    return max(sum(counts), 1), fields
+
+
+class _NoValveTelemetry(Exception):
+    """A run without valve telemetry met while writing valve features: start again."""
 
 
 def decode_bag(path: str, files: dict[str, bytes] | None = None) -> tuple[list[dict], list[str]]:
@@ -75,6 +112,12 @@ def decode_bag(path: str, files: dict[str, bytes] | None = None) -> tuple[list[d
             )
             continue
         info = run.info
+        features = None
+        if run.valve_telemetry is not None and _ULLAGE in run.channel_names:
+            from propanom_sim.valve_features import valve_features
+
+            ullage = run.sensors[:, run.channel_names.index(_ULLAGE)]
+            features = valve_features(run.valve_telemetry, ullage).astype(np.float32)
         records.append(
             {
                 "trial_id": run.trial_id,
@@ -92,6 +135,7 @@ def decode_bag(path: str, files: dict[str, bytes] | None = None) -> tuple[list[d
                     for s in (info.settings if info is not None else [])
                 },
                 "source": path,
+                "valve_features": features,  # None without valve telemetry
                 "times": run.elapsed,  # for the writer; not a field of the dataset row
             }
         )
@@ -117,36 +161,82 @@ def convert(
     Bags are decoded by ``pool`` (default: this process), one task per bag, and written here
     in the order of ``paths``: the dataset is the same bytes for any pool.
     """
-    from tqdm import tqdm
 
     paths = expand_bag_paths(paths)
-    planned = sum(count_runs(p) for p in paths)
+    scans = [scan_bag(p) for p in paths]
+    planned = sum(n for n, _ in scans)
+    pool = parallel.TaskPool() if pool is None else pool
+    # The valve features go in only if every run has them. Bag metadata says so for bags
+    # written before ValveStates carried them; a run whose messages leave the arrays empty is
+    # found while writing, and the conversion then starts again without them.
+    with_valves = all(fields for _, fields in scans)
+    with pool:
+        if with_valves:
+            try:
+                return _convert(
+                    paths, out, planned, True, split_seed, strict, overwrite, progress, pool
+                )
+            except _NoValveTelemetry as exc:
+                reason = str(exc)
+                overwrite = True  # the partial dataset just begun
+        else:
+            old = [str(p) for p, (_, fields) in zip(paths, scans, strict=True) if not fields]
+            reason = f"{len(old)} of {len(paths)} bags ({old[0]}, ...)" if old else ""
+        print(
+            f"propanom-bag2data: no valve telemetry (limit switches and events on "
+            f"{interfaces.VALVES.name}) in {reason}: writing the dataset without valve_features",
+            file=sys.stderr,
+        )
+        return _convert(paths, out, planned, False, split_seed, strict, overwrite, progress, pool)
+
+
+def _convert(
+    paths: list[Path],
+    out: Path,
+    planned: int,
+    with_valves: bool,
+    split_seed: int,
+    strict: bool,
+    overwrite: bool,
+    progress: bool,
+    pool: parallel.TaskPool,
+) -> tuple[Dataset, list[str]]:
+    from tqdm import tqdm
+
     problems: list[str] = []
     writer = None
-    pool = parallel.TaskPool() if pool is None else pool
     bar = tqdm(total=planned, unit="trial", desc=f"bag2data {Path(out).name}", disable=not progress)
     try:
-        with pool:
-            send = pool.client is not None  # a cluster: the bags travel with their tasks
-            tasks = ((str(p), (str(p), _bag_files(p) if send else None)) for p in paths)
-            for _path, (records, found) in pool.map_ordered(decode_bag, tasks):
-                for problem in found:
+        send = pool.client is not None  # a cluster: the bags travel with their tasks
+        tasks = ((str(p), (str(p), _bag_files(p) if send else None)) for p in paths)
+        for _path, (records, found) in pool.map_ordered(decode_bag, tasks):
+            for problem in found:
+                if strict:
+                    raise bags.BagError(problem)
+                problems.append(problem)
+            for record in records:
+                bar.update(1)
+                times = record.pop("times")
+                features = record.pop("valve_features")
+                if with_valves and features is None:
+                    raise _NoValveTelemetry(f"{record['source']}: trial {record['trial_id']!r}")
+                if writer is None:
+                    writer = DatasetWriter(
+                        out,
+                        planned,
+                        len(times),
+                        times=times,
+                        overwrite=overwrite,
+                        valve_features=with_valves,
+                    )
+                if with_valves:
+                    record["valve_features"] = features
+                try:
+                    writer.add(**record)
+                except DatasetError as exc:
                     if strict:
-                        raise bags.BagError(problem)
-                    problems.append(problem)
-                for record in records:
-                    bar.update(1)
-                    times = record.pop("times")
-                    if writer is None:
-                        writer = DatasetWriter(
-                            out, planned, len(times), times=times, overwrite=overwrite
-                        )
-                    try:
-                        writer.add(**record)
-                    except DatasetError as exc:
-                        if strict:
-                            raise
-                        problems.append(f"{record['source']}: trial {record['trial_id']!r}: {exc}")
+                        raise
+                    problems.append(f"{record['source']}: trial {record['trial_id']!r}: {exc}")
     finally:
         bar.close()
     if writer is None:

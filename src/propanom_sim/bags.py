@@ -20,6 +20,7 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
 from propanom_sim import interfaces, telemetry
+from propanom_sim.instruments import ValveTelemetry
 
 
 class BagError(ValueError):
@@ -73,6 +74,8 @@ class DecodedRun:
 
     ``labels`` is None for runs without a truth topic (real telemetry). ``info`` is the
     TrialInfo message (rosbags object) or None if the bag has none for this run.
+    ``valve_telemetry`` (limit switches and events) is None where the ValveStates messages
+    do not carry it: bags written before ValveStates had those fields, sources without it.
     """
 
     trial_id: str
@@ -86,6 +89,7 @@ class DecodedRun:
     valve_command: np.ndarray | None = None  # (n, n_valves) bool
     valve_position: np.ndarray | None = None  # (n, n_valves) float64
     lrv_lockup: np.ndarray | None = None  # (n,) bool
+    valve_telemetry: ValveTelemetry | None = None
     labels: np.ndarray | None = None  # (n,) int
     sources: list[str] = field(default_factory=list)
 
@@ -116,8 +120,8 @@ def _decode_fast(layout: telemetry.FixedLayout, raws: list[bytes]) -> dict | Non
     return layout.decode(blobs)
 
 
-def _decode_slow(msgtype: str, raws: list[bytes]) -> list[Any]:
-    store = interfaces.typestore()
+def _decode_slow(msgtype: str, raws: list[bytes], store: Any = None) -> list[Any]:
+    store = interfaces.typestore() if store is None else store
     return [store.deserialize_cdr(r, msgtype) for r in raws]
 
 
@@ -164,7 +168,109 @@ def _decode_truth(trial_id: str, frame_id: str, info: Any, raws: list[bytes]) ->
     return out
 
 
-def _decode_run(trial_id: str, info: Any, topics: dict[str, list[bytes]], where: str) -> DecodedRun:
+def _decode_valves(
+    trial_id: str, frame_id: str, raws: list[bytes], store: Any, where: str
+) -> tuple[dict[str, Any], ValveTelemetry | None]:
+    """A run's ValveStates columns and its valve telemetry (None where absent).
+
+    Messages are decoded in groups of equal size (the size grows with the events a message
+    carries), each group through the fixed layout of its first message's event count, and
+    message by message where a group does not match. ``store`` decodes the bag's own
+    definition (:func:`interfaces.decoding_typestore`): an older ValveStates has no telemetry.
+    """
+    n = len(raws)
+    first = store.deserialize_cdr(raws[0], interfaces.VALVES.msgtype)
+    names = tuple(first.valve_names)
+    nv = len(names)
+    fields = telemetry.has_valve_telemetry_fields(store)
+    cols: dict[str, Any] = {
+        "valve_names": names,
+        "sample_index": np.empty(n, np.uint32),
+        "elapsed": np.empty(n, np.float64),
+        "commanded_open": np.empty((n, nv), bool),
+        "position": np.empty((n, nv), np.float64),
+        "lrv_lockup": np.empty(n, bool),
+    }
+    switches = {"open_switch": np.zeros((n, nv), bool), "closed_switch": np.zeros((n, nv), bool)}
+    complete = fields  # every message carries the switch states
+    events: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []  # rows, t, v, k
+    sizes = np.array([len(r) for r in raws])
+    for size in np.unique(sizes).tolist():
+        rows = np.flatnonzero(sizes == size)
+        group = [raws[i] for i in rows]
+        probe = store.deserialize_cdr(group[0], interfaces.VALVES.msgtype)
+        decoded = None
+        if tuple(probe.valve_names) == names:
+            has = fields and telemetry.has_switches(probe)
+            e = len(probe.event_kind) if fields else 0
+            layout = telemetry.valve_layout(
+                trial_id, frame_id, names, switches=has, n_events=e, store=store
+            )
+            decoded = _decode_fast(layout, group)
+        if decoded is not None:
+            if not has:
+                complete = False
+            else:
+                for key in switches:
+                    switches[key][rows] = decoded[key]
+            if e:
+                events.append(
+                    (
+                        np.repeat(rows, e),
+                        decoded["event_elapsed"].reshape(-1),
+                        decoded["event_valve"].reshape(-1),
+                        decoded["event_kind"].reshape(-1),
+                    )
+                )
+        else:
+            msgs = _decode_slow(interfaces.VALVES.msgtype, group, store)
+            if any(tuple(m.valve_names) != names for m in msgs):
+                raise BagError(f"{where}: trial {trial_id!r} changes its valve list mid-run")
+            decoded = {
+                **_sample_columns(msgs),
+                "commanded_open": np.array([list(m.commanded_open) for m in msgs], dtype=bool),
+                "position": np.array([list(m.position) for m in msgs], dtype=float),
+                "lrv_lockup": np.array([m.lrv_lockup for m in msgs], dtype=bool),
+            }
+            if not (fields and all(telemetry.has_switches(m) for m in msgs)):
+                complete = False
+            else:
+                for key in switches:
+                    switches[key][rows] = [list(getattr(m, key)) for m in msgs]
+            for r, m in zip(rows.tolist(), msgs, strict=True):
+                ev = telemetry.events_of(m)
+                if ev:
+                    t, v, k = np.array(ev, dtype=np.float64).T
+                    events.append((np.full(len(ev), r), t, v, k))
+        for key in ("sample_index", "elapsed", "commanded_open", "position", "lrv_lockup"):
+            cols[key][rows] = np.asarray(decoded[key]).reshape(cols[key][rows].shape)
+    if not complete:
+        return cols, None
+    if events:
+        sample, t, v, k = (np.concatenate(parts) for parts in zip(*events, strict=True))
+        order = np.argsort(sample, kind="stable")  # within a message, the order it carries
+    else:
+        sample = t = v = k = order = np.empty(0, dtype=np.int64)
+    return cols, ValveTelemetry(
+        time=cols["elapsed"].copy(),
+        open_switch=switches["open_switch"],
+        closed_switch=switches["closed_switch"],
+        commanded_open=cols["commanded_open"].copy(),
+        lrv_lockup=cols["lrv_lockup"].copy(),
+        event_time=np.asarray(t, dtype=np.float64)[order],
+        event_valve=np.asarray(v).astype(np.uint8)[order],
+        event_kind=np.asarray(k).astype(np.uint8)[order],
+        event_sample=np.asarray(sample).astype(np.int64)[order],
+    )
+
+
+def _decode_run(
+    trial_id: str,
+    info: Any,
+    topics: dict[str, list[bytes]],
+    where: str,
+    stores: dict[str, Any] | None = None,
+) -> DecodedRun:
     sensor_raws = topics.get(interfaces.SENSORS.name, [])
     if not sensor_raws:
         raise BagError(f"{where}: trial {trial_id!r} has no {interfaces.SENSORS.name} messages")
@@ -195,22 +301,15 @@ def _decode_run(trial_id: str, info: Any, topics: dict[str, list[bytes]], where:
 
     valve_raws = topics.get(interfaces.VALVES.name, [])
     if valve_raws:
-        first = store.deserialize_cdr(valve_raws[0], interfaces.VALVES.msgtype)
-        run.valve_names = tuple(first.valve_names)
-
-        def valve_values(msgs: list[Any]) -> dict[str, np.ndarray]:
-            return {
-                "commanded_open": np.array([m.commanded_open for m in msgs], dtype=bool),
-                "position": np.array([m.position for m in msgs], dtype=float),
-                "lrv_lockup": np.array([m.lrv_lockup for m in msgs], dtype=bool),
-            }
-
-        layout = telemetry.valve_layout(trial_id, frame_id, run.valve_names)
-        vcols = _decode_samples(layout, valve_raws, valve_values)
+        valve_store = (stores or {}).get(interfaces.VALVES.name) or store
+        vcols, run.valve_telemetry = _decode_valves(
+            trial_id, frame_id, valve_raws, valve_store, where
+        )
         _check_aligned(run, vcols["sample_index"], interfaces.VALVES.name, where)
-        run.valve_command = vcols["commanded_open"].astype(bool)
+        run.valve_names = vcols["valve_names"]
+        run.valve_command = vcols["commanded_open"]
         run.valve_position = vcols["position"]
-        run.lrv_lockup = vcols["lrv_lockup"].astype(bool)
+        run.lrv_lockup = vcols["lrv_lockup"]
 
     truth_raws = topics.get(interfaces.TRUTH.name, [])
     if truth_raws:
@@ -261,10 +360,19 @@ def read_runs(path: Path, *, require_complete: bool = True) -> Iterator[DecodedR
         if not any(c.topic == interfaces.SENSORS.name for c in reader.connections):
             topics = ", ".join(sorted({c.topic for c in reader.connections})) or "none"
             raise BagError(f"{where}: no {interfaces.SENSORS.name} topic (topics: {topics})")
+        stores: dict[str, Any] = {}
         for c in conns:
             expected = interfaces.topic_by_name(c.topic).msgtype
             if c.msgtype != expected:
                 raise BagError(f"{where}: {c.topic} has type {c.msgtype}, expected {expected}")
+            try:
+                found = interfaces.decoding_typestore(
+                    c.msgtype, getattr(c.msgdef, "data", "") or ""
+                )
+            except ValueError as exc:
+                raise BagError(f"{where}: {c.topic}: {exc}") from None
+            if stores.setdefault(c.topic, found) is not found:
+                raise BagError(f"{where}: {c.topic} is recorded with two different definitions")
         infos: dict[str, Any] = {}
         per_trial: dict[str, dict[str, list[bytes]]] = {}
         pending: dict[str, list[bytes]] = defaultdict(list)
@@ -293,7 +401,7 @@ def read_runs(path: Path, *, require_complete: bool = True) -> Iterator[DecodedR
                 order.append(trial_id)
             per_trial[trial_id][topic] = group
     for trial_id in order:
-        run = _decode_run(trial_id, infos.get(trial_id), per_trial[trial_id], where)
+        run = _decode_run(trial_id, infos.get(trial_id), per_trial[trial_id], where, stores)
         if require_complete:
             check_complete(run, where)
         yield run

@@ -3,7 +3,8 @@
 Draws a balanced set of trials (every requested class, nominal included, equally often),
 simulates them in parallel and writes them in shards: ``OUT/shard-00000/`` is a complete
 rosbag2 bag (mcap, zstd-compressed chunks by default) holding the same topics and messages
-the live sim node publishes, and ``OUT/manifest.json`` lists every trial with its class, seed
+the live sim node publishes (ValveStates with the limit switches and events of
+``ValveTelemetry.from_trial``), and ``OUT/manifest.json`` lists every trial with its class, seed
 and settings.
 
 Trial ``i`` of a run with seed ``S`` always gets the same class and seed (``trial_seed``), so a
@@ -76,11 +77,17 @@ def shard_name(shard: int) -> str:
 def simulate_plan(plan: TrialPlan):
     """Settings, simulated trial and encoded messages of one planned trial."""
     from propanom_sim import sample_settings, simulate, telemetry
+    from propanom_sim.instruments import ValveTelemetry
 
     settings = sample_settings(class_id=plan.class_id, seed=plan.seed)
     trial = simulate(settings)
     run = telemetry.encode_run(
-        trial, plan.trial_id, seed=plan.seed, settings=settings.to_dict(), start_ns=plan.start_ns
+        trial,
+        plan.trial_id,
+        seed=plan.seed,
+        settings=settings.to_dict(),
+        start_ns=plan.start_ns,
+        instruments=ValveTelemetry.from_trial(trial),
     )
     return settings, trial, run
 

@@ -174,3 +174,32 @@ def typestore() -> Typestore:
         types.update(get_types_from_msg(text, f"{MSG_PACKAGE}/msg/{name}"))
     store.register(types)
     return store
+
+
+@functools.cache
+def _definition_store(msgtype: str, definition: str) -> Typestore:
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg(definition, msgtype))
+    return store
+
+
+def decoding_typestore(msgtype: str, definition: str) -> Typestore:
+    """The typestore that decodes a bag's messages of ``msgtype`` written with ``definition``.
+
+    ``definition`` is the ros2msg text a bag embeds for the type (``conn.msgdef.data``). Where
+    it is the installed definition (same RIHS01 type hash), or the bag embeds none, this is
+    :func:`typestore`; where it differs (a bag written before a message gained fields, e.g.
+    ValveStates before its limit switches and events), a Jazzy store holding the bag's own
+    definition, so the old bytes decode as what they are. Raises ValueError for a definition
+    that does not parse.
+    """
+    store = typestore()
+    if not definition or msgtype not in store.fielddefs:
+        return store
+    try:
+        theirs = _definition_store(msgtype, definition)
+    except Exception as exc:  # rosbags raises its own parse errors
+        raise ValueError(f"{msgtype}: bad embedded definition ({exc})") from None
+    if theirs.hash_rihs01(msgtype) == store.hash_rihs01(msgtype):
+        return store
+    return theirs

@@ -2,7 +2,9 @@
 
 Publishes the recorded topics with their recorded QoS and timing (``--rate``, ``--loop``,
 ``--start-offset``, ``--topics``), optionally /clock from the bag time (``--clock``). The
-messages are published as the recorded CDR bytes, so the sensor values arrive bit for bit.
+messages are published as the recorded CDR bytes, so the sensor values arrive bit for bit
+(ValveStates of a bag recorded before it carried limit switches and events are re-encoded as
+the installed type with those arrays empty).
 With ``--map FILE.yaml`` a bag of other message types (test-stand telemetry) is replayed as
 the project's SensorFrame and TrialInfo (see :mod:`propanom_sim.channel_map`).
 """
@@ -90,6 +92,7 @@ class ReplayNode(Node):
                 self._check_map()
             self._connections = self._select(topics, set(exclude))
             self._topic_pubs = self._make_publishers()
+            self._upgrade = self._legacy_valve_topics()
             self._clock_pub = None
             if clock:
                 self._clock_pub = self.create_publisher(
@@ -137,6 +140,23 @@ class ReplayNode(Node):
                     "does not know and the bag does not define"
                 )
         return conns
+
+    def _legacy_valve_topics(self) -> dict[str, Any]:
+        """ValveStates topics recorded with an older definition (before the limit switches
+        and events), each with the store that decodes them: published as the installed type
+        with empty telemetry arrays (:func:`telemetry.upgrade_valve_states`), since their
+        bytes are not valid for it. Every other message goes out as recorded."""
+        out = {}
+        for conn in self._connections:
+            if self.map is None and conn.msgtype == interfaces.VALVES.msgtype:
+                definition = getattr(conn.msgdef, "data", "") or ""
+                try:
+                    store = interfaces.decoding_typestore(conn.msgtype, definition)
+                except ValueError as exc:
+                    raise ReplayError(f"{self.bag}: {conn.topic}: {exc}") from None
+                if store is not interfaces.typestore():
+                    out[conn.topic] = store
+        return out
 
     def _check_map(self) -> None:
         assert self.map is not None
@@ -229,6 +249,9 @@ class ReplayNode(Node):
 
     def _emit(self, conn, bag_t: int, raw: bytes) -> None:
         if self.map is None:
+            store = self._upgrade.get(conn.topic)
+            if store is not None:
+                raw = telemetry.upgrade_valve_states(raw, store)
             self._topic_pubs[conn.topic].publish(bytes(raw))
         else:
             values = self._assembler.update(

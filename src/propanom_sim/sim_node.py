@@ -2,8 +2,9 @@
 
 Simulates trials back to back and publishes each one on the project's telemetry topics at a
 chosen real-time factor: TrialInfo (transient local) first, then per sample SensorFrame,
-ValveStates and AnomalyTruth, and /clock. The per-sample messages are the same CDR bytes the
-generator writes into bags (:mod:`propanom_sim.telemetry`).
+ValveStates (with the limit switches and events of ``ValveTelemetry.from_trial``) and
+AnomalyTruth, and /clock. The per-sample messages are the same CDR bytes the generator writes
+into bags (:mod:`propanom_sim.telemetry`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
 from propanom_sim import catalog, interfaces, rosnode, telemetry
+from propanom_sim.instruments import ValveTelemetry
 
 
 class SimNode(Node):
@@ -130,6 +132,7 @@ class SimNode(Node):
             settings=settings.to_dict(),
             start_ns=start_ns,
             frame_id=self.frame_id,
+            instruments=ValveTelemetry.from_trial(trial),
         )
         self._next = 0
         self._t0 = time.monotonic()

@@ -6,7 +6,14 @@ layout at every sample, because their strings and array lengths do not change wi
 by the rosbags typestore, and then encodes or decodes all samples of a run with numpy: no
 Python loop per message. The generator writes these bytes into bags, the sim node publishes
 the same bytes, and the bag reader decodes them back, so generated, live and replayed runs are
-byte-identical on the wire.
+byte-identical on the wire. ValveStates also carries the discrete events of its sample, so its
+size varies with their number: it is encoded and decoded in groups of equal event count, one
+fixed layout per count (:func:`encode_valves`).
+
+The valve telemetry of decoded messages (rclpy or rosbags objects) converts here too:
+:func:`events_of` (one message's events in the form ``ValveFeatureExtractor.push`` takes),
+:func:`valve_telemetry_of` (a run's messages to a ``ValveTelemetry``) and
+:class:`ValveFeatureStream` (per-message valve features for a node).
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from propanom_sim import catalog, interfaces
+from propanom_sim.instruments import ValveTelemetry
 
 NS_PER_S = 1_000_000_000
 
@@ -48,10 +56,16 @@ class FixedLayout:
     the template's own bytes: exact, and independent of CDR alignment rules.
     """
 
-    def __init__(self, msgtype: str, template: Any, fields: Mapping[str, tuple[str, int]]):
+    def __init__(
+        self,
+        msgtype: str,
+        template: Any,
+        fields: Mapping[str, tuple[str, int]],
+        store: Any = None,
+    ):
         self.msgtype = msgtype
         self.fields = dict(fields)
-        store = interfaces.typestore()
+        store = interfaces.typestore() if store is None else store
         for path, (dtype, count) in self.fields.items():
             _set(template, path, _zeros(dtype, count))
         base = np.frombuffer(bytes(store.serialize_cdr(template, msgtype)), dtype=np.uint8)
@@ -116,8 +130,8 @@ def _header_fields() -> dict[str, tuple[str, int]]:
     return {path: (dtype, 0) for path, dtype in _HEADER_FIELDS.items()}
 
 
-def _header(frame_id: str) -> Any:
-    store = interfaces.typestore()
+def _header(frame_id: str, store: Any = None) -> Any:
+    store = interfaces.typestore() if store is None else store
     Header = store.types["std_msgs/msg/Header"]
     Time = store.types["builtin_interfaces/msg/Time"]
     return Header(stamp=Time(sec=0, nanosec=0), frame_id=frame_id)
@@ -140,14 +154,64 @@ def sensor_layout(
     return FixedLayout(interfaces.SENSORS.msgtype, template, fields)
 
 
+def has_valve_telemetry_fields(store: Any = None) -> bool:
+    """Whether a typestore's ValveStates has the limit-switch and event fields (bags written
+    before they were added decode with the bag's own, older definition, which has not)."""
+    store = interfaces.typestore() if store is None else store
+    _consts, fields = store.fielddefs[interfaces.VALVES.msgtype]
+    return any(name == "open_switch" for name, _ in fields)
+
+
 def valve_layout(
-    trial_id: str, frame_id: str = "", valves: Sequence[str] = catalog.VALVES
+    trial_id: str,
+    frame_id: str = "",
+    valves: Sequence[str] = catalog.VALVES,
+    *,
+    switches: bool = True,
+    n_events: int = 0,
+    store: Any = None,
 ) -> FixedLayout:
-    """Layout of a run's ValveStates messages."""
-    ValveStates = interfaces.typestore().types[interfaces.VALVES.msgtype]
+    """Layout of a run's ValveStates messages that carry ``n_events`` events.
+
+    ``switches``: the messages carry one open and one closed limit-switch state per valve
+    (False: the arrays are empty, a source without that telemetry). The event arrays make the
+    size vary with the number of events, so a run has one layout per event count (most
+    samples carry none). ``store``: a typestore whose ValveStates lacks the telemetry fields
+    (:func:`has_valve_telemetry_fields`) gives the layout of the older messages.
+    """
+    store = interfaces.typestore() if store is None else store
+    ValveStates = store.types[interfaces.VALVES.msgtype]
     n = len(valves)
+    extra: dict[str, Any] = {}
+    fields = {
+        **_header_fields(),
+        "commanded_open": ("?", n),
+        "position": ("<f8", n),
+        "lrv_lockup": ("?", 0),
+    }
+    if has_valve_telemetry_fields(store):
+        m = n if switches else 0
+        extra = {
+            "open_switch": np.zeros(m, dtype=bool),
+            "closed_switch": np.zeros(m, dtype=bool),
+            "event_elapsed": np.zeros(n_events),
+            "event_valve": np.zeros(n_events, dtype=np.uint8),
+            "event_kind": np.zeros(n_events, dtype=np.uint8),
+        }
+        if m:
+            fields.update({"open_switch": ("?", m), "closed_switch": ("?", m)})
+        if n_events:
+            fields.update(
+                {
+                    "event_elapsed": ("<f8", n_events),
+                    "event_valve": ("u1", n_events),
+                    "event_kind": ("u1", n_events),
+                }
+            )
+    elif switches or n_events:
+        raise ValueError("this ValveStates definition has no limit-switch or event fields")
     template = ValveStates(
-        header=_header(frame_id),
+        header=_header(frame_id, store),
         trial_id=trial_id,
         sample_index=0,
         elapsed=0.0,
@@ -155,14 +219,181 @@ def valve_layout(
         commanded_open=np.zeros(n, dtype=bool),
         position=np.zeros(n),
         lrv_lockup=False,
+        **extra,
     )
-    fields = {
-        **_header_fields(),
-        "commanded_open": ("?", n),
-        "position": ("<f8", n),
-        "lrv_lockup": ("?", 0),
+    return FixedLayout(interfaces.VALVES.msgtype, template, fields, store)
+
+
+def encode_valves(
+    trial_id: str,
+    frame_id: str,
+    common: Mapping[str, np.ndarray],
+    valve_command: np.ndarray,
+    valve_position: np.ndarray,
+    lrv_lockup: np.ndarray,
+    instruments: ValveTelemetry | None,
+) -> list[bytes]:
+    """A run's ValveStates messages, one per sample (``common``: the header columns).
+
+    With ``instruments`` every message carries the switch states and the events of its
+    sample (:meth:`ValveTelemetry.sample_events`); without, the telemetry arrays are empty.
+    Samples are encoded in groups of equal event count, one fixed layout per group.
+    """
+    n = len(common["sample_index"])
+    base = {
+        **common,
+        "commanded_open": valve_command,
+        "position": valve_position,
+        "lrv_lockup": lrv_lockup,
     }
-    return FixedLayout(interfaces.VALVES.msgtype, template, fields)
+    if instruments is None:
+        blobs = valve_layout(trial_id, frame_id, switches=False).encode(base)
+        return [b.tobytes() for b in blobs]
+    if instruments.n_samples != n:
+        raise ValueError(f"valve telemetry has {instruments.n_samples} samples, the run {n}")
+    bounds = np.searchsorted(instruments.event_sample, np.arange(n + 1))
+    counts = np.diff(bounds)
+    out: list[bytes] = [b""] * n
+    for e in np.unique(counts).tolist():
+        rows = np.flatnonzero(counts == e)
+        cols = {k: np.asarray(v)[rows] for k, v in base.items()}
+        cols["open_switch"] = instruments.open_switch[rows]
+        cols["closed_switch"] = instruments.closed_switch[rows]
+        if e:
+            at = bounds[rows][:, None] + np.arange(e)
+            cols["event_elapsed"] = instruments.event_time[at]
+            cols["event_valve"] = instruments.event_valve[at]
+            cols["event_kind"] = instruments.event_kind[at]
+        blobs = valve_layout(trial_id, frame_id, n_events=e).encode(cols)
+        for r, blob in zip(rows.tolist(), blobs, strict=True):
+            out[r] = blob.tobytes()
+    return out
+
+
+def upgrade_valve_states(raw: bytes | memoryview, store: Any) -> bytes:
+    """An older ValveStates (CDR decoded with ``store``, the bag's own definition) as CDR of
+    the installed type: the same values, with empty limit-switch and event arrays (the
+    telemetry is absent, not invented). The player publishes old bags' valve states this way.
+    """
+    old = store.deserialize_cdr(bytes(raw), interfaces.VALVES.msgtype)
+    cur = interfaces.typestore()
+    Time = cur.types["builtin_interfaces/msg/Time"]
+    Header = cur.types["std_msgs/msg/Header"]
+    msg = cur.types[interfaces.VALVES.msgtype](
+        header=Header(
+            stamp=Time(sec=old.header.stamp.sec, nanosec=old.header.stamp.nanosec),
+            frame_id=old.header.frame_id,
+        ),
+        trial_id=old.trial_id,
+        sample_index=old.sample_index,
+        elapsed=old.elapsed,
+        valve_names=list(old.valve_names),
+        commanded_open=np.asarray(old.commanded_open, dtype=bool),
+        position=np.asarray(old.position, dtype=np.float64),
+        lrv_lockup=bool(old.lrv_lockup),
+        open_switch=np.zeros(0, dtype=bool),
+        closed_switch=np.zeros(0, dtype=bool),
+        event_elapsed=np.zeros(0),
+        event_valve=np.zeros(0, dtype=np.uint8),
+        event_kind=np.zeros(0, dtype=np.uint8),
+    )
+    return bytes(cur.serialize_cdr(msg, interfaces.VALVES.msgtype))
+
+
+def has_switches(msg: Any) -> bool:
+    """Whether a decoded ValveStates (rclpy or rosbags) carries limit-switch telemetry."""
+    n = len(msg.valve_names)
+    return n > 0 and len(getattr(msg, "open_switch", ())) == n == len(msg.closed_switch)
+
+
+def events_of(msg: Any) -> list[tuple[float, int, int]]:
+    """The discrete events a decoded ValveStates carries: (s since start, valve, kind) each.
+
+    The form :meth:`ValveFeatureExtractor.push` takes; empty for a message without events
+    (and for one decoded with a definition older than the event fields).
+    """
+    times = getattr(msg, "event_elapsed", ())
+    return [
+        (float(t), int(v), int(k))
+        for t, v, k in zip(times, msg.event_valve, msg.event_kind, strict=True)
+    ]
+
+
+def valve_telemetry_of(msgs: Sequence[Any]) -> ValveTelemetry | None:
+    """A run's :class:`ValveTelemetry` from its decoded ValveStates messages, in sample order.
+
+    None when any message lacks the limit-switch telemetry (a source without it, or a bag
+    written before ValveStates carried it): absent, never invented.
+    """
+    if not msgs or not all(has_switches(m) for m in msgs):
+        return None
+    events = [(e, k) for k, m in enumerate(msgs) for e in events_of(m)]
+    return ValveTelemetry(
+        time=np.array([m.elapsed for m in msgs], dtype=np.float64),
+        open_switch=np.array([list(m.open_switch) for m in msgs], dtype=bool),
+        closed_switch=np.array([list(m.closed_switch) for m in msgs], dtype=bool),
+        commanded_open=np.array([list(m.commanded_open) for m in msgs], dtype=bool),
+        lrv_lockup=np.array([bool(m.lrv_lockup) for m in msgs], dtype=bool),
+        event_time=np.array([e[0] for e, _ in events], dtype=np.float64),
+        event_valve=np.array([e[1] for e, _ in events], dtype=np.uint8),
+        event_kind=np.array([e[2] for e, _ in events], dtype=np.uint8),
+        event_sample=np.array([k for _, k in events], dtype=np.int64),
+    )
+
+
+class ValveFeatureStream:
+    """Valve features (catalog.VALVE_FEATURES) from ValveStates messages, one at a time.
+
+    For a node: ``push(msg, ullage_pressure_pa)`` with each decoded ValveStates (rclpy or
+    rosbags) and the ullage pressure of the same sample (Pa, the SensorFrame value as
+    received, float64) returns the (26,) features of that sample, or None for a message
+    without limit-switch telemetry. A new ``trial_id`` starts a new run. The same numbers as
+    the batch path (:func:`propanom_sim.valve_features.valve_features` of
+    :func:`valve_telemetry_of` the same messages), because both run
+    :class:`~propanom_sim.valve_features.ValveFeatureExtractor`.
+    """
+
+    def __init__(self) -> None:
+        from propanom_sim.valve_features import ValveFeatureExtractor
+
+        self.extractor = ValveFeatureExtractor()
+        self.trial_id: str | None = None
+
+    def reset(self) -> None:
+        self.extractor.reset()
+        self.trial_id = None
+
+    def push(self, msg: Any, ullage_pressure_pa: float) -> np.ndarray | None:
+        if not has_switches(msg):
+            return None
+        if msg.trial_id != self.trial_id:
+            self.extractor.reset()
+            self.trial_id = msg.trial_id
+        return self.extractor.push(
+            float(msg.elapsed),
+            float(ullage_pressure_pa),
+            np.asarray(msg.open_switch, dtype=bool),
+            np.asarray(msg.closed_switch, dtype=bool),
+            np.asarray(msg.commanded_open, dtype=bool),
+            bool(msg.lrv_lockup),
+            events_of(msg),
+        )
+
+
+def valve_features_of(
+    msgs: Sequence[Any], ullage_pressure_pa: Sequence[float]
+) -> np.ndarray | None:
+    """(T, 26) valve features of one run's ValveStates messages and ullage pressures (Pa).
+
+    :class:`ValveFeatureStream` over the messages; None if any lacks the telemetry.
+    """
+    if not msgs or not all(has_switches(m) for m in msgs):
+        return None
+    if len(ullage_pressure_pa) != len(msgs):
+        raise ValueError(f"{len(msgs)} messages but {len(ullage_pressure_pa)} ullage pressures")
+    stream = ValveFeatureStream()
+    rows = [stream.push(m, p) for m, p in zip(msgs, ullage_pressure_pa, strict=True)]
+    return np.array(rows, dtype=np.float64)
 
 
 def truth_layout(trial_id: str, class_id: int, frame_id: str = "") -> FixedLayout:
@@ -210,7 +441,8 @@ class EncodedRun:
     """One run's messages as CDR bytes, in the order a simulator publishes them.
 
     ``trial_info`` is published once first (transient local), then per sample the sensor
-    frame, the valve states and the truth. Timestamps are bag/receive times in ns.
+    frame, the valve states and the truth. Timestamps are bag/receive times in ns. Valve
+    messages differ in size with the events they carry, truth messages with the class.
     """
 
     trial_id: str
@@ -218,7 +450,7 @@ class EncodedRun:
     start_ns: int
     timestamps: np.ndarray  # (n,) int64 ns
     sensors: np.ndarray  # (n, size) uint8
-    valves: np.ndarray  # (n, size) uint8
+    valves: list[bytes]  # n messages; their size grows with the events they carry
     truth: list[bytes]  # n messages; nominal and anomalous samples differ in size
 
     @property
@@ -227,7 +459,7 @@ class EncodedRun:
 
     def sample(self, i: int) -> tuple[bytes, bytes, bytes]:
         """The sensor, valve and truth messages of sample i."""
-        return self.sensors[i].tobytes(), self.valves[i].tobytes(), self.truth[i]
+        return self.sensors[i].tobytes(), self.valves[i], self.truth[i]
 
     def messages(self) -> Iterator[tuple[interfaces.Topic, int, bytes]]:
         """(topic, timestamp ns, CDR bytes) in publish order."""
@@ -248,8 +480,14 @@ def encode_run(
     settings: Mapping[str, Any],
     start_ns: int,
     frame_id: str = "",
+    instruments: ValveTelemetry | None = None,
 ) -> EncodedRun:
-    """Encode a simulated trial (``propanom_sim.simulate`` output) as the project's topics."""
+    """Encode a simulated trial (``propanom_sim.simulate`` output) as the project's topics.
+
+    ``instruments``: the run's valve telemetry (``ValveTelemetry.from_trial(trial)``: what
+    the generator and the sim node pass), carried by the ValveStates messages; None writes
+    them without limit switches and events (a source without that telemetry).
+    """
     n = len(trial.time)
     sec, nsec, t_ns = stamps(start_ns, trial.time)
     common = {
@@ -259,13 +497,14 @@ def encode_run(
         "elapsed": trial.time,
     }
     sensors = sensor_layout(trial_id, frame_id).encode({**common, "values": trial.sensors})
-    valves = valve_layout(trial_id, frame_id).encode(
-        {
-            **common,
-            "commanded_open": trial.valve_command,
-            "position": trial.valve_position,
-            "lrv_lockup": trial.lrv_lockup,
-        }
+    valves = encode_valves(
+        trial_id,
+        frame_id,
+        common,
+        trial.valve_command,
+        trial.valve_position,
+        trial.lrv_lockup,
+        instruments,
     )
     labels = np.asarray(trial.labels)
     by_class = {
