@@ -295,3 +295,114 @@ def test_old_valve_states_upgrade_to_the_installed_type(tmp_path):
         np.testing.assert_array_equal(new.position, old.position)
         assert new.sample_index == old.sample_index and new.trial_id == old.trial_id
         assert not telemetry.has_switches(new) and telemetry.events_of(new) == []
+
+
+def _listen(node, topic: interfaces.Topic, sink: list) -> None:
+    node.create_subscription(topic.msg_class(), topic.name, sink.append, topic.qos.to_rclpy())
+
+
+def _live_features(valves: list, sensors: list) -> np.ndarray:
+    stream = telemetry.ValveFeatureStream()
+    return np.array(
+        [stream.push(v, s.values[ULLAGE]) for v, s in zip(valves, sensors, strict=True)]
+    )
+
+
+@pytest.mark.ros
+def test_live_sim_run_and_its_recording_give_the_trials_features(
+    ros_context, executor, spin_until, tmp_path
+):
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from propanom_sim import bagwriter
+    from propanom_sim.record import RecorderNode
+    from propanom_sim.sim_node import SimNode
+
+    listener = Node("listener", context=ros_context)
+    got = {t.name: [] for t in (interfaces.SENSORS, interfaces.VALVES)}
+    for name in got:
+        _listen(listener, interfaces.topic_by_name(name), got[name])
+    sim = SimNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("anomaly_class", value=24),
+            Parameter("seed", value=5),
+            Parameter("real_time_factor", value=0.0),
+            Parameter("wait_for_subscribers", value=2),
+        ],
+    )
+    writer = bagwriter.BagWriter(tmp_path / "rec", compression="zstd")
+    recorder = RecorderNode(writer, context=ros_context)
+    for node in (listener, recorder, sim):
+        executor.add_node(node)
+    n = catalog.N_SAMPLES
+    spin_until(lambda: sim.done, timeout=90, what="the sim node to finish its trial")
+    spin_until(
+        lambda: (
+            all(len(v) == n for v in got.values())
+            and all(
+                t in writer.topics and writer.topics[t].count == n
+                for t in (interfaces.SENSORS.name, interfaces.VALVES.name)
+            )
+        ),
+        timeout=30,
+        what=f"{n} sensor and valve messages received and recorded",
+    )
+    writer.close()
+    trial = simulate(sample_settings(class_id=24, seed=5))
+    want = trial_valve_features(trial)
+    np.testing.assert_array_equal(
+        _live_features(got[interfaces.VALVES.name], got[interfaces.SENSORS.name]), want
+    )
+    (run,) = bags.read_runs(tmp_path / "rec")
+    _assert_same_telemetry(run.valve_telemetry, ValveTelemetry.from_trial(trial))
+
+
+@pytest.mark.ros
+def test_replay_carries_valve_telemetry_and_upgrades_old_bags(
+    ros_context, executor, spin_until, tmp_path, trial_21
+):
+    from rclpy.node import Node
+
+    from propanom_sim.replay import ReplayNode
+
+    run = telemetry.encode_run(
+        trial_21,
+        "rep-21",
+        seed=7,
+        settings={},
+        start_ns=10**18,
+        instruments=ValveTelemetry.from_trial(trial_21),
+    )
+    bags.write_runs(tmp_path / "new", [run])
+    write_legacy_bag(tmp_path / "old", n=50)
+    listener = Node("listener", context=ros_context)
+    got = {t.name: [] for t in (interfaces.SENSORS, interfaces.VALVES)}
+    for name in got:
+        _listen(listener, interfaces.topic_by_name(name), got[name])
+    executor.add_node(listener)
+    spin_until(lambda: True)
+    for path, n in ((tmp_path / "new", catalog.N_SAMPLES), (tmp_path / "old", 50)):
+        for sink in got.values():
+            sink.clear()
+        replay = ReplayNode(path, rate=0.0, context=ros_context)
+        executor.add_node(replay)
+        spin_until(lambda replay=replay: replay.done, timeout=60, what=f"{path.name} replayed")
+        spin_until(
+            lambda n=n: all(len(v) == n for v in got.values()),
+            timeout=20,
+            what=f"{n} sensor and valve messages from {path.name}",
+        )
+        executor.remove_node(replay)
+        replay.destroy_node()
+        valves = got[interfaces.VALVES.name]
+        if path.name == "new":
+            np.testing.assert_array_equal(
+                _live_features(valves, got[interfaces.SENSORS.name]),
+                trial_valve_features(trial_21),
+            )
+        else:
+            assert not any(telemetry.has_switches(m) for m in valves)
+            assert telemetry.valve_features_of(valves, [0.0] * n) is None
+            assert [m.sample_index for m in valves] == list(range(n))
