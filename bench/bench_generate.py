@@ -54,30 +54,40 @@ def generate_rate(
 def _encode_rates(n: int) -> tuple[float, float]:
     """Trials/s of the fixed-layout codec and of per-message typestore serialization."""
     from propanom_sim import generate, interfaces, telemetry
+    from propanom_sim.instruments import ValveTelemetry
 
     plans = generate.plan_trials(n, seed=77)
     sims = [generate.simulate_plan(p)[:2] for p in plans]
+    # Both sides encode the same valve telemetry (derived once, outside the timing).
+    tels = [ValveTelemetry.from_trial(trial) for _s, trial in sims]
     store = interfaces.typestore()
 
     start = time.perf_counter()
     runs = [
         telemetry.encode_run(
-            trial, p.trial_id, seed=p.seed, settings=s.to_dict(), start_ns=p.start_ns
+            trial,
+            p.trial_id,
+            seed=p.seed,
+            settings=s.to_dict(),
+            start_ns=p.start_ns,
+            instruments=tel,
         )
-        for p, (s, trial) in zip(plans, sims, strict=True)
+        for p, (s, trial), tel in zip(plans, sims, tels, strict=True)
     ]
     fast = n / (time.perf_counter() - start)
 
     assert len(runs) == n
     # Baseline: build and serialize every message object one at a time.
     start = time.perf_counter()
-    for p, (_s, trial) in zip(plans, sims, strict=True):
-        _serialize_one_by_one(store, trial, p.trial_id)
+    for p, (_s, trial), tel in zip(plans, sims, tels, strict=True):
+        _serialize_one_by_one(store, trial, p.trial_id, tel)
     slow = n / (time.perf_counter() - start)
     return fast, slow
 
 
-def _serialize_one_by_one(store, trial, trial_id: str) -> None:
+def _serialize_one_by_one(store, trial, trial_id: str, tel) -> None:
+    import numpy as np
+
     from propanom_sim import catalog, interfaces
 
     Header = store.types["std_msgs/msg/Header"]
@@ -104,6 +114,11 @@ def _serialize_one_by_one(store, trial, trial_id: str) -> None:
                 commanded_open=trial.valve_command[i],
                 position=trial.valve_position[i],
                 lrv_lockup=bool(trial.lrv_lockup[i]),
+                open_switch=tel.open_switch[i],
+                closed_switch=tel.closed_switch[i],
+                event_elapsed=np.ascontiguousarray(tel.event_time[tel.sample_events(i)]),
+                event_valve=tel.event_valve[tel.sample_events(i)],
+                event_kind=tel.event_kind[tel.sample_events(i)],
             ),
             interfaces.VALVES.msgtype,
         )

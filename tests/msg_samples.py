@@ -46,6 +46,11 @@ def sample_messages() -> dict[str, object]:
             commanded_open=[True, False, True, True, False],
             position=[1.0, 0.0, 0.5, 0.75, 0.0],
             lrv_lockup=True,
+            open_switch=[True, False, False, False, False],
+            closed_switch=[False, True, False, False, True],
+            event_elapsed=[566.442, 566.443, 566.897],
+            event_valve=[2, 2, 3],
+            event_kind=[ValveStates.COMMAND_OPEN, ValveStates.CLOSED_SWITCH_BREAK, 6],
         ),
         "AnomalyTruth": AnomalyTruth(**common, class_id=21, class_name=catalog.CLASSES[21]),
         "TrialInfo": TrialInfo(

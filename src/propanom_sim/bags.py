@@ -195,6 +195,7 @@ def _decode_valves(
     complete = fields  # every message carries the switch states
     events: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []  # rows, t, v, k
     sizes = np.array([len(r) for r in raws])
+    prefixes: dict[bool, telemetry.FixedLayout] = {}  # layouts by switches, for their offsets
     for size in np.unique(sizes).tolist():
         rows = np.flatnonzero(sizes == size)
         group = [raws[i] for i in rows]
@@ -204,8 +205,15 @@ def _decode_valves(
             has = fields and telemetry.has_switches(probe)
             e = len(probe.event_kind) if fields else 0
             layout = telemetry.valve_layout(
-                trial_id, frame_id, names, switches=has, n_events=e, store=store
+                trial_id,
+                frame_id,
+                names,
+                switches=has,
+                n_events=e,
+                store=store,
+                prefix=prefixes.get(has),
             )
+            prefixes.setdefault(has, layout)
             decoded = _decode_fast(layout, group)
         if decoded is not None:
             if not has:

@@ -53,7 +53,9 @@ class FixedLayout:
     ``fields`` maps a field path (``"values"``, ``"header.stamp.sec"``) to a numpy dtype and
     an element count (0 for a scalar). Each field's offset is found by serializing the
     template with that field set to a marker whose bytes are all non-zero and diffing against
-    the template's own bytes: exact, and independent of CDR alignment rules.
+    the template's own bytes: exact, and independent of CDR alignment rules. ``known`` gives
+    offsets already found in a layout whose bytes up to those fields are the same (fields
+    before the first array whose length differs), which skips their markers.
     """
 
     def __init__(
@@ -62,10 +64,12 @@ class FixedLayout:
         template: Any,
         fields: Mapping[str, tuple[str, int]],
         store: Any = None,
+        known: Mapping[str, int] | None = None,
     ):
         self.msgtype = msgtype
         self.fields = dict(fields)
         store = interfaces.typestore() if store is None else store
+        known = dict(known or {})
         for path, (dtype, count) in self.fields.items():
             _set(template, path, _zeros(dtype, count))
         base = np.frombuffer(bytes(store.serialize_cdr(template, msgtype)), dtype=np.uint8)
@@ -74,6 +78,11 @@ class FixedLayout:
         self.offsets: dict[str, int] = {}
         self._constant = np.ones(self.size, dtype=bool)
         for path, (dtype, count) in self.fields.items():
+            if path in known:  # the same place as in a layout of the same message prefix
+                at, width = known[path], np.dtype(dtype).itemsize * max(count, 1)
+                self.offsets[path] = at
+                self._constant[at : at + width] = False
+                continue
             _set(template, path, _marker(dtype, count))
             blob = np.frombuffer(bytes(store.serialize_cdr(template, msgtype)), dtype=np.uint8)
             _set(template, path, _zeros(dtype, count))
@@ -170,6 +179,7 @@ def valve_layout(
     switches: bool = True,
     n_events: int = 0,
     store: Any = None,
+    prefix: FixedLayout | None = None,
 ) -> FixedLayout:
     """Layout of a run's ValveStates messages that carry ``n_events`` events.
 
@@ -177,7 +187,9 @@ def valve_layout(
     (False: the arrays are empty, a source without that telemetry). The event arrays make the
     size vary with the number of events, so a run has one layout per event count (most
     samples carry none). ``store``: a typestore whose ValveStates lacks the telemetry fields
-    (:func:`has_valve_telemetry_fields`) gives the layout of the older messages.
+    (:func:`has_valve_telemetry_fields`) gives the layout of the older messages. ``prefix``:
+    the layout of the same run's messages with another event count (same ``switches`` and
+    ``store``); the fields before the event arrays, which come last, keep its offsets.
     """
     store = interfaces.typestore() if store is None else store
     ValveStates = store.types[interfaces.VALVES.msgtype]
@@ -221,7 +233,10 @@ def valve_layout(
         lrv_lockup=False,
         **extra,
     )
-    return FixedLayout(interfaces.VALVES.msgtype, template, fields, store)
+    known = None
+    if prefix is not None:
+        known = {k: v for k, v in prefix.offsets.items() if not k.startswith("event_")}
+    return FixedLayout(interfaces.VALVES.msgtype, template, fields, store, known)
 
 
 def encode_valves(
@@ -254,6 +269,7 @@ def encode_valves(
     bounds = np.searchsorted(instruments.event_sample, np.arange(n + 1))
     counts = np.diff(bounds)
     out: list[bytes] = [b""] * n
+    first = None
     for e in np.unique(counts).tolist():
         rows = np.flatnonzero(counts == e)
         cols = {k: np.asarray(v)[rows] for k, v in base.items()}
@@ -264,7 +280,9 @@ def encode_valves(
             cols["event_elapsed"] = instruments.event_time[at]
             cols["event_valve"] = instruments.event_valve[at]
             cols["event_kind"] = instruments.event_kind[at]
-        blobs = valve_layout(trial_id, frame_id, n_events=e).encode(cols)
+        layout = valve_layout(trial_id, frame_id, n_events=e, prefix=first)
+        first = first or layout
+        blobs = layout.encode(cols)
         for r, blob in zip(rows.tolist(), blobs, strict=True):
             out[r] = blob.tobytes()
     return out
