@@ -1,20 +1,24 @@
 """Training-sampler benchmark: scored samples per second, windows sampler vs whole trials.
 
 Both modes train the default 100/75/50 model on the same small synthetic dataset (written to
-a temporary directory: 25 classes x 2 trials of 2721 samples; fewer with ``--quick``), in the
+a temporary directory: 25 classes x 2 trials of 2721 samples), in the
 same run, steps interleaved (one step of each per round, so a load change hits both alike),
 with the precision ``propanom-train`` would pick (``--precision auto``):
 
-- ours: ``--sampler windows``, 256 windows of 100 samples per step (train.WindowSampler,
-  half placed on labeled anomalies), each scoring its last 50 (every computed sample position
-  beyond the warm-up scored once);
+- ours: ``--sampler windows``, 256 windows of 100 samples per step (windows.WindowSampler,
+  half placed on labeled anomalies), each scoring its last 50;
 - baseline: ``--sampler trials``, 8 whole trials per step cut into 100/50 staggered windows
   (each sample computed twice, scored once).
 
 A step is data loading (from the memory-mapped dataset) + forward + backward + Adam; the rate
 is scored samples over its wall time, median over the rounds (round 0 is warm-up).
 
-Target: windows > trials (the sampler computes each scored sample about once, not twice).
+Target: windows >= 0.9x trials. Both compute 100 window positions per 50 scored samples
+(each scored sample needs its 50 samples of warm-up context), so the compute per scored
+sample is the same by design; what the windows sampler changes is which samples are scored
+(docs/classifier.md, "Window-sampled training"). The row checks it costs no throughput
+(windows of different starts need a gather of the per-sample normalization statistics and
+random reads of the memory-mapped set).
 
 Usage: ``.venv/bin/python bench/bench_train.py [--quick] [--json PATH] [--threads N]``
 """
@@ -35,20 +39,21 @@ from propanom_classify.dataset import Dataset
 from propanom_classify.model import LSTMNet, sample_stats
 from propanom_classify.synthetic import write_synthetic_dataset
 from propanom_classify.windows import WindowSampler, WindowScheme
-from propanom_sim.catalog import N_CLASSES, N_SAMPLES, NOMINAL
+from propanom_sim.catalog import N_SAMPLES, NOMINAL
 
 
-def _net(ds: Dataset, idx: np.ndarray) -> LSTMNet:
+def _net(ds: Dataset) -> LSTMNet:
+    """The default model, per-sample normalization over all nominal trials of the set."""
     torch.manual_seed(0)
     net = LSTMNet(norm_samples=ds.n_samples)
-    net.set_normalization(*sample_stats(ds.sensors, idx[ds.class_ids[idx] == NOMINAL]))
+    net.set_normalization(*sample_stats(ds.sensors, np.flatnonzero(ds.class_ids == NOMINAL)))
     return net
 
 
 def rates(ds: Dataset, rounds: int, bf16: bool) -> dict[str, float]:
     """Median scored samples/s of a trials step and a windows step, interleaved."""
     labels = ds.labels("truth")
-    idx = ds.split["train"]
+    idx = np.arange(ds.n_trials)
     inputs = ds.inputs("sensors")
     scheme = WindowScheme()
     sampler = WindowSampler(labels, idx)
@@ -56,7 +61,7 @@ def rates(ds: Dataset, rounds: int, bf16: bool) -> dict[str, float]:
     rng = np.random.default_rng(1)
     states = {}
     for name in ("trials", "windows"):
-        net = _net(ds, idx)
+        net = _net(ds)
         states[name] = (net, torch.optim.Adam(net.parameters(), lr=1e-3), [])
     for r in range(rounds + 1):
         for name, (net, opt, out) in states.items():
@@ -77,27 +82,28 @@ def rates(ds: Dataset, rounds: int, bf16: bool) -> dict[str, float]:
 
 
 def rows(quick: bool = True, threads: int | None = None) -> list[Row]:
-    """One row: windows-sampler vs whole-trial training throughput."""
+    """Windows-sampler vs whole-trial training throughput, on all cores and on 1 thread."""
     n = threads or os.cpu_count() or 1
-    torch.set_num_threads(n)
     precision = train.resolve_precision("auto", "cpu")
     rounds = 5 if quick else 12
+    out = []
     with tempfile.TemporaryDirectory(prefix="bench-train-") as tmp:
-        ds = write_synthetic_dataset(
-            f"{tmp}/ds", trials_per_class=1 if quick else 2, n_samples=N_SAMPLES
-        )
-        r = rates(ds, rounds, precision == "bf16")
-    return [
-        row(
-            f"classifier: training, windows sampler (256 x 100) vs whole trials (8 x 2721), "
-            f"{precision}, {n} thread{'s' * (n > 1)}, {N_CLASSES} classes (median of {rounds})",
-            f"{r['windows']:.0f} scored samples/s",
-            f"{r['trials']:.0f} scored samples/s",
-            r["windows"] / r["trials"],
-            "> 1x (each sample computed ~once, not twice)",
-            r["windows"] > r["trials"],
-        )
-    ]
+        ds = write_synthetic_dataset(f"{tmp}/ds", trials_per_class=2, n_samples=N_SAMPLES)
+        for k in sorted({n, 1}, reverse=True):
+            torch.set_num_threads(k)
+            r = rates(ds, rounds, precision == "bf16")
+            out.append(
+                row(
+                    f"classifier: training, windows sampler (256 x 100) vs whole trials "
+                    f"(8 x 2721), {precision}, {k} thread{'s' * (k > 1)} (median of {rounds})",
+                    f"{r['windows']:.0f} scored samples/s",
+                    f"{r['trials']:.0f} scored samples/s",
+                    r["windows"] / r["trials"],
+                    ">= 0.9x (same compute per scored sample; the gain is what is scored)",
+                    r["windows"] >= 0.9 * r["trials"],
+                )
+            )
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -16,8 +16,9 @@ Two samplers (``--sampler``):
 - ``windows``: an epoch is ``--windows-per-epoch`` windows of ``--window`` samples drawn by
   windows.WindowSampler (``--anomaly-fraction`` of them placed on labeled anomalies, the rest
   uniform), ``--batch-size`` (default 256) windows a step, each scoring its last ``--scored``
-  samples: each sample computed once per draw instead of twice, and the anomalies no longer
-  8 % of the loss. Validation is the same in both (whole trials through the window scheme).
+  samples (the inference context, as in trials mode; the same compute per scored sample),
+  so the anomalies are no longer 8 % of the loss and every class is trained every epoch.
+  Validation is the same in both (whole trials through the window scheme).
 
 Randomness uses ``numpy.random.default_rng([seed, epoch])``, so an epoch's order does not
 depend on the epochs before it and ``--resume`` continues exactly; on CPU, a run is

@@ -161,16 +161,17 @@ class WindowSampler:
     """Training windows drawn at random from training trials (``propanom-train --sampler
     windows``), scored as the window scheme predicts.
 
-    Whole-trial batches are ~92 % nominal samples and compute each sample twice (100/50
-    windows); here an epoch is ``n`` independent windows of ``length`` samples. Placement uses
-    a *virtual* start v: the window scores the samples ``[v + length - scored, v + length)``
-    that exist, and runs from ``clip(v, 0, T - length)``. Inside the run that is the window at
-    v scoring its last ``scored`` positions (each scored sample has ``length - scored`` to
-    ``length - 1`` samples of context, as at inference); a v before 0 is the run-start window
-    scoring some of its first positions (1.. samples of context, as the scheme's first window
-    with ``score_first``), a v past the end the last window scoring some of its last ones.
-    Every sample then has the same number of virtual starts that score it, the first and last
-    ones included. ``score_first=False`` (the paper's literal scheme) never scores the first
+    Whole-trial batches are ~92 % nominal samples and hold a few trials of each class; here
+    an epoch is ``n`` independent windows of ``length`` samples, a share of them on
+    anomalies. Placement uses a *virtual* start v: the window scores the samples
+    ``[v + length - scored, v + length)`` that exist, and runs from
+    ``clip(v, 0, T - length)``. Inside the run that is the window at v scoring its last
+    ``scored`` positions (each scored sample has ``length - scored`` to ``length - 1``
+    samples of context, as at inference); a v before 0 is the run-start window scoring some
+    of its first positions (1.. samples of context, as the scheme's first window with
+    ``score_first``), a v past the end the last window scoring some of its last ones. Every
+    sample then has the same number of virtual starts that score it, the first and last ones
+    included. ``score_first=False`` (the paper's literal scheme) never scores the first
     ``length - scored`` samples (v >= 0). Two kinds of windows:
 
     - anomaly windows (``anomaly_fraction`` of them): a class uniformly among the anomaly
