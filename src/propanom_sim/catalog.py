@@ -195,7 +195,7 @@ EVENT_RESOLUTION_S: float = 1.0e-3
 
 
 class ValveEvent(IntEnum):
-    """Kinds of discrete valve-telemetry events (``ValveStates.event_kinds`` values)."""
+    """Kinds of discrete valve-telemetry events (``ValveStates.event_kind`` values)."""
 
     COMMAND_OPEN = 0
     COMMAND_CLOSE = 1

@@ -88,7 +88,7 @@ class ValveTelemetry:
         # Commands sort before switch changes stamped at the same tick (cause before effect).
         events.sort(key=lambda e: (e[0], e[2] > ValveEvent.UNLOCK))
         ev = np.array(events, dtype=np.float64).reshape(-1, 3)
-        ev_time = ev[:, 0]
+        ev_time = np.ascontiguousarray(ev[:, 0])
         ev_valve = ev[:, 1].astype(np.uint8)
         ev_kind = ev[:, 2].astype(np.uint8)
         ev_sample = np.searchsorted(time, ev_time, side="left").astype(np.int64)

@@ -283,3 +283,47 @@ _ULLAGE = catalog.CHANNELS.index("ullage_pressure")
 def trial_valve_features(trial) -> np.ndarray:
     """(T, 26) valve features of a simulated Trial (its instruments, its noisy ullage)."""
     return valve_features(ValveTelemetry.from_trial(trial), trial.sensors[:, _ULLAGE])
+
+
+#: Valve features checked against limits rather than a nominal ensemble (all of them). The
+#: timing, uncommanded and partial-stroke features are exactly 0 in a nominal run, so any value
+#: beyond its band is a fault. The LRV's crack and reseat shifts vary from run to run: their
+#: limits are the nominal family's range (:func:`fit_shift_bounds`), like a redline. They are
+#: kept out of the M-distance ensemble because before a run's second crack every nominal run
+#: reads exactly 0, a window with no dispersion where any deviation would be "infinitely" far.
+SHIFT_FEATURES: tuple[str, ...] = ("lrv_crack_shift", "lrv_reseat_shift")
+_BAND_INDEX = np.array([i for i, n in enumerate(catalog.VALVE_FEATURES) if n not in SHIFT_FEATURES])
+_BANDS = np.array(
+    [
+        TIMING_DEADBAND_S if "excess" in n else UNCOMMANDED_MIN_S
+        for n in catalog.VALVE_FEATURES
+        if n not in SHIFT_FEATURES
+    ]
+)
+_SHIFT_INDEX = np.array([catalog.VALVE_FEATURES.index(n) for n in SHIFT_FEATURES])
+
+
+def fit_shift_bounds(nominal_features: np.ndarray, margin: float = 0.25) -> list[list[float]]:
+    """[[low, high]] (Pa) per shift feature: the nominal runs' range widened by ``margin``."""
+    f = np.asarray(nominal_features)[..., _SHIFT_INDEX].reshape(-1, len(SHIFT_FEATURES))
+    lo, hi = f.min(axis=0), f.max(axis=0)
+    pad = margin * (hi - lo)
+    return [[float(a), float(b)] for a, b in zip(lo - pad, hi + pad, strict=True)]
+
+
+def limit_fractions(features: np.ndarray, shift_bounds: list[list[float]]) -> np.ndarray:
+    """(..., 26) each feature over its limit: above 1 exactly where a limit is exceeded.
+
+    Banded features: |x| / band. Shifts: x / high above 0, x / low below 0 (low < 0 < high).
+    """
+    f = np.asarray(features)
+    out = np.empty(f.shape)
+    out[..., _BAND_INDEX] = np.abs(f[..., _BAND_INDEX]) / _BANDS
+    bounds = np.asarray(shift_bounds, dtype=np.float64)
+    if bounds.shape != (len(SHIFT_FEATURES), 2) or not (
+        np.all(bounds[:, 0] < 0) and np.all(bounds[:, 1] > 0)
+    ):
+        raise ValueError(f"shift_bounds must be [[low < 0, high > 0]] x 2, got {shift_bounds}")
+    x = f[..., _SHIFT_INDEX]
+    out[..., _SHIFT_INDEX] = np.where(x >= 0, x / bounds[:, 1], x / bounds[:, 0])
+    return out

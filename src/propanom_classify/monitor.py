@@ -1,0 +1,325 @@
+"""The operator state at every sample: one rule, the same in batch (``assess``) and live.
+
+What a control room acts on is not the class probabilities but one state per sample:
+
+- ``0``: nominal (no alarm);
+- ``1..24``: an anomaly class, reported once the alarm is up and the classifier has named
+  the same class on ``debounce`` consecutive samples (the latest such class is shown);
+- ``-1``: alarmed, but no class reported yet ("unknown anomaly").
+
+The alarm is causal and latched (``propanom_detect.alarm``): the detector's causal fraction
+(backward windows only, per-channel cutoffs in product mode) together with the valve
+telemetry's limit checks (``propanom_sim.valve_features.limit_fractions``: any stroke outside
+its acceptance band, any uncommanded or partial stroke, an LRV crack or reseat outside the
+nominal family's range), held above the calibrated threshold
+for the rule's persistence. The classifier sees the inputs it was trained on.
+
+Batch and live share :class:`StateMachine`; the batch detector and classifier paths equal the
+streaming ones bit for bit (tests/test_monitor.py), so ``assess`` is what the graph publishes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from propanom_detect.alarm import AlarmRule, AlarmTracker
+from propanom_detect.detector import MDistanceDetector
+from propanom_sim import catalog
+from propanom_sim.valve_features import limit_fractions, trial_valve_features
+
+#: Every input a monitor may use, in column order: the sensors, then the valve features.
+ALL_INPUTS: tuple[str, ...] = catalog.INPUT_SETS["sensors+valves"]
+UNKNOWN = -1
+
+
+@dataclass
+class Assessment:
+    """The monitor's view of one run (T samples)."""
+
+    trial_id: str
+    state: np.ndarray  # (T,) int: 0 nominal, 1..24 reported class, -1 unknown anomaly
+    proba: np.ndarray  # (T, 25) class probabilities
+    overall: np.ndarray  # (T,) causal alarm fraction, 1 = alarm level (detector, valve limits)
+    alarm: np.ndarray  # (T,) bool, latched
+
+    @property
+    def first_report(self) -> int:
+        """Index of the first sample with a reported class, or -1."""
+        hit = np.flatnonzero(self.state > 0)
+        return int(hit[0]) if hit.size else -1
+
+    @property
+    def reported_class(self) -> int:
+        """The first reported class (0 if none)."""
+        k = self.first_report
+        return int(self.state[k]) if k >= 0 else 0
+
+
+def classifier_score(proba: np.ndarray) -> np.ndarray:
+    """The classifier's alarm score: 2 (1 - P(nominal)), above 1 where a fault is likelier."""
+    return 2.0 * (1.0 - np.asarray(proba, dtype=np.float64)[..., catalog.NOMINAL])
+
+
+class StateMachine:
+    """Latched alarm + debounced class -> operator state, one sample at a time.
+
+    The alarm is raised by the detector's rule on the causal fraction, or by the classifier's
+    rule on :func:`classifier_score` (each calibrated to its share of the nominal budget).
+    """
+
+    def __init__(
+        self, rule: AlarmRule, debounce: int, classifier_rule: AlarmRule | None = None
+    ) -> None:
+        if debounce < 1:
+            raise ValueError(f"debounce must be >= 1, got {debounce}")
+        self.tracker = AlarmTracker(rule)
+        self.classifier_tracker = AlarmTracker(classifier_rule) if classifier_rule else None
+        self.debounce = int(debounce)
+        self.reset()
+
+    def reset(self) -> None:
+        self.tracker.reset()
+        if self.classifier_tracker is not None:
+            self.classifier_tracker.reset()
+        self._run_class = -1
+        self._run_length = 0
+        self._reported = 0
+
+    def step(self, fraction: float, proba: np.ndarray) -> tuple[int, bool]:
+        """(state, alarm) after one sample with causal fraction ``fraction`` and ``proba``."""
+        alarm = self.tracker.update(float(fraction))
+        if self.classifier_tracker is not None:
+            score = float(classifier_score(proba))
+            alarm = self.classifier_tracker.update(score) or alarm
+        cls = int(np.argmax(proba))
+        if cls == self._run_class:
+            self._run_length += 1
+        else:
+            self._run_class, self._run_length = cls, 1
+        if not alarm:
+            return catalog.NOMINAL, False
+        if cls != catalog.NOMINAL and self._run_length >= self.debounce:
+            self._reported = cls
+        return (self._reported if self._reported else UNKNOWN), True
+
+
+def run_inputs(run: Any) -> tuple[str, np.ndarray]:
+    """(trial id, (T, len(ALL_INPUTS)) float64 inputs) of a Trial or a (trial_id, array) pair."""
+    if isinstance(run, tuple) and len(run) == 2:
+        trial_id, x = run
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != len(ALL_INPUTS):
+            raise ValueError(
+                f"run {trial_id!r}: inputs must be (T, {len(ALL_INPUTS)}) "
+                f"(catalog.INPUT_SETS['sensors+valves']), got {x.shape}"
+            )
+        return str(trial_id), x
+    if hasattr(run, "sensors") and hasattr(run, "events"):
+        x = np.concatenate([run.sensors, trial_valve_features(run)], axis=1)
+        seed = getattr(run.settings, "seed", None)
+        return f"class{run.class_id:02d}-seed{seed}", x
+    raise ValueError(
+        f"a run must be a propanom_sim Trial or a (trial_id, inputs) pair, got {type(run).__name__}"
+    )
+
+
+class Monitor:
+    """Detector + alarm rule + classifier -> the operator state (see the module docstring)."""
+
+    def __init__(
+        self,
+        classifier,
+        detector: MDistanceDetector,
+        rule: AlarmRule,
+        *,
+        shift_bounds: list[list[float]] | None = None,
+        classifier_rule: AlarmRule | None = None,
+        debounce: int = 3,
+        card: dict | None = None,
+    ) -> None:
+        self.classifier = classifier
+        self.detector = detector
+        self.rule = rule
+        self.classifier_rule = classifier_rule
+        #: None: no valve limit checks (the paper's mode: 7 channels only).
+        self.shift_bounds = shift_bounds
+        self.debounce = int(debounce)
+        self.card = card or {}
+        assert detector.channels is not None
+        self._det_cols = _columns(detector.channels)
+        self._clf_cols = _columns(classifier.inputs)
+
+    # ------------------------------------------------------------------ batch
+    def causal_fraction(self, x: np.ndarray) -> np.ndarray:
+        """(M, T) causal alarm fraction of inputs ``x (M, T, len(ALL_INPUTS))``, 1 = alarm level.
+
+        The larger of the detector's causal fraction over the rule's calibrated threshold
+        and the valve limit fractions (whose limits need no calibration).
+        """
+        f = self.detector.causal_fractions(x[..., self._det_cols]) / self.rule.threshold
+        if self.shift_bounds is not None:
+            f = np.fmax(f, self.limit_fractions(x).max(axis=-1))
+        return f
+
+    def limit_fractions(self, x: np.ndarray) -> np.ndarray:
+        """(..., 26) valve-telemetry limit fractions of inputs ``x (..., len(ALL_INPUTS))``."""
+        assert self.shift_bounds is not None
+        return limit_fractions(x[..., len(catalog.CHANNELS) :], self.shift_bounds)
+
+    def assess_inputs(self, trial_ids: Sequence[str], x: np.ndarray) -> list[Assessment]:
+        """Assess runs given as inputs ``x (M, T, len(ALL_INPUTS))``."""
+        overall = self.causal_fraction(x)
+        proba = self.classifier.predict_proba(x[..., self._clf_cols])
+        out = []
+        for i, trial_id in enumerate(trial_ids):
+            sm = self.state_machine()
+            steps = [sm.step(f, p) for f, p in zip(overall[i], proba[i], strict=True)]
+            state = np.array([s for s, _ in steps], dtype=np.int64)
+            alarm = np.array([a for _, a in steps], dtype=bool)
+            out.append(Assessment(str(trial_id), state, proba[i], overall[i], alarm))
+        return out
+
+    def assess(self, runs: Sequence[Any]) -> list[Assessment]:
+        """Assess simulated Trials (or (trial_id, inputs) pairs); one Assessment per run."""
+        pairs = [run_inputs(r) for r in runs]
+        lengths = {x.shape[0] for _, x in pairs}
+        if len(lengths) > 1:  # runs of different lengths: one batch each
+            return [a for p in pairs for a in self.assess_inputs([p[0]], p[1][None])]
+        return self.assess_inputs([p[0] for p in pairs], np.stack([x for _, x in pairs]))
+
+    def state_machine(self) -> StateMachine:
+        level = AlarmRule(threshold=1.0, persistence=self.rule.persistence)
+        return StateMachine(level, self.debounce, self.classifier_rule)
+
+    # ------------------------------------------------------------------ live
+    def live(self, n_samples: int = catalog.N_SAMPLES) -> LiveMonitor:
+        return LiveMonitor(self, n_samples)
+
+
+class LiveMonitor:
+    """The same state, one sample at a time (what the monitor node runs)."""
+
+    def __init__(self, monitor: Monitor, n_samples: int) -> None:
+        self.monitor = monitor
+        self.n_samples = int(n_samples)
+        self.reset()
+
+    def reset(self) -> None:
+        m = self.monitor
+        self._stream = m.detector.stream()
+        self._classifier = m.classifier.window_stream(self.n_samples)
+        self._states = m.state_machine()
+
+    def push(self, sample_index: int, inputs: np.ndarray) -> tuple[int, np.ndarray, float, bool]:
+        """(state, proba, causal fraction, alarm) of sample ``sample_index``."""
+        m = self.monitor
+        x = np.asarray(inputs, dtype=np.float64)
+        provisional, _ = self._stream.push(sample_index, x[m._det_cols])
+        fraction = float(provisional.overall[-1]) / m.rule.threshold
+        if m.shift_bounds is not None:
+            fraction = float(np.fmax(fraction, m.limit_fractions(x).max()))
+        proba = self._classifier.push(x[m._clf_cols].astype(np.float32), sample_index)
+        state, alarm = self._states.step(fraction, proba)
+        return state, proba, fraction, alarm
+
+
+def _columns(names: Sequence[str]) -> np.ndarray:
+    missing = [n for n in names if n not in ALL_INPUTS]
+    if missing:
+        raise ValueError(f"inputs {missing} are not monitor inputs (catalog.INPUT_SETS)")
+    return np.array([ALL_INPUTS.index(n) for n in names])
+
+
+# ---------------------------------------------------------------------- the shipped monitor
+#: The shipped monitor's card: model file, detector recipe and alarm rule.
+DEFAULT_CARD = Path(__file__).resolve().parents[2] / "models" / "propanom-monitor.json"
+
+
+def cache_dir() -> Path:
+    """Where refitted detectors are cached ($PROPANOM_CACHE, else ~/.cache/propanom)."""
+    return Path(os.environ.get("PROPANOM_CACHE", Path.home() / ".cache" / "propanom"))
+
+
+def load_monitor(card: str | os.PathLike[str] | None = None, *, say=print) -> Monitor:
+    """The monitor a card describes (default: the shipped one).
+
+    The detector is too large for git (hundreds of MB): the card names the nominal twin
+    seeds and settings it was fitted with, and it is refitted from the twin on first use
+    (about a minute) and cached under :func:`cache_dir`, keyed by its recipe.
+    """
+    from propanom_classify.modelfile import load_model
+
+    path = Path(card) if card is not None else DEFAULT_CARD
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no monitor card")
+    c = json.loads(path.read_text())
+    model = load_model(path.parent / c["model"])
+    detector = fitted_detector(c["detector"], say=say)
+    rule = AlarmRule.from_dict(c["alarm"])
+    return Monitor(
+        model,
+        detector,
+        rule,
+        shift_bounds=c.get("shift_bounds"),
+        classifier_rule=AlarmRule.from_dict(c["classifier_alarm"])
+        if "classifier_alarm" in c
+        else None,
+        debounce=int(c.get("debounce", 3)),
+        card=c,
+    )
+
+
+def fitted_detector(recipe: dict, *, say=print) -> MDistanceDetector:
+    """The detector of ``recipe`` (settings, channels, nominal seeds), cached on disk."""
+    import hashlib
+
+    key = hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:16]
+    path = cache_dir() / f"detector-{key}.npz"
+    if path.is_file():
+        return MDistanceDetector.load(path)
+    seeds = [int(s) for s in recipe["nominal_seeds"]]
+    say(
+        f"fitting the monitor's detector on {len(seeds)} nominal twin runs (once; cached at {path})"
+    )
+    x = nominal_inputs(seeds, recipe["channels"])
+    det = MDistanceDetector(**recipe["settings"]).fit(x, channels=recipe["channels"])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    det.save(tmp)
+    os.replace(tmp, path)
+    return det
+
+
+def nominal_inputs(seeds: Sequence[int], channels: Sequence[str]) -> np.ndarray:
+    """(N, T, len(channels)) inputs of the nominal twin runs of ``seeds``."""
+    from propanom_sim.settings import nominal_settings
+    from propanom_sim.simulate import simulate
+
+    cols = _columns(channels)
+    out = []
+    for s in seeds:
+        _, x = run_inputs(simulate(nominal_settings(int(s))))
+        out.append(x[:, cols])
+    return np.stack(out)
+
+
+def assess(runs: Sequence[Any], monitor: Monitor | None = None) -> list[Assessment]:
+    """The operator state of each run by ``monitor`` (default: the shipped monitor)."""
+    return (monitor or _default()).assess(runs)
+
+
+_DEFAULT: Monitor | None = None
+
+
+def _default() -> Monitor:
+    global _DEFAULT
+    if _DEFAULT is None:
+        _DEFAULT = load_monitor()
+    return _DEFAULT

@@ -1,0 +1,201 @@
+"""The product-mode study: detector, alarm, paired labels, model, and the operator's numbers.
+
+``python -m propanom_classify.study --out runs/study`` (each step cached in OUT):
+
+1. ``build``: twin trials with their counterfactuals (:mod:`study_data`) for training
+   (``train/``) and held-out nominal runs for calibrating the alarm (``calib/``).
+2. ``detector``: the product detector (per-channel cutoffs; the 7 sensors and the LRV's
+   crack/reseat shifts) fitted on the training split's nominal runs, by the same recipe the
+   shipped monitor refits from (:func:`monitor.fitted_detector`).
+3. ``alarm``: the alarm threshold calibrated on the calibration runs to a per-run budget.
+4. ``relabel``: paired labels (flagged in the run and not in its counterfactual, connected
+   to the injected window), with the paper's rule beside it for the report.
+5. ``train``: the LSTM on the paired labels, window sampler, sensors + valve features.
+6. ``card``: models/propanom-monitor.json (with ``--ship``).
+Evaluation on fresh seeds is :mod:`propanom_classify.operator_eval`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from propanom_classify import study_data
+from propanom_classify.dataset import Dataset
+from propanom_classify.monitor import ALL_INPUTS, Monitor, fitted_detector
+from propanom_detect.alarm import calibrate, run_alarm_rate
+from propanom_detect.relabel import relabel, relabel_paired
+from propanom_sim import catalog
+from propanom_sim.valve_features import fit_shift_bounds
+
+DETECTOR_CHANNELS: tuple[str, ...] = catalog.CHANNELS
+DETECTOR_SETTINGS = {"cutoff": "per-channel", "cutoff_folds": 5}
+#: Per-run nominal alarm budget the threshold is calibrated to (the target is <= 2 %).
+ALARM_BUDGET = 0.01
+PERSISTENCE = 3
+
+
+def nominal_train_seeds(ds: Dataset) -> list[int]:
+    return [int(ds.trials[i]["seed"]) for i in ds.split["train"] if ds.trials[i]["class_id"] == 0]
+
+
+def detector_recipe(ds: Dataset) -> dict:
+    return {
+        "settings": DETECTOR_SETTINGS,
+        "channels": list(DETECTOR_CHANNELS),
+        "nominal_seeds": nominal_train_seeds(ds),
+    }
+
+
+def flags(monitor: Monitor, x: np.ndarray, chunk: int = 64) -> np.ndarray:
+    """(M, T) offline flags: final F_ovr > 1 or a valve limit exceeded (for labels)."""
+    det = monitor.detector
+    cols = [ALL_INPUTS.index(c) for c in det.channels]
+    out = np.empty(x.shape[:2], dtype=bool)
+    for lo in range(0, x.shape[0], chunk):
+        xb = np.asarray(x[lo : lo + chunk], dtype=np.float64)
+        f = det.fractions(xb[..., cols]).overall
+        lim = monitor.limit_fractions(xb).max(axis=-1)
+        out[lo : lo + chunk] = (f > 1.0) | (lim > 1.0)
+    return out
+
+
+def shift_bounds(ds: Dataset) -> list[list[float]]:
+    """The LRV crack/reseat shift limits from the training split's nominal runs."""
+    idx = [i for i in ds.split["train"] if ds.trials[i]["class_id"] == 0]
+    return fit_shift_bounds(np.asarray(ds.valve_features[np.sort(idx)]))
+
+
+def run(args: argparse.Namespace) -> dict:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "study.json"
+    log = json.loads(log_path.read_text()) if log_path.is_file() else {}
+
+    def save() -> None:
+        log_path.write_text(json.dumps(log, indent=1))
+
+    train_dir, calib_dir = out / "train", out / "calib"
+    if not (train_dir / "dataset.json").is_file():
+        t = time.time()
+        plan = study_data.class_plan(args.trials, args.seed, nominal_weight=args.nominal_weight)
+        study_data.build(train_dir, plan, workers=args.workers)
+        log["build_train_s"] = time.time() - t
+    if not (calib_dir / "dataset.json").is_file():
+        t = time.time()
+        plan = study_data.class_plan(args.calib_trials, args.calib_seed, classes=[0])
+        study_data.build(calib_dir, plan, workers=args.workers)
+        log["build_calib_s"] = time.time() - t
+    ds = Dataset.open(train_dir)
+    calib = Dataset.open(calib_dir)
+
+    t = time.time()
+    recipe = detector_recipe(ds)
+    det = fitted_detector(recipe)
+    log.setdefault("detector_s", time.time() - t)
+    log["detector"] = {"n_nominal": len(recipe["nominal_seeds"]), **DETECTOR_SETTINGS}
+
+    # The alarm: calibrated on nominal runs the detector never saw.
+    from propanom_classify.modelfile import load_model
+
+    placeholder = load_model(args.model) if args.model else None
+    xc = calib.inputs("sensors+valves")
+    bounds = shift_bounds(ds)
+    log["shift_bounds"] = bounds
+    probe = Monitor(
+        _Dummy() if placeholder is None else placeholder, det, _rule(1.0), shift_bounds=bounds
+    )
+    fc = probe.causal_fraction(np.asarray(xc[:], dtype=np.float64))
+    rule = calibrate(fc, ALARM_BUDGET, PERSISTENCE)
+    log["alarm"] = {
+        **rule.to_dict(),
+        "budget": ALARM_BUDGET,
+        "calibration_runs": int(fc.shape[0]),
+        "calibration_run_rate": run_alarm_rate(rule, fc),
+    }
+    save()
+
+    if ds.labels_relabeled is None or args.relabel:
+        t = time.time()
+        x = ds.inputs("sensors+valves")
+        cf = study_data.counterfactual_inputs(ds)
+        f_run = flags(probe, x)
+        f_cf = flags(probe, cf)
+        start, end = ds.anomaly_window()
+        times = ds.times
+        s_idx = np.where(
+            np.isnan(start), ds.n_samples, np.searchsorted(times, np.nan_to_num(start))
+        )
+        e_idx = np.where(
+            np.isnan(end), ds.n_samples, np.searchsorted(times, np.nan_to_num(end), "right") - 1
+        )
+        paired = relabel_paired(ds.class_ids, f_run, f_cf, s_idx, e_idx)
+        paper = relabel(ds.class_ids, f_run, s_idx)
+        ds.set_labels("relabeled", paired)
+        np.save(out / "labels_paper_rule.npy", paper)
+        log["relabel_s"] = time.time() - t
+        log["relabel"] = _label_report(ds.class_ids, paired, paper, f_cf, s_idx)
+        save()
+    return log
+
+
+def _label_report(class_ids, paired, paper, f_cf, s_idx) -> list[dict]:
+    rows = []
+    for c in range(1, catalog.N_CLASSES):
+        m = class_ids == c
+        n_paper = int((paper[m] == c).sum())
+        n_paired = int((paired[m] == c).sum())
+        rows.append(
+            {
+                "class_id": c,
+                "name": catalog.CLASSES[c],
+                "trials": int(m.sum()),
+                "paper_rule_samples": n_paper,
+                "paired_samples": n_paired,
+                "nominal_outlier_share": (n_paper - n_paired) / n_paper if n_paper else 0.0,
+                "trials_without_labels": float(np.mean((paired[m] == c).sum(1) == 0)),
+            }
+        )
+    return rows
+
+
+def _rule(threshold: float):
+    from propanom_detect.alarm import AlarmRule
+
+    return AlarmRule(threshold=threshold, persistence=PERSISTENCE)
+
+
+class _Dummy:
+    """Stands in for the classifier where only the alarm path is used."""
+
+    inputs = catalog.CHANNELS
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="propanom-study", description=__doc__.splitlines()[0])
+    p.add_argument("--out", required=True)
+    p.add_argument("--trials", type=int, default=4200)
+    p.add_argument("--nominal-weight", type=int, default=4)
+    p.add_argument("--seed", type=int, default=1301)
+    p.add_argument("--calib-trials", type=int, default=400)
+    p.add_argument("--calib-seed", type=int, default=4242)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--model", default=None)
+    p.add_argument("--relabel", action="store_true")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    log = run(args)
+    print(json.dumps({k: v for k, v in log.items() if k != "relabel"}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

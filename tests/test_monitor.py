@@ -1,0 +1,117 @@
+"""The operator state: the rule, and batch ``assess`` equal to the live per-sample path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from propanom_classify.model import Classifier, LSTMNet
+from propanom_classify.monitor import (
+    ALL_INPUTS,
+    UNKNOWN,
+    Monitor,
+    StateMachine,
+    classifier_score,
+    nominal_inputs,
+    run_inputs,
+)
+from propanom_classify.windows import WindowScheme
+from propanom_detect import MDistanceDetector
+from propanom_detect.alarm import AlarmRule
+from propanom_sim import catalog, sample_settings, simulate
+
+
+def proba_of(cls: int) -> np.ndarray:
+    p = np.full(catalog.N_CLASSES, 0.01)
+    p[cls] = 1.0
+    return p / p.sum()
+
+
+def test_state_machine_reports_a_debounced_class_only_under_alarm():
+    sm = StateMachine(AlarmRule(threshold=1.0, persistence=2), debounce=3)
+    steps = [
+        (0.5, 5),  # no alarm: nominal whatever the classifier says
+        (2.0, 5),
+        (2.0, 5),  # alarm (persistence 2); class 5 seen 3 times: reported
+        (0.1, 0),  # latched alarm; classifier says nominal: the reported class stays
+        (0.1, 7),
+        (0.1, 7),
+        (0.1, 7),  # class 7 debounced: reported
+    ]
+    states = [sm.step(f, proba_of(c))[0] for f, c in steps]
+    assert states == [0, 0, 5, 5, 5, 5, 7]
+
+
+def test_alarm_without_a_class_is_unknown():
+    sm = StateMachine(AlarmRule(threshold=1.0, persistence=1), debounce=2)
+    assert sm.step(3.0, proba_of(0)) == (UNKNOWN, True)
+    assert sm.step(0.0, proba_of(4)) == (UNKNOWN, True)  # class 4 seen once: not yet
+    assert sm.step(0.0, proba_of(4)) == (4, True)
+
+
+def test_classifier_rule_raises_the_alarm_too():
+    rule = AlarmRule(threshold=1e9, persistence=1)  # detector never alarms
+    sm = StateMachine(rule, debounce=1, classifier_rule=AlarmRule(threshold=1.5, persistence=2))
+    assert classifier_score(proba_of(3)) > 1.5
+    assert sm.step(0.0, proba_of(3))[1] is False  # one sample: persistence not met
+    assert sm.step(0.0, proba_of(3)) == (3, True)
+
+
+@pytest.fixture(scope="module")
+def monitor() -> Monitor:
+    channels = catalog.CHANNELS
+    det = MDistanceDetector(windows=(1, 20), strides=(1, 1), cutoff="per-channel", cutoff_folds=0)
+    det.fit(nominal_inputs(range(900, 908), channels), channels=channels)
+    torch.manual_seed(0)
+    net = LSTMNet(n_channels=len(ALL_INPUTS), hidden=(8, 6))
+    x = nominal_inputs(range(900, 904), ALL_INPUTS).reshape(-1, len(ALL_INPUTS))
+    net.set_normalization(x.mean(0), x.std(0))
+    clf = Classifier(net, WindowScheme(), header={"inputs": list(ALL_INPUTS)})
+    bounds = [[-5000.0, 5000.0], [-15000.0, 15000.0]]  # wider than any nominal run
+    return Monitor(
+        clf,
+        det,
+        AlarmRule(threshold=1e6, persistence=3),  # 8 nominal runs: only the plumbing is tested
+        shift_bounds=bounds,
+        classifier_rule=AlarmRule(threshold=1.99, persistence=3),  # above an untrained net
+    )
+
+
+def test_assess_equals_the_live_path(monitor):
+    """Batch and live give the same state, alarm and fraction at every sample.
+
+    Both are causal, so the live loop over the first 800 samples (368 s) of runs whose
+    faults start early is compared with the batch result of the whole runs.
+    """
+    n = 800
+    settings = [
+        sample_settings(class_id=0, seed=31),
+        sample_settings(class_id=4, seed=31, overrides={"anomaly_start_s": 60.0}),
+        sample_settings(class_id=2, seed=31, overrides={"anomaly_start_s": 150.0}),
+    ]
+    trials = [simulate(s) for s in settings]
+    x = np.stack([run_inputs(t)[1] for t in trials])
+    batch = monitor.assess_inputs(["nominal", "slow-opening", "fail-open"], x)
+    torch.set_num_threads(1)
+    for i, a in enumerate(batch):
+        live = monitor.live()
+        for k in range(n):
+            state, proba, fraction, alarm = live.push(k, x[i, k])
+            assert state == a.state[k], (a.trial_id, k)
+            assert alarm == a.alarm[k]
+            np.testing.assert_allclose(proba, a.proba[k], rtol=1e-5, atol=1e-7)  # float32 LSTM
+            assert fraction == a.overall[k] or (np.isnan(fraction) and np.isnan(a.overall[k]))
+    # Both faults show in the valve limit checks once exercised: the alarm is up, not before.
+    for a, s in zip(batch[1:], settings[1:], strict=True):
+        start = int(np.searchsorted(catalog.sample_times(), s.anomaly_start_s))
+        assert not a.alarm[:start].any()
+        assert a.alarm[-1]
+        assert a.state[-1] != 0
+
+
+def test_run_inputs_rejects_wrong_shapes():
+    with pytest.raises(ValueError, match="inputs must be"):
+        run_inputs(("r1", np.zeros((10, 7))))
+    with pytest.raises(ValueError, match="Trial or a"):
+        run_inputs(42)
