@@ -22,6 +22,7 @@ def sample_messages() -> dict[str, object]:
         AnomalyTruth,
         ClassProbabilities,
         DetectionFractions,
+        OperatorState,
         SensorFrame,
         Setting,
         TrialInfo,
@@ -90,6 +91,17 @@ def sample_messages() -> dict[str, object]:
             predicted_name=catalog.CLASSES[24],
             confidence=float(probabilities[24]),
             context_samples=100,
+        ),
+        "OperatorState": OperatorState(
+            **common,
+            state=OperatorState.UNKNOWN_ANOMALY,
+            state_name="unknown anomaly",
+            alarm=True,
+            alarm_fraction=1.25,
+            first_alarm_elapsed=512.5,
+            first_reported_class=7,
+            first_report_elapsed=520.25,
+            confidence=0.625,
         ),
     }
 

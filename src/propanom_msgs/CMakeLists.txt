@@ -39,6 +39,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/TrialInfo.msg"
   "msg/DetectionFractions.msg"
   "msg/ClassProbabilities.msg"
+  "msg/OperatorState.msg"
   DEPENDENCIES builtin_interfaces std_msgs
 )
 

@@ -4,7 +4,7 @@
   <name>propanom_msgs</name>
   <version>0.1.0</version>
   <description>Interfaces of propanom: sensor frames, valve states, injected truth, trial info,
-    detection fractions and class probabilities of a propulsion pressurization system.</description>
+    detection fractions, class probabilities and the operator state of a propulsion pressurization system.</description>
   <maintainer email="dev@propanom.invalid">propanom developers</maintainer>
   <license>Apache-2.0</license>
 

@@ -35,6 +35,7 @@ MSG_TYPES: tuple[str, ...] = (
     "TrialInfo",
     "DetectionFractions",
     "ClassProbabilities",
+    "OperatorState",
 )
 
 
@@ -119,6 +120,8 @@ DETECTION_PROVISIONAL = Topic(
 CLASSIFICATION = Topic(
     "/propanom/classification", f"{MSG_PACKAGE}/msg/ClassProbabilities", SAMPLE_QOS
 )
+#: The operator state of every sample (propanom_classify.monitor_node).
+STATE = Topic("/propanom/state", f"{MSG_PACKAGE}/msg/OperatorState", SAMPLE_QOS)
 DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", DIAGNOSTICS_QOS)
 CLOCK = Topic("/clock", "rosgraph_msgs/msg/Clock", CLOCK_QOS)
 
@@ -130,6 +133,7 @@ TOPICS: tuple[Topic, ...] = (
     DETECTION,
     DETECTION_PROVISIONAL,
     CLASSIFICATION,
+    STATE,
     DIAGNOSTICS,
     CLOCK,
 )
