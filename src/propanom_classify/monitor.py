@@ -216,16 +216,40 @@ class LiveMonitor:
         self._stream = m.detector.stream()
         self._classifier = m.classifier.window_stream(self.n_samples)
         self._states = m.state_machine()
+        self.next_index = 0
 
     def push(self, sample_index: int, inputs: np.ndarray) -> tuple[int, np.ndarray, float, bool]:
-        """(state, proba, causal fraction, alarm) of sample ``sample_index``."""
+        """(state, proba, causal fraction, alarm) of sample ``sample_index``.
+
+        Samples come in order. Skipped samples (a gap, or bad samples the caller dropped) are
+        unavailable to the detector (its windows touching them are NaN), restart the
+        classifier's window at this sample, and are no steps of the state machine (a latched
+        alarm and a reported class stay). ValueError, with nothing changed, for non-finite
+        inputs, a sample out of order or past the run.
+        """
+        from propanom_detect.errors import SampleGapError
+
         m = self.monitor
+        i = int(sample_index)
         x = np.asarray(inputs, dtype=np.float64)
-        provisional, _ = self._stream.push(sample_index, x[m._det_cols])
+        if x.shape != (len(ALL_INPUTS),) or not np.isfinite(x).all():
+            raise ValueError(f"sample {i}: inputs must be {len(ALL_INPUTS)} finite values")
+        if i < self.next_index or i >= min(self.n_samples, self._stream.n_samples):
+            raise ValueError(
+                f"sample {i}: expected {self.next_index} or later, before "
+                f"{min(self.n_samples, self._stream.n_samples)}"
+            )
+        try:
+            provisional, _ = self._stream.push(i, x[m._det_cols])
+        except SampleGapError as exc:  # the skipped samples are recorded as unavailable
+            provisional, _ = exc.result
+        if i != self._classifier.next_index:
+            self._classifier = m.classifier.window_stream(self.n_samples, i)
+        self.next_index = i + 1
         fraction = float(provisional.overall[-1]) / m.rule.threshold
         if m.shift_bounds is not None:
             fraction = float(np.fmax(fraction, m.limit_fractions(x).max()))
-        proba = self._classifier.push(x[m._clf_cols].astype(np.float32), sample_index)
+        proba = self._classifier.push(x[m._clf_cols].astype(np.float32), i)
         state, alarm = self._states.step(fraction, proba)
         return state, proba, fraction, alarm
 
@@ -252,7 +276,8 @@ def load_monitor(card: str | os.PathLike[str] | None = None, *, say=print) -> Mo
 
     The detector is too large for git (hundreds of MB): the card names the nominal twin
     seeds and settings it was fitted with, and it is refitted from the twin on first use
-    (about a minute) and cached under :func:`cache_dir`, keyed by its recipe.
+    (about a minute) and cached under :func:`cache_dir`, keyed by its recipe. A card may
+    instead name a fitted detector file (``"detector_file"``, relative to the card).
     """
     from propanom_classify.modelfile import load_model
 
@@ -261,7 +286,10 @@ def load_monitor(card: str | os.PathLike[str] | None = None, *, say=print) -> Mo
         raise FileNotFoundError(f"{path}: no monitor card")
     c = json.loads(path.read_text())
     model = load_model(path.parent / c["model"])
-    detector = fitted_detector(c["detector"], say=say)
+    if "detector_file" in c:  # a fitted detector file, relative to the card
+        detector = MDistanceDetector.load(path.parent / c["detector_file"])
+    else:
+        detector = fitted_detector(c["detector"], say=say)
     rule = AlarmRule.from_dict(c["alarm"])
     return Monitor(
         model,
