@@ -1,11 +1,13 @@
 """propanom-pipeline: the ground-station graph in one process.
 
-sim (or replay of a bag), detector, classifier and optionally the recorder run as nodes on
-one executor. A collector node keeps what the output topics carry; a console view shows the
-phase, sample, F_ovr, top class and alarms while it runs; at the end the Fig. 8-style figure
-and a summary (first alarm, first reported class, detection delay, per-trial scores against
-the truth topic) are written. ``--rate 0`` runs as fast as the graph allows without dropping
-a message: every node consumes each sample before the source publishes the next.
+sim (or replay of a bag), detector, classifier, the monitor (the operator state, when a
+monitor card is given) and optionally the recorder run as nodes on one executor. A collector
+node keeps what the output topics carry; a console view shows the phase, sample, F_ovr, top
+class, operator state and alarms while it runs; at the end the Fig. 8-style figure and a
+summary (first alarm, first reported class, detection delay, per-trial scores against the
+truth topic, the operator state's first alarm, first report and final state) are written.
+``--rate 0`` runs as fast as the graph allows without dropping a message: every node consumes
+each sample before the source publishes the next.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ from rclpy.parameter import Parameter
 from propanom_sim import catalog, interfaces
 
 DEFAULT_MODEL = Path("models") / "propanom-lstm.pt"
+#: Collector value of a sample with no OperatorState (the operator states are -1..24).
+NO_STATE = -2
 
 
 @dataclass
@@ -46,6 +50,9 @@ class PipelineResult:
     stream_s: float = float("nan")  # first sensor frame received to the graph complete
     latency_s: np.ndarray | None = None  # sensor frame to classification, both as received
     stamp_latency_s: np.ndarray | None = None  # sensor stamp to classification received
+    state: np.ndarray | None = None  # (n,) operator state; NO_STATE where none arrived
+    state_alarm: np.ndarray | None = None  # (n,) bool, the operator alarm (latched)
+    state_fraction: np.ndarray | None = None  # (n,) causal alarm fraction, 1 = alarm level
 
     @property
     def n_samples(self) -> int:
@@ -65,13 +72,22 @@ class Collector(Node):
         self.overall = np.full(n_samples, np.nan)
         self.forward_backward: np.ndarray | None = None
         self.probabilities = np.full((n_samples, catalog.N_CLASSES), np.nan)
+        self.state = np.full(n_samples, NO_STATE, dtype=int)
+        self.state_alarm = np.zeros(n_samples, dtype=bool)
+        self.state_fraction = np.full(n_samples, np.nan)
         self.sent_at = np.full(n_samples, np.nan)  # wall time a sensor frame was seen
         self.latency = np.full(n_samples, np.nan)
         # System time at receipt minus the sensor stamp: end-to-end latency when the source
         # stamps samples with the wall clock (the sim node at real-time factor 1).
         self.stamp_latency = np.full(n_samples, np.nan)
         self.counts = {t.name: 0 for t in interfaces.TOPICS}
-        self.last = {"sample": -1, "overall": np.nan, "top": 0, "confidence": np.nan}
+        self.last = {
+            "sample": -1,
+            "overall": np.nan,
+            "top": 0,
+            "confidence": np.nan,
+            "state": None,
+        }
         self.alarms = 0
         topics = {
             interfaces.TRIAL: self._on_trial,
@@ -79,6 +95,7 @@ class Collector(Node):
             interfaces.TRUTH: self._on_truth,
             interfaces.DETECTION: self._on_detection,
             interfaces.CLASSIFICATION: self._on_classification,
+            interfaces.STATE: self._on_state,
         }
         for topic, callback in topics.items():
             # A queue for the whole run: the collector may fall behind a fast graph, never drop.
@@ -129,9 +146,17 @@ class Collector(Node):
             self.last["top"] = msg.predicted_class
             self.last["confidence"] = msg.confidence
 
+    def _on_state(self, msg) -> None:
+        i = msg.sample_index
+        if i < self.n:
+            self.state[i] = msg.state
+            self.state_alarm[i] = msg.alarm
+            self.state_fraction[i] = msg.alarm_fraction
+            self.last["state"] = msg
+
 
 class Pipeline:
-    """source (sim or replay) -> detector (-> classifier) (-> recorder) -> collector."""
+    """source (sim or replay) -> detector (-> classifier, monitor, recorder) -> collector."""
 
     def __init__(
         self,
@@ -139,6 +164,7 @@ class Pipeline:
         *,
         detector_file: Path,
         model_file: Path | None = None,
+        monitor_card: Path | None = None,
         anomaly_class: int = 0,
         seed: int = 0,
         real_time_factor: float = 0.0,
@@ -173,6 +199,20 @@ class Pipeline:
                 for node in (self.detector, self.classifier):
                     node.destroy_node()
                 raise ValueError(f"classifier: {message}")
+        self.monitor = None
+        if monitor_card is not None:
+            from propanom_classify.monitor_node import MonitorNode
+
+            self.monitor = MonitorNode(
+                context=context,
+                parameter_overrides=[Parameter("monitor_card", value=str(monitor_card))],
+            )
+            if self.monitor.live is None:
+                message = self.monitor.diagnostics.message
+                for node in (self.detector, self.classifier, self.monitor):
+                    if node is not None:
+                        node.destroy_node()
+                raise ValueError(f"monitor: {message}")
         self.recorder = None
         self.writer = None
         if record is not None:
@@ -180,7 +220,7 @@ class Pipeline:
             from propanom_sim.record import RecorderNode
 
             self.writer = bagwriter.BagWriter(record, compression=record_compression)
-        subscribers = 2 + (self.classifier is not None)
+        subscribers = 2 + (self.classifier is not None) + (self.monitor is not None)
         if replay is not None:
             from propanom_sim.replay import ReplayNode
 
@@ -209,7 +249,14 @@ class Pipeline:
             self.recorder = RecorderNode(self.writer, context=context)
         self.nodes = [
             n
-            for n in (self.collector, self.detector, self.classifier, self.recorder, self.source)
+            for n in (
+                self.collector,
+                self.detector,
+                self.classifier,
+                self.monitor,
+                self.recorder,
+                self.source,
+            )
             if n is not None
         ]
         for node in self.nodes:
@@ -226,9 +273,13 @@ class Pipeline:
         done = self.source.done and c.counts[interfaces.DETECTION.name] >= n
         if self.classifier is not None:
             done = done and c.counts[interfaces.CLASSIFICATION.name] >= n
+        if self.monitor is not None:
+            done = done and c.counts[interfaces.STATE.name] >= n
         if self.recorder is not None:
-            topic = self.writer.topics.get(interfaces.SENSORS.name)
-            done = done and topic is not None and topic.count >= n
+            recorded = [interfaces.SENSORS] + [interfaces.STATE] * (self.monitor is not None)
+            for name in (t.name for t in recorded):
+                topic = self.writer.topics.get(name)
+                done = done and topic is not None and topic.count >= n
         return done
 
     def run(self, timeout_s: float = 600.0, view=None, stop_after: int = 0) -> PipelineResult:
@@ -268,6 +319,9 @@ class Pipeline:
             stream_s=time.monotonic() - first_frame if first_frame is not None else float("nan"),
             latency_s=c.latency[:n] if self.classifier is not None else None,
             stamp_latency_s=c.stamp_latency[:n] if self.classifier is not None else None,
+            state=c.state[:n].copy() if self.monitor is not None else None,
+            state_alarm=c.state_alarm[:n].copy() if self.monitor is not None else None,
+            state_fraction=c.state_fraction[:n].copy() if self.monitor is not None else None,
         )
 
     def close(self) -> None:
@@ -315,9 +369,15 @@ class ConsoleView:
         alarm = "[bold red]ALARM[/]" if np.isfinite(f) and f > 1 else "[green]nominal[/]"
         top = catalog.CLASSES[c.last["top"]]
         conf = c.last["confidence"]
+        state = c.last["state"]
+        if state is None:
+            operator = ""
+        else:
+            color = "red" if state.alarm else "green"
+            operator = f"  state: [bold {color}]{state.state_name}[/] ({state.confidence:.2f})"
         self.live.update(
             f"{phase_at(t):<26} sample {i + 1:>5}/{c.n}  t={t:7.1f} s  F_ovr={f:7.3f} {alarm}  "
-            f"top: {top} ({conf:.2f})  alarms: {c.alarms}"
+            f"top: {top} ({conf:.2f})  alarms: {c.alarms}{operator}"
         )
 
 
@@ -376,6 +436,32 @@ def summarize(result: PipelineResult) -> dict:
                 "p50": float(np.percentile(lat, 50)),
                 "p99": float(np.percentile(lat, 99)),
             }
+    if result.state is not None:
+        out["operator"] = operator_summary(result, start)
+    return out
+
+
+def operator_summary(result: PipelineResult, anomaly_start: float | None) -> dict:
+    """The operator state's first alarm, first reported class (with times) and final state."""
+    from propanom_classify.monitor_node import state_name
+
+    state, alarm, elapsed = result.state, result.state_alarm, result.elapsed
+    got = state != NO_STATE
+    alarmed = np.flatnonzero(got & alarm)
+    reported = np.flatnonzero(got & (state > 0))
+    last = np.flatnonzero(got)
+    out: dict = {
+        "samples_with_state": int(got.sum()),
+        "final_state": state_name(int(state[last[-1]])) if len(last) else None,
+        "first_alarm_s": float(elapsed[alarmed[0]]) if len(alarmed) else None,
+        "first_reported_class": catalog.CLASSES[state[reported[0]]] if len(reported) else None,
+        "first_report_s": float(elapsed[reported[0]]) if len(reported) else None,
+        "alarmed_samples": len(alarmed),
+    }
+    if anomaly_start is not None:
+        for key, hit in (("alarm_delay_s", alarmed), ("report_delay_s", reported)):
+            after = hit[elapsed[hit] >= anomaly_start]
+            out[key] = float(elapsed[after[0]] - anomaly_start) if len(after) else None
     return out
 
 
@@ -413,6 +499,19 @@ def summary_lines(summary: dict) -> list[str]:
                 f"{key.replace('_', ' ')}: precision {s['precision']:.3f} "
                 f"recall {s['recall']:.3f} F1 {s['f1']:.3f}"
             )
+    if "operator" in summary:
+        op = summary["operator"]
+        alarm = op["first_alarm_s"]
+        text = f"operator state: final {op['final_state']}; alarm "
+        text += "none" if alarm is None else f"at {alarm:.2f} s"
+        if op.get("alarm_delay_s") is not None:
+            text += f" (delay {op['alarm_delay_s']:.2f} s)"
+        report = op["first_report_s"]
+        text += "; first reported class "
+        text += "none" if report is None else f"{op['first_reported_class']} at {report:.2f} s"
+        if op.get("report_delay_s") is not None:
+            text += f" (delay {op['report_delay_s']:.2f} s)"
+        lines.append(text)
     if "latency_ms" in summary:
         lines.append(
             f"sensor-to-classification latency: p50 {summary['latency_ms']['p50']:.2f} ms"
@@ -468,6 +567,13 @@ def plot_result(result: PipelineResult, path: Path) -> Path:
     )
 
 
+def default_monitor_card() -> Path | None:
+    """The shipped monitor card where it exists, else None (the graph runs without it)."""
+    from propanom_classify.monitor import DEFAULT_CARD
+
+    return DEFAULT_CARD if DEFAULT_CARD.is_file() else None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from rclpy.utilities import remove_ros_args
 
@@ -480,15 +586,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--record", type=Path, help="record the graph into this new bag")
     parser.add_argument("--detector", type=Path, required=True, help="detector file")
     parser.add_argument("--model", type=Path, default=None, help="model file (optional)")
+    parser.add_argument(
+        "--monitor",
+        type=Path,
+        default=None,
+        help="monitor card: the operator state (default: the shipped card, if present)",
+    )
+    parser.add_argument("--no-monitor", action="store_true", help="run without the monitor")
     parser.add_argument("--plot", type=Path, help="write the Fig. 8-style figure here")
     parser.add_argument("--summary", type=Path, help="write the summary as JSON here")
     parser.add_argument("--no-view", action="store_true", help="no live console view")
     args = parser.parse_args(remove_ros_args(argv)[1:])
+    monitor_card = None if args.no_monitor else args.monitor or default_monitor_card()
     try:
         catalog.class_by_id(args.class_id)
         result = run_once(
             args.detector,
             args.model,
+            monitor_card=monitor_card,
             view=not args.no_view and sys.stderr.isatty(),
             anomaly_class=args.class_id,
             seed=args.seed,

@@ -1,0 +1,301 @@
+"""The monitor node: one OperatorState per sample, equal to ``Monitor.assess``; bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+
+from propanom_sim import catalog, interfaces, rosnode, sample_settings, simulate
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope="module")
+def card(tmp_path_factory):
+    """A small monitor card (as tests/test_monitor.py's monitor) with its detector and model."""
+    import torch
+
+    from propanom_classify.model import LSTMNet
+    from propanom_classify.modelfile import build_header, save_model
+    from propanom_classify.monitor import ALL_INPUTS, nominal_inputs
+    from propanom_classify.windows import WindowScheme
+    from propanom_detect import MDistanceDetector
+    from propanom_detect.alarm import AlarmRule
+
+    folder = tmp_path_factory.mktemp("monitor")
+    channels = catalog.CHANNELS
+    det = MDistanceDetector(windows=(1, 20), strides=(1, 1), cutoff="per-channel", cutoff_folds=0)
+    det.fit(nominal_inputs(range(900, 906), channels), channels=channels)
+    det.save(folder / "detector.npz")
+    torch.manual_seed(0)
+    net = LSTMNet(n_channels=len(ALL_INPUTS), hidden=(8, 6))
+    x = nominal_inputs(range(900, 902), ALL_INPUTS).reshape(-1, len(ALL_INPUTS))
+    net.set_normalization(x.mean(0), x.std(0))
+    header = build_header(net, WindowScheme(length=20, stride=10), inputs=ALL_INPUTS)
+    save_model(folder / "model.pt", net, header)
+    path = folder / "monitor.json"
+    path.write_text(
+        json.dumps(
+            {
+                "model": "model.pt",
+                "detector_file": "detector.npz",
+                # 6 nominal runs: only the plumbing is tested; the valve limits raise alarms
+                "alarm": AlarmRule(threshold=1e6, persistence=3).to_dict(),
+                "classifier_alarm": AlarmRule(threshold=1.99, persistence=3).to_dict(),
+                "shift_bounds": [[-5000.0, 5000.0], [-15000.0, 15000.0]],
+                "debounce": 3,
+            }
+        )
+    )
+    return path
+
+
+@pytest.fixture(scope="module")
+def trial():
+    """A fault the valve limit checks see early (as in tests/test_monitor.py)."""
+    return simulate(sample_settings(class_id=4, seed=31, overrides={"anomaly_start_s": 60.0}))
+
+
+@pytest.fixture(scope="module")
+def expected(card, trial):
+    import torch
+
+    from propanom_classify.monitor import load_monitor
+
+    torch.set_num_threads(1)
+    return load_monitor(card).assess([trial])[0]
+
+
+def _encode(trial, trial_id):
+    from propanom_sim import telemetry
+    from propanom_sim.instruments import ValveTelemetry
+
+    return telemetry.encode_run(
+        trial,
+        trial_id,
+        seed=31,
+        settings=trial.settings.to_dict(),
+        start_ns=1_700_000_000 * 10**9,
+        instruments=ValveTelemetry.from_trial(trial),
+    )
+
+
+def _graph(ros_context, executor, card):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.node import Node
+
+    from propanom_classify.monitor_node import MonitorNode
+
+    node = MonitorNode(
+        context=ros_context, parameter_overrides=[Parameter("monitor_card", value=str(card))]
+    )
+    probe = Node("probe", context=ros_context)
+    got = {"states": [], "diag": []}
+    topic = interfaces.STATE
+    probe.create_subscription(
+        topic.msg_class(), topic.name, got["states"].append, topic.qos.to_rclpy()
+    )
+    probe.create_subscription(
+        DiagnosticArray,
+        interfaces.DIAGNOSTICS.name,
+        lambda m: got["diag"].extend(m.status),
+        interfaces.DIAGNOSTICS.qos.to_rclpy(),
+    )
+    pubs = {
+        t.name: probe.create_publisher(t.msg_class(), t.name, t.qos.to_rclpy())
+        for t in (interfaces.TRIAL, interfaces.SENSORS, interfaces.VALVES)
+    }
+    executor.add_node(node)
+    executor.add_node(probe)
+    return node, pubs, got
+
+
+def _publish_run(executor, spin_until, node, pubs, run, replace=None):
+    """Publish a run's TrialInfo, then sensors and valves (valves first on odd samples)."""
+    pubs[interfaces.TRIAL.name].publish(run.trial_info)
+    spin_until(lambda: run.trial_id in node._expected, what="the monitor to get the TrialInfo")
+    replace = replace or {}
+    for i in range(run.n_samples):
+        sensors, valves, _ = run.sample(i)
+        sensors, valves = replace.get(i, (sensors, valves))
+        order = [(interfaces.SENSORS, sensors), (interfaces.VALVES, valves)]
+        for topic, msg in order[:: -1 if i % 2 else 1]:
+            if msg is not None:
+                pubs[topic.name].publish(msg)
+        if i % 20 == 0:
+            executor.spin_once(timeout_sec=0.01)
+
+
+def _states(got, trial_id):
+    return [m for m in got["states"] if m.trial_id == trial_id]
+
+
+def _errors(got):
+    return [s.message for s in got["diag"] if s.level == bytes([rosnode.ERROR])]
+
+
+def test_one_state_per_sample_equal_to_assess(
+    ros_context, executor, spin_until, card, trial, expected
+):
+    node, pubs, got = _graph(ros_context, executor, card)
+    spin_until(
+        lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()),
+        what="the monitor to subscribe",
+    )
+    run = _encode(trial, "m1")
+    _publish_run(executor, spin_until, node, pubs, run)
+    n = run.n_samples
+    spin_until(lambda: len(_states(got, "m1")) >= n, timeout=60, what=f"{n} states")
+    msgs = _states(got, "m1")
+    assert [m.sample_index for m in msgs] == list(range(n))
+    state = np.array([m.state for m in msgs])
+    np.testing.assert_array_equal(state, expected.state)
+    np.testing.assert_array_equal([m.alarm for m in msgs], expected.alarm)
+    np.testing.assert_array_equal([m.alarm_fraction for m in msgs], expected.overall)
+    assert expected.alarm.any() and expected.alarm[-1], "the fixture's fault must alarm"
+    assert [m.elapsed for m in msgs] == trial.time.tolist()
+    assert all(m.state_name == (catalog.CLASSES[s] if s >= 0 else "unknown anomaly")
+               for m, s in zip(msgs, state, strict=True))  # fmt: skip
+    first_alarm = int(np.argmax(expected.alarm))
+    assert math.isnan(msgs[first_alarm - 1].first_alarm_elapsed)
+    assert msgs[-1].first_alarm_elapsed == trial.time[first_alarm]
+    k = expected.first_report
+    last = msgs[-1]
+    if k >= 0:
+        assert last.first_reported_class == expected.reported_class
+        assert last.first_report_elapsed == trial.time[k]
+        assert msgs[k].confidence == pytest.approx(expected.proba[k, state[k]], rel=1e-5)
+    else:
+        assert last.first_reported_class == 0 and math.isnan(last.first_report_elapsed)
+    assert msgs[0].confidence == pytest.approx(expected.proba[0].max(), rel=1e-5)
+    assert msgs[0].header.stamp.sec == 1_700_000_000
+    assert not _errors(got), _errors(got)
+
+
+def test_bad_input_gives_an_error_and_the_next_trial_runs_through(
+    ros_context, executor, spin_until, card, trial, expected
+):
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    node, pubs, got = _graph(ros_context, executor, card)
+    spin_until(
+        lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()),
+        what="the monitor to subscribe",
+    )
+    bad = _encode(trial, "bad")
+    frame_type, valves_type = interfaces.SENSORS.msg_class(), interfaces.VALVES.msg_class()
+
+    def frame(i, edit):
+        msg = deserialize_message(bad.sample(i)[0], frame_type)
+        edit(msg)
+        return serialize_message(msg), bad.sample(i)[1]
+
+    def nan(msg):
+        msg.values[3] = math.nan
+
+    def channels(msg):
+        msg.channel_names, msg.values = msg.channel_names[:6], msg.values[:6]
+
+    def no_switches(i):
+        msg = deserialize_message(bad.sample(i)[1], valves_type)
+        msg.open_switch, msg.closed_switch = [], []
+        return bad.sample(i)[0], serialize_message(msg)
+
+    bad = _first_samples(bad, 60)
+    replace = {
+        10: frame(10, nan),
+        20: frame(20, channels),
+        30: no_switches(30),
+        40: (None, bad.sample(40)[1]),  # no sensor frame: a gap
+    }
+    _publish_run(executor, spin_until, node, pubs, bad, replace)
+    spin_until(lambda: len(_states(got, "bad")) >= 56, timeout=20, what="56 states")
+    indices = [m.sample_index for m in _states(got, "bad")]
+    assert set(range(60)) - set(indices) == {10, 20, 30, 40}
+    for needle in ("sample 10", "sample 20", "sample 30", "sample 41"):
+        assert any(f"trial bad {needle}" in e for e in _errors(got)), (needle, _errors(got))
+    assert any("non-finite" in e for e in _errors(got))
+    assert any("limit-switch" in e for e in _errors(got))
+
+    # The node goes on: a valid trial afterwards is processed completely, as assess says.
+    good = _encode(trial, "good")
+    _publish_run(executor, spin_until, node, pubs, good)
+    n = good.n_samples
+    spin_until(lambda: len(_states(got, "good")) >= n, timeout=60, what=f"{n} states")
+    state = [m.state for m in _states(got, "good")]
+    np.testing.assert_array_equal(state, expected.state)
+    assert node.context.ok()
+
+
+def _first_samples(run, n):
+    """The first ``n`` samples of an encoded run (TrialInfo still says the whole run)."""
+    import dataclasses
+
+    return dataclasses.replace(
+        run,
+        timestamps=run.timestamps[:n],
+        sensors=run.sensors[:n],
+        valves=run.valves[:n],
+        truth=run.truth[:n],
+    )
+
+
+def test_a_card_that_does_not_load_keeps_the_node_in_error(ros_context, tmp_path):
+    from propanom_classify.monitor_node import MonitorNode
+
+    node = MonitorNode(
+        context=ros_context,
+        parameter_overrides=[Parameter("monitor_card", value=str(tmp_path / "none.json"))],
+    )
+    try:
+        assert node.live is None
+        assert node.diagnostics.level == rosnode.ERROR
+        assert "no monitor loaded" in node.diagnostics.message
+        assert "none.json" in node.diagnostics.message
+    finally:
+        node.destroy_node()
+
+
+def test_pipeline_summary_carries_the_operator_state(ros_context, card, tmp_path):
+    import torch
+
+    from propanom_classify.monitor import load_monitor
+    from propanom_classify.pipeline import Pipeline, summarize, summary_lines
+
+    pipeline = Pipeline(
+        ros_context,
+        detector_file=card.parent / "detector.npz",
+        monitor_card=card,
+        anomaly_class=4,
+        seed=31,
+        record=tmp_path / "bag",
+    )
+    try:
+        result = pipeline.run(timeout_s=180)
+    finally:
+        pipeline.close()
+    torch.set_num_threads(1)
+    trial = simulate(sample_settings(class_id=4, seed=31))
+    a = load_monitor(card).assess([trial])[0]
+    assert result.counts[interfaces.STATE.name] == catalog.N_SAMPLES
+    np.testing.assert_array_equal(result.state, a.state)
+    summary = summarize(result)
+    op = summary["operator"]
+    assert op["final_state"] == (catalog.CLASSES[a.state[-1]] if a.state[-1] >= 0
+                                 else "unknown anomaly")  # fmt: skip
+    alarm_at = int(np.argmax(a.alarm)) if a.alarm.any() else None
+    assert op["first_alarm_s"] == (None if alarm_at is None else trial.time[alarm_at])
+    if a.first_report >= 0:
+        assert op["first_reported_class"] == catalog.CLASSES[a.reported_class]
+        assert op["first_report_s"] == trial.time[a.first_report]
+    assert any(line.startswith("operator state") for line in summary_lines(summary))
+
+    from rosbags.highlevel import AnyReader  # the recorded bag holds the state topic
+
+    with AnyReader([tmp_path / "bag"]) as reader:
+        topics = {c.topic: c.msgcount for c in reader.connections}
+    assert topics.get(interfaces.STATE.name) == catalog.N_SAMPLES
