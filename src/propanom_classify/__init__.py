@@ -1,15 +1,27 @@
 """propanom_classify: dataset format, LSTM classifier, training, evaluation.
 
 ``from propanom_classify import load_model; model = load_model(path);
-model.predict_proba(sensors)``. Torch is imported only when a model-side name is used, so
-the dataset tools stay light.
+model.predict_proba(sensors)``; ``from propanom_classify import assess; assess(trials)``: the
+operator state of each run by the shipped monitor (docs/monitor.md). Torch is imported only
+when a model-side name is used, so the dataset tools stay light.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["Classifier", "Dataset", "DatasetWriter", "LiveClassifier", "WindowScheme", "load_model"]
+__all__ = [
+    "Assessment",
+    "Classifier",
+    "Dataset",
+    "DatasetWriter",
+    "LiveClassifier",
+    "Monitor",
+    "WindowScheme",
+    "assess",
+    "load_model",
+    "load_monitor",
+]
 
 _LAZY = {
     "Dataset": "propanom_classify.dataset",
@@ -18,6 +30,10 @@ _LAZY = {
     "Classifier": "propanom_classify.model",
     "LiveClassifier": "propanom_classify.model",
     "load_model": "propanom_classify.modelfile",
+    "assess": "propanom_classify.monitor",
+    "Assessment": "propanom_classify.monitor",
+    "Monitor": "propanom_classify.monitor",
+    "load_monitor": "propanom_classify.monitor",
 }
 
 

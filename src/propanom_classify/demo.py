@@ -4,10 +4,13 @@
    and the Mahalanobis-distance detector fitted to them (both cached under ``--out``); the
    shipped LSTM model (``models/``) when it is there.
 2. Runs the ground-station graph in one process on an anomalous trial as fast as the graph
-   allows (sim -> detector -> classifier), recording every topic into a bag.
-3. Replays that bag through the detector and classifier and checks that the replay gives
-   the same sensor values, detection fractions and class probabilities.
-4. Writes the Fig. 8-style figure and prints the summary.
+   allows (sim -> detector -> classifier -> monitor), recording every topic into a bag. The
+   monitor (the shipped card, models/propanom-monitor.json) gives the operator state; its
+   detector is refitted from the twin on first use and cached (about a minute, once).
+3. Replays that bag through the graph and checks that the replay gives the same sensor
+   values, detection fractions, class probabilities and operator states.
+4. Writes the Fig. 8-style figure, prints the summary and says whether the first reported
+   class is the injected one.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from propanom_classify import pipeline
+from propanom_classify.monitor import DEFAULT_CARD, load_monitor
 from propanom_sim import catalog
 
 
@@ -53,7 +57,26 @@ def same_outputs(a: pipeline.PipelineResult, b: pipeline.PipelineResult) -> dict
     }
     if a.probabilities is not None and b.probabilities is not None:
         checks["class probabilities"] = np.array_equal(a.probabilities, b.probabilities)
+    if a.state is not None and b.state is not None:
+        checks["operator states"] = np.array_equal(a.state, b.state)
     return checks
+
+
+def verdict(result: pipeline.PipelineResult, class_id: int) -> str:
+    """One line: what the operator was told first, against the injected fault."""
+    if result.state is None:
+        return "no monitor: no operator state"
+    reported = result.state[result.state > 0]
+    if reported.size == 0:
+        return f"the monitor reported no class; injected: {catalog.CLASSES[class_id]}"
+    first = int(reported[0])
+    k = int(np.flatnonzero(result.state > 0)[0])
+    ok = first in catalog.confusable_set(class_id) if first != class_id else True
+    how = "right" if first == class_id else ("within its confusable set" if ok else "wrong")
+    return (
+        f"first reported class: {first} {catalog.CLASSES[first]} at sample {k}; "
+        f"injected: {class_id} {catalog.CLASSES[class_id]}: {how}"
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -69,6 +92,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--nominal", type=int, default=200, help="nominal runs to fit on")
     parser.add_argument("--out", type=Path, default=Path("bags") / "demo")
     parser.add_argument("--model", type=Path, default=pipeline.DEFAULT_MODEL)
+    parser.add_argument("--monitor", type=Path, default=DEFAULT_CARD, help="monitor card")
     args = parser.parse_args(argv)
     try:
         catalog.class_by_id(args.class_id)
@@ -81,6 +105,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     model = args.model if args.model.is_file() else None
     if model is None:
         print(f"no model file at {args.model}: running without the classifier")
+    card = args.monitor if args.monitor.is_file() else None
+    if card is None:
+        print(f"no monitor card at {args.monitor}: running without the operator state")
+    else:
+        load_monitor(card)  # refits and caches its detector on first use, saying so
 
     recording = args.out / f"run-class{args.class_id:02d}-seed{args.seed}"
     shutil.rmtree(recording, ignore_errors=True)
@@ -92,18 +121,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         anomaly_class=args.class_id,
         seed=args.seed,
         record=recording,
+        monitor_card=card,
     )
     for line in pipeline.summary_lines(pipeline.summarize(live)):
         print("  " + line)
 
     print(f"replay of {recording} through the detector{' and classifier' if model else ''}")
-    replayed = pipeline.run_once(detector, model, replay=recording)
+    replayed = pipeline.run_once(detector, model, replay=recording, monitor_card=card)
     for what, same in same_outputs(live, replayed).items():
         print(f"  replay reproduces the live {what}: {same}")
     figure = pipeline.plot_result(
         live, args.out / f"demo-class{args.class_id:02d}-seed{args.seed}.png"
     )
     print(f"figure: {figure}")
+    print(verdict(live, args.class_id))
     print(f"demo finished in {time.monotonic() - start:.0f} s")
     return 0
 

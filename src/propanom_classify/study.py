@@ -28,7 +28,7 @@ import numpy as np
 from propanom_classify import study_data
 from propanom_classify.dataset import Dataset
 from propanom_classify.monitor import ALL_INPUTS, Monitor, fitted_detector
-from propanom_detect.alarm import calibrate, run_alarm_rate
+from propanom_detect.alarm import calibrate
 from propanom_detect.relabel import relabel, relabel_paired
 from propanom_sim import catalog
 from propanom_sim.valve_features import fit_shift_bounds
@@ -59,9 +59,10 @@ def flags(monitor: Monitor, x: np.ndarray, chunk: int = 64) -> np.ndarray:
     out = np.empty(x.shape[:2], dtype=bool)
     for lo in range(0, x.shape[0], chunk):
         xb = np.asarray(x[lo : lo + chunk], dtype=np.float64)
-        f = det.fractions(xb[..., cols]).overall
-        lim = monitor.limit_fractions(xb).max(axis=-1)
-        out[lo : lo + chunk] = (f > 1.0) | (lim > 1.0)
+        flagged = det.fractions(xb[..., cols]).overall > 1.0
+        if monitor.shift_bounds is not None:
+            flagged |= monitor.limit_fractions(xb).max(axis=-1) > 1.0
+        out[lo : lo + chunk] = flagged
     return out
 
 
@@ -112,12 +113,7 @@ def run(args: argparse.Namespace) -> dict:
     )
     fc = probe.causal_fraction(np.asarray(xc[:], dtype=np.float64))
     rule = calibrate(fc, ALARM_BUDGET, PERSISTENCE)
-    log["alarm"] = {
-        **rule.to_dict(),
-        "budget": ALARM_BUDGET,
-        "calibration_runs": int(fc.shape[0]),
-        "calibration_run_rate": run_alarm_rate(rule, fc),
-    }
+    log["alarm"] = rule.to_dict()
     save()
 
     if ds.labels_relabeled is None or args.relabel:
@@ -142,6 +138,74 @@ def run(args: argparse.Namespace) -> dict:
         log["relabel"] = _label_report(ds.class_ids, paired, paper, f_cf, s_idx)
         save()
     return log
+
+
+def calibrate_classifier(model, calib: Dataset) -> dict:
+    """The classifier's alarm rule, calibrated on the calibration runs to the budget."""
+    from propanom_classify.monitor import classifier_score
+
+    x = calib.inputs(model.input_set)
+    scores = np.concatenate(
+        [classifier_score(model.predict_proba(x[i : i + 32])) for i in range(0, len(x), 32)]
+    )
+    return calibrate(scores, ALARM_BUDGET, PERSISTENCE).to_dict()
+
+
+def write_card(
+    path: Path,
+    model_file: str,
+    recipe: dict,
+    alarm: dict,
+    *,
+    shift_bounds: list | None,
+    classifier_alarm: dict | None,
+    made_by: str,
+) -> Path:
+    """A monitor card: model file (relative to the card), detector recipe, alarm rules."""
+    card = {
+        "format": "propanom-monitor",
+        "made_by": made_by,
+        "model": model_file,
+        "detector": recipe,
+        "alarm": alarm,
+        "debounce": 3,
+    }
+    if shift_bounds is not None:
+        card["shift_bounds"] = shift_bounds
+    if classifier_alarm is not None:
+        card["classifier_alarm"] = classifier_alarm
+    path.write_text(json.dumps(card, indent=1) + "\n")
+    return path
+
+
+def paper_card(out: Path, ds: Dataset, calib: Dataset, model_file: Path) -> Path:
+    """The paper's mode as a monitor: its 7 channels and max cutoffs, the given model, the
+    alarm calibrated to the same budget; no valve telemetry, no classifier alarm."""
+    recipe = {
+        "settings": {"cutoff": "max", "cutoff_folds": 5},
+        "channels": list(catalog.CHANNELS),
+        "nominal_seeds": nominal_train_seeds(ds),
+    }
+    det = fitted_detector(recipe)
+    probe = Monitor(_Dummy(), det, _rule(1.0))
+    fc = probe.causal_fraction(np.asarray(calib.inputs("sensors+valves")[:], dtype=np.float64))
+    alarm = calibrate(fc, ALARM_BUDGET, PERSISTENCE).to_dict()
+    rel = Path(_relative(model_file, out.parent))
+    return write_card(
+        out,
+        str(rel),
+        recipe,
+        alarm,
+        shift_bounds=None,
+        classifier_alarm=None,
+        made_by="python -m propanom_classify.study --paper-card",
+    )
+
+
+def _relative(path: Path, start: Path) -> str:
+    import os
+
+    return os.path.relpath(Path(path).resolve(), Path(start).resolve())
 
 
 def _label_report(class_ids, paired, paper, f_cf, s_idx) -> list[dict]:
@@ -187,12 +251,49 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--model", default=None)
     p.add_argument("--relabel", action="store_true")
+    p.add_argument(
+        "--ship",
+        metavar="MODELS_DIR",
+        help="with --model: copy the model beside a card propanom-monitor.json in MODELS_DIR",
+    )
+    p.add_argument(
+        "--paper-card",
+        metavar="CARD",
+        help="also write the paper-mode monitor card CARD (for --model, the paper-mode model)",
+    )
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     log = run(args)
+    out = Path(args.out)
+    ds, calib = Dataset.open(out / "train"), Dataset.open(out / "calib")
+    if args.paper_card:
+        print(f"wrote {paper_card(Path(args.paper_card), ds, calib, Path(args.model))}")
+        return 0
+    if args.ship and args.model:
+        import shutil
+
+        from propanom_classify.modelfile import load_model
+
+        models = Path(args.ship)
+        models.mkdir(parents=True, exist_ok=True)
+        name = "propanom-monitor-lstm.pt"
+        shutil.copyfile(args.model, models / name)
+        log["classifier_alarm"] = calibrate_classifier(load_model(models / name), calib)
+        card = write_card(
+            models / "propanom-monitor.json",
+            name,
+            detector_recipe(ds),
+            log["alarm"],
+            shift_bounds=log["shift_bounds"],
+            classifier_alarm=log["classifier_alarm"],
+            made_by=f"python -m propanom_classify.study --out {args.out} --model {args.model} "
+            f"--ship {args.ship}",
+        )
+        (out / "study.json").write_text(json.dumps(log, indent=1))
+        print(f"wrote {card}")
     print(json.dumps({k: v for k, v in log.items() if k != "relabel"}, indent=1))
     return 0
 
