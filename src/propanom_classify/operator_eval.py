@@ -1,6 +1,6 @@
 """The operator's four numbers on fresh twin runs, product mode and paper mode side by side.
 
-``python -m propanom_classify.operator_eval --out DIR --seed S`` simulates a fresh held-out
+``propanom-operator-eval --out DIR --seed S`` simulates a fresh held-out
 set (every class ``--per-class`` times, ``--nominal`` nominal runs, seeds drawn from ``S``,
 which no training, calibration or model selection used), with counterfactuals, and scores:
 
@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from propanom_classify import study_data
+from propanom_classify._cli import Parser, run_main
 from propanom_classify.dataset import Dataset
 from propanom_classify.metrics import correct_post_failure, operator_scores, timestep_scores
 from propanom_classify.monitor import Monitor, load_monitor
@@ -68,8 +69,44 @@ def score(monitor: Monitor, ds: Dataset, labels_paired: np.ndarray) -> dict:
     }
 
 
+def side_by_side(modes: dict[str, object]) -> str:
+    """Markdown: per class, each mode's alarmed share and first class right (confusable)."""
+
+    def pct(x) -> str:
+        return "—" if x is None else f"{100 * x:.0f} %"
+
+    names = list(modes)
+    head = "| class | " + " | ".join(
+        f"{n}: alarmed | {n}: first class right | {n}: delay median [s]" for n in names
+    )
+    lines = [head + " |", "|---|" + "---|---|---|" * len(names)]
+    rows = {n: modes[n].per_class for n in names}
+    for i, r in enumerate(rows[names[0]]):
+        cells = []
+        for n in names:
+            q = rows[n][i]
+            d = q["delay_s"]["median"]
+            cells.append(
+                f"{pct(q['alarmed'])} | {pct(q['first_class_confusable'])} | "
+                f"{'—' if d is None else f'{d:.1f}'}"
+            )
+        lines.append(f"| {r['class_id']} {r['name']} | " + " | ".join(cells) + " |")
+    cells = []
+    for n in names:
+        o = modes[n].overall
+        d = o["delay_s"]["median"]
+        cells.append(
+            f"{pct(o['alarmed'])} | {pct(o['first_class_confusable'])} | "
+            f"{'—' if d is None else f'{d:.1f}'}"
+        )
+    lines.append("| all anomalies | " + " | ".join(cells) + " |")
+    nominal = " | ".join(f"{pct(modes[n].nominal['false_alarm_rate'])} | | " for n in names)
+    lines.append(f"| nominal runs alarmed | {nominal} |")
+    return "\n".join(lines)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="propanom-operator-eval", description=__doc__.splitlines()[0])
+    p = Parser(prog="propanom-operator-eval", description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True)
     p.add_argument("--seed", type=int, required=True, help="seed of the fresh set")
     p.add_argument("--per-class", type=int, default=8)
@@ -82,6 +119,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    return run_main("propanom-operator-eval", lambda: _main(args))
+
+
+def _main(args: argparse.Namespace) -> int:
     out = Path(args.out)
     data = out / "fresh"
     if not (data / "dataset.json").is_file():
@@ -96,8 +137,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     monitors = {"product": product}
     if args.paper_card:
         monitors["paper"] = load_monitor(args.paper_card)
+    scores = {}
     for name, mon in monitors.items():
         r = score(mon, ds, labels)
+        scores[name] = r["operator"]
         np.save(out / f"states-{name}.npy", r.pop("states"))
         ops = r["operator"]
         (out / f"operator-{name}.md").write_text(ops.to_table())
@@ -105,6 +148,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"== {name}\n{ops.to_table()}")
         for k, v in r["timestep"].items():
             print(f"  per-timestep macro F1 vs {k}: {v['macro']['f1']:.3f}")
+    if len(scores) > 1:
+        table = side_by_side(scores)
+        (out / "side-by-side.md").write_text(table + "\n")
+        print(table)
     (out / "report.json").write_text(json.dumps(report, indent=1, default=_json))
     return 0
 

@@ -1,6 +1,6 @@
 """The product-mode study: detector, alarm, paired labels, model, and the operator's numbers.
 
-``python -m propanom_classify.study --out runs/study`` (each step cached in OUT):
+``propanom-study --out runs/study`` (each step cached in OUT):
 
 1. ``build``: twin trials with their counterfactuals (:mod:`study_data`) for training
    (``train/``) and held-out nominal runs for calibrating the alarm (``calib/``).
@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from propanom_classify import study_data
+from propanom_classify._cli import Parser, run_main
 from propanom_classify.dataset import Dataset
 from propanom_classify.monitor import ALL_INPUTS, Monitor, fitted_detector
 from propanom_detect.alarm import calibrate
@@ -198,7 +199,7 @@ def paper_card(out: Path, ds: Dataset, calib: Dataset, model_file: Path) -> Path
         alarm,
         shift_bounds=None,
         classifier_alarm=None,
-        made_by="python -m propanom_classify.study --paper-card",
+        made_by=f"propanom-study --model {model_file} --paper-card {out}",
     )
 
 
@@ -241,7 +242,7 @@ class _Dummy:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="propanom-study", description=__doc__.splitlines()[0])
+    p = Parser(prog="propanom-study", description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True)
     p.add_argument("--trials", type=int, default=4200)
     p.add_argument("--nominal-weight", type=int, default=4)
@@ -266,6 +267,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    return run_main("propanom-study", lambda: _main(args))
+
+
+def _main(args: argparse.Namespace) -> int:
     log = run(args)
     out = Path(args.out)
     ds, calib = Dataset.open(out / "train"), Dataset.open(out / "calib")
@@ -289,8 +294,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             log["alarm"],
             shift_bounds=log["shift_bounds"],
             classifier_alarm=log["classifier_alarm"],
-            made_by=f"python -m propanom_classify.study --out {args.out} --model {args.model} "
-            f"--ship {args.ship}",
+            made_by=f"propanom-study --out {args.out} --model {args.model} --ship {args.ship}",
         )
         (out / "study.json").write_text(json.dumps(log, indent=1))
         print(f"wrote {card}")
