@@ -195,3 +195,13 @@ def test_shipped_model_without_inputs_loads_as_the_sensors():
     assert p.shape == (1, 300, 25) and np.allclose(p.sum(-1), 1, atol=1e-5)
     with pytest.raises(ValueError, match="'sensors'"):
         m.predict_proba(np.zeros((1, 300, 33)))
+
+
+def test_select_by_macro_f1_keeps_the_best_f1_epoch(dataset, tmp_path):
+    res = train.train(_cfg(dataset, tmp_path / "m.pt", epochs=4, select="val-macro-f1"))
+    f1 = [row["val_macro_f1"] for row in res.history]
+    assert res.best_epoch == 1 + int(np.argmax(f1))
+    header = read_header(res.model_path)
+    assert header["metrics"]["val_macro_f1"] == pytest.approx(max(f1))
+    with pytest.raises(train.CliError, match="--select"):
+        train.train(_cfg(dataset, tmp_path / "n.pt", select="accuracy"))

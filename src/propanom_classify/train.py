@@ -63,6 +63,7 @@ from propanom_sim.catalog import INPUT_SETS, N_CLASSES, NOMINAL
 CKPT_FORMAT = "propanom-train-checkpoint"
 PRECISIONS = ("auto", "fp32", "bf16")
 SAMPLERS = ("trials", "windows")
+SELECTIONS = ("val-loss", "val-macro-f1")
 CLASS_WEIGHTS = ("sqrt-inverse", "none")
 #: Default batch size per sampler: trials per step, windows per step.
 DEFAULT_BATCH = {"trials": 8, "windows": 256}
@@ -107,6 +108,8 @@ class TrainConfig:
     scored: int = 50  # windows sampler: scored samples at the end of each window
     anomaly_fraction: float = 0.5  # windows sampler: share of windows placed on anomalies
     inputs: str = "sensors"  # a catalog.INPUT_SETS key
+    #: Model selection and early stopping on "val-loss" (lowest) or "val-macro-f1" (highest).
+    select: str = "val-loss"
 
     def resolved(self) -> TrainConfig:
         """The config with the per-sampler defaults filled in (what identity() records)."""
@@ -147,6 +150,8 @@ class TrainConfig:
             out |= {k: d[k] for k in ("sampler", "windows_per_epoch", "scored", "anomaly_fraction")}
         if self.inputs != "sensors":
             out["inputs"] = self.inputs
+        if self.select != "val-loss":
+            out["select"] = self.select
         return out
 
 
@@ -522,6 +527,8 @@ def train(cfg: TrainConfig) -> TrainResult:
         raise CliError(f"--inputs must be one of {tuple(INPUT_SETS)}, got {cfg.inputs!r}")
     if cfg.class_weights not in CLASS_WEIGHTS:
         raise CliError(f"--class-weights must be none or sqrt-inverse, got {cfg.class_weights!r}")
+    if cfg.select not in SELECTIONS:
+        raise CliError(f"--select must be one of {SELECTIONS}, got {cfg.select!r}")
     for name in ("epochs", "batch_size", "patience", "scored"):
         if getattr(cfg, name) < 1:
             raise CliError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
@@ -600,6 +607,7 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
     )
     start_epoch, bad_epochs, elapsed = 1, 0, 0.0
     best_state: dict[str, torch.Tensor] | None = None
+    best_criterion = float("inf")
 
     if cfg.resume:  # every rank reads rank 0's checkpoint (one file system)
         if not ckpt_path.is_file():
@@ -616,6 +624,7 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
         best_state = ck["best_state"]
         res.history = json.loads(ck["history"])
         res.best_epoch, res.best_val_loss = int(ck["best_epoch"]), float(ck["best_val_loss"])
+        best_criterion = float(ck.get("best_criterion", res.best_val_loss))
         bad_epochs, elapsed = int(ck["bad_epochs"]), float(ck["elapsed"])
         start_epoch = int(ck["epoch"]) + 1
         if bad_epochs >= cfg.patience:
@@ -751,8 +760,10 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
         res.history.append(row)
         if main_rank:
             _write_log(log_path, res.history)
-        improved = val_loss < res.best_val_loss
+        criterion = val_loss if cfg.select == "val-loss" else -val_f1  # lower is better
+        improved = criterion < best_criterion
         if improved:
+            best_criterion = criterion
             res.best_val_loss, res.best_epoch, bad_epochs = val_loss, epoch, 0
             best_state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
             metrics = {
@@ -789,6 +800,7 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
                     "best_state": best_state,
                     "best_epoch": res.best_epoch,
                     "best_val_loss": res.best_val_loss,
+                    **({"best_criterion": best_criterion} if cfg.select != "val-loss" else {}),
                     "bad_epochs": bad_epochs,
                     "elapsed": elapsed,
                     "history": json.dumps(res.history),
@@ -839,6 +851,13 @@ def build_parser() -> Parser:
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
     p.add_argument("--patience", type=int, default=10, help="epochs without val improvement")
+    p.add_argument(
+        "--select",
+        choices=SELECTIONS,
+        default="val-loss",
+        help="keep the epoch with the lowest validation loss (default) or the highest "
+        "validation macro F1 (over all 25 classes); early stopping follows the same figure",
+    )
     p.add_argument(
         "--resume", action="store_true", help="continue from the checkpoint beside --out"
     )
@@ -937,6 +956,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             windows_per_epoch=args.windows_per_epoch,
             scored=args.scored,
             anomaly_fraction=args.anomaly_fraction,
+            select=args.select,
             inputs=args.inputs,
             command=shlex.join(["propanom-train", *(sys.argv[1:] if argv is None else argv)]),
         )
