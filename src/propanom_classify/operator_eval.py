@@ -25,27 +25,8 @@ from propanom_classify._cli import Parser, run_main
 from propanom_classify.dataset import Dataset
 from propanom_classify.metrics import correct_post_failure, operator_scores, timestep_scores
 from propanom_classify.monitor import Monitor, load_monitor
-from propanom_detect.relabel import relabel_paired
+from propanom_classify.study import paired_labels
 from propanom_sim import catalog
-
-
-def window_indices(ds: Dataset) -> tuple[np.ndarray, np.ndarray]:
-    """(M,) first and last sample of each trial's injected window (n for nominal)."""
-    start, end = ds.anomaly_window()
-    n = ds.n_samples
-    s_idx = np.where(np.isnan(start), n, np.searchsorted(ds.times, np.nan_to_num(start)))
-    e_idx = np.where(np.isnan(end), n, np.searchsorted(ds.times, np.nan_to_num(end), "right") - 1)
-    return s_idx, e_idx
-
-
-def paired_labels(monitor: Monitor, ds: Dataset) -> np.ndarray:
-    """Paired labels of ``ds`` by ``monitor``'s offline flags (run vs its counterfactual)."""
-    from propanom_classify.study import flags
-
-    s_idx, e_idx = window_indices(ds)
-    f_run = flags(monitor, ds.inputs("sensors+valves"))
-    f_cf = flags(monitor, study_data.counterfactual_inputs(ds))
-    return relabel_paired(ds.class_ids, f_run, f_cf, s_idx, e_idx)
 
 
 def score(monitor: Monitor, ds: Dataset, labels_paired: np.ndarray) -> dict:
@@ -132,7 +113,7 @@ def _main(args: argparse.Namespace) -> int:
         study_data.build(data, plan, workers=args.workers)
     ds = Dataset.open(data)
     product = load_monitor(args.card)
-    labels = paired_labels(product, ds)
+    labels, _ = paired_labels(product, ds)
     report = {"seed": args.seed, "n_trials": ds.n_trials}
     monitors = {"product": product}
     if args.paper_card:

@@ -53,18 +53,36 @@ def detector_recipe(ds: Dataset) -> dict:
     }
 
 
-def flags(monitor: Monitor, x: np.ndarray, chunk: int = 64) -> np.ndarray:
-    """(M, T) offline flags: final F_ovr > 1 or a valve limit exceeded (for labels)."""
+def flags(monitor: Monitor, x: np.ndarray, chunk: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """(M, T) offline flags for labels: the detector's final F_ovr > 1, and a valve limit
+    exceeded (all False without valve limits)."""
     det = monitor.detector
     cols = [ALL_INPUTS.index(c) for c in det.channels]
-    out = np.empty(x.shape[:2], dtype=bool)
+    detected = np.empty(x.shape[:2], dtype=bool)
+    limited = np.zeros(x.shape[:2], dtype=bool)
     for lo in range(0, x.shape[0], chunk):
         xb = np.asarray(x[lo : lo + chunk], dtype=np.float64)
-        flagged = det.fractions(xb[..., cols]).overall > 1.0
+        detected[lo : lo + chunk] = det.fractions(xb[..., cols]).overall > 1.0
         if monitor.shift_bounds is not None:
-            flagged |= monitor.limit_fractions(xb).max(axis=-1) > 1.0
-        out[lo : lo + chunk] = flagged
-    return out
+            limited[lo : lo + chunk] = monitor.limit_fractions(xb).max(axis=-1) > 1.0
+    return detected, limited
+
+
+def paired_labels(monitor: Monitor, ds: Dataset) -> tuple[np.ndarray, np.ndarray]:
+    """(paired labels, the run's flags) of ``ds``: flagged in the run and not in its
+    counterfactual, *by the same check*, in runs connected to the injected window.
+
+    Pairing each check with itself matters: the per-channel detector flags about one nominal
+    sample in ten somewhere, so a counterfactual flagged by the detector must not cancel a
+    sample the run's valve telemetry flags (which never happens without the fault).
+    """
+    s_idx, e_idx = study_data.window_indices(ds)
+    det_run, lim_run = flags(monitor, ds.inputs("sensors+valves"))
+    det_cf, lim_cf = flags(monitor, study_data.counterfactual_inputs(ds))
+    excess = (det_run & ~det_cf) | (lim_run & ~lim_cf)
+    nothing = np.zeros_like(excess)
+    labels = relabel_paired(ds.class_ids, excess, nothing, s_idx, e_idx)
+    return labels, det_run | lim_run
 
 
 def shift_bounds(ds: Dataset) -> list[list[float]]:
@@ -119,24 +137,12 @@ def run(args: argparse.Namespace) -> dict:
 
     if ds.labels_relabeled is None or args.relabel:
         t = time.time()
-        x = ds.inputs("sensors+valves")
-        cf = study_data.counterfactual_inputs(ds)
-        f_run = flags(probe, x)
-        f_cf = flags(probe, cf)
-        start, end = ds.anomaly_window()
-        times = ds.times
-        s_idx = np.where(
-            np.isnan(start), ds.n_samples, np.searchsorted(times, np.nan_to_num(start))
-        )
-        e_idx = np.where(
-            np.isnan(end), ds.n_samples, np.searchsorted(times, np.nan_to_num(end), "right") - 1
-        )
-        paired = relabel_paired(ds.class_ids, f_run, f_cf, s_idx, e_idx)
-        paper = relabel(ds.class_ids, f_run, s_idx)
+        paired, flagged = paired_labels(probe, ds)
+        paper = relabel(ds.class_ids, flagged, study_data.window_indices(ds)[0])
         ds.set_labels("relabeled", paired)
         np.save(out / "labels_paper_rule.npy", paper)
         log["relabel_s"] = time.time() - t
-        log["relabel"] = _label_report(ds.class_ids, paired, paper, f_cf, s_idx)
+        log["relabel"] = _label_report(ds.class_ids, paired, paper)
         save()
     return log
 
@@ -209,7 +215,7 @@ def _relative(path: Path, start: Path) -> str:
     return os.path.relpath(Path(path).resolve(), Path(start).resolve())
 
 
-def _label_report(class_ids, paired, paper, f_cf, s_idx) -> list[dict]:
+def _label_report(class_ids, paired, paper) -> list[dict]:
     rows = []
     for c in range(1, catalog.N_CLASSES):
         m = class_ids == c

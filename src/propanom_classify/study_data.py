@@ -114,6 +114,15 @@ def build(
     return writer.close()
 
 
+def window_indices(ds: Dataset) -> tuple[np.ndarray, np.ndarray]:
+    """(M,) first and last sample of each trial's injected window (n for nominal)."""
+    start, end = ds.anomaly_window()
+    n = ds.n_samples
+    s_idx = np.where(np.isnan(start), n, np.searchsorted(ds.times, np.nan_to_num(start)))
+    e_idx = np.where(np.isnan(end), n, np.searchsorted(ds.times, np.nan_to_num(end), "right") - 1)
+    return s_idx, e_idx
+
+
 def counterfactual_inputs(ds: Dataset) -> np.ndarray:
     """The (N, T, C) counterfactual inputs stored beside ``ds`` (memory-mapped)."""
     return np.load(ds.path / COUNTERFACTUAL, mmap_mode="r")
