@@ -185,6 +185,42 @@ def write_card(
     return path
 
 
+def model_card(models: Path, card: Path, log: dict, header: dict) -> Path:
+    """models/propanom-monitor.md: what the shipped monitor is and the commands that made it."""
+    t = header["training"]
+    m = header["metrics"]
+    a, c = log["alarm"], log["classifier_alarm"]
+    text = f"""# propanom-monitor: the shipped monitor
+
+`{card.name}` (the card) and `propanom-monitor-lstm.pt` (its LSTM), made by
+
+```bash
+propanom-study --out runs/study          # twin data with counterfactuals, detector, alarm, labels
+{header["command"]}
+{json.loads(card.read_text())["made_by"]}
+```
+
+- Data: {t["n_train_trials"] + t["n_val_trials"]} of the study's 4200 twin trials (study seed 1301,
+  150 per anomaly class, 600 nominal) for training and validation ({t["n_train_trials"]} /
+  {t["n_val_trials"]}); 400 further nominal runs (seed 4242) for the alarm calibration only.
+- Labels: paired with each trial's fault-free twin (docs/monitor.md, "Labels").
+- Inputs: the 7 sensor channels and the 26 valve-telemetry features.
+- Training: {t["config"]["sampler"]} sampler, {t["config"]["windows_per_epoch"]} windows per epoch,
+  batch {t["config"]["batch_size"]}, lr {t["config"]["lr"]}, {t["config"]["precision"]};
+  best epoch {m["best_epoch"]} by validation macro F1, reached after {t["seconds"] / 60:.0f} min
+  on this 2-core CPU ({m["val_macro_f1"]:.3f} over all 25 classes, against the paired labels).
+- Detector: per-channel cutoffs on the 7 sensors, refitted from the card's 480 nominal seeds
+  on first use. Alarm: detector threshold {a["threshold"]:.1f}, classifier threshold
+  {c["threshold"]:.3f} (on 2 (1 - P(nominal))), persistence {a["persistence"]} samples, each
+  calibrated to {100 * a["target_run_rate"]:.0f} % of the calibration runs.
+
+Figures on fresh seeds, per class, beside the paper's mode: docs/monitor.md, "Results".
+"""
+    path = models / "propanom-monitor.md"
+    path.write_text(text)
+    return path
+
+
 def paper_card(out: Path, ds: Dataset, calib: Dataset, model_file: Path) -> Path:
     """The paper's mode as a monitor: its 7 channels and max cutoffs, the given model, the
     alarm calibrated to the same budget; no valve telemetry, no classifier alarm."""
@@ -303,7 +339,9 @@ def _main(args: argparse.Namespace) -> int:
             made_by=f"propanom-study --out {args.out} --model {args.model} --ship {args.ship}",
         )
         (out / "study.json").write_text(json.dumps(log, indent=1))
-        print(f"wrote {card}")
+        from propanom_classify.modelfile import read_header
+
+        print(f"wrote {card}, {model_card(models, card, log, read_header(models / name))}")
     print(json.dumps({k: v for k, v in log.items() if k != "relabel"}, indent=1))
     return 0
 
