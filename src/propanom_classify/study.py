@@ -167,6 +167,7 @@ def write_card(
     shift_bounds: list | None,
     classifier_alarm: dict | None,
     made_by: str,
+    debounce: int = 3,
 ) -> Path:
     """A monitor card: model file (relative to the card), detector recipe, alarm rules."""
     card = {
@@ -175,7 +176,7 @@ def write_card(
         "model": model_file,
         "detector": recipe,
         "alarm": alarm,
-        "debounce": 3,
+        "debounce": int(debounce),
     }
     if shift_bounds is not None:
         card["shift_bounds"] = shift_bounds
@@ -298,6 +299,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--ship",
         metavar="MODELS_DIR",
         help="with --model: copy the model beside a card propanom-monitor.json in MODELS_DIR",
+    )
+    p.add_argument(
+        "--debounce",
+        type=int,
+        default=3,
+        help="samples the classifier must name the same class before it is reported "
+        "(choose it on the validation split; the shipped card's was)",
     )
     p.add_argument(
         "--paper-card",
