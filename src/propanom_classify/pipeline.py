@@ -485,8 +485,8 @@ def summary_lines(summary: dict) -> list[str]:
         d = summary["detection_delay_s"]
         lines.append(f"detection delay: {'not detected' if d is None else f'{d:.2f} s'}")
     for key, what in (
-        ("first_report", "first reported class"),
-        ("first_gated_report", "first reported class gated by the detector"),
+        ("first_report", "classifier alone (--model), first reported class"),
+        ("first_gated_report", "classifier alone, gated by the detector (F_ovr > 1)"),
     ):
         if f"{key}_s" in summary:
             at = summary[f"{key}_s"]
