@@ -240,6 +240,8 @@ def _convert(
     finally:
         bar.close()
     if writer is None:
+        if problems:  # each names its bag, and says how to recover a truncated one
+            raise DatasetError("no usable trial: " + "; ".join(problems))
         raise DatasetError("no usable trial in " + ", ".join(map(str, paths)))
     return writer.close(split_seed=split_seed), problems
 

@@ -9,6 +9,7 @@ bags whose messages do not share one layout (recorded by other tools, for exampl
 from __future__ import annotations
 
 import math
+import shlex
 from collections import defaultdict
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -25,6 +26,73 @@ from propanom_sim.instruments import ValveTelemetry
 
 class BagError(ValueError):
     """A bag that cannot be read as the project's telemetry; the message names the bag."""
+
+
+#: The first and the last 8 bytes of a complete mcap file.
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def cut_short(path: Path) -> list[Path]:
+    """The mcap files of the bag at ``path`` (a folder, or one file) that stop before their end.
+
+    A complete mcap file ends with the magic it starts with; a killed recorder or an
+    interrupted copy leaves a file without it, which rosbags refuses ("File end magic is
+    invalid") and ``propanom-bag-recover`` rebuilds from the records that were written.
+    Files that do not start like an mcap file are not counted: recovery cannot help them.
+    """
+    path = Path(path)
+    if path.is_dir():
+        files = sorted(path.glob("*.mcap"))
+    else:
+        files = [path] if path.suffix == ".mcap" and path.is_file() else []
+    found = []
+    for file in files:
+        try:
+            with file.open("rb") as stream:
+                head = stream.read(len(MCAP_MAGIC))
+                size = stream.seek(0, 2)
+                stream.seek(max(size - len(MCAP_MAGIC), 0))
+                tail = stream.read()
+        except OSError:
+            continue
+        complete = size >= 2 * len(MCAP_MAGIC) and tail == MCAP_MAGIC
+        if MCAP_MAGIC.startswith(head) and not complete:
+            found.append(file)
+    return found
+
+
+def unreadable(
+    path: Path, exc: BaseException, what: str = "not a readable rosbag2 bag"
+) -> BagError:
+    """The error for a bag rosbags cannot read, with the way out for a bag cut short.
+
+    The one place that words it: every tool that opens bags (the player, the dataset
+    converter, propanom-bag-info) reports a truncated bag with this line.
+    """
+    path = Path(path)
+    message = f"{path}: {what} ({exc})"
+    if cut := cut_short(path):
+        bag = path if path.is_dir() else path.parent
+        names = ", ".join(f.name for f in cut)
+        message += (
+            f"; {names} cut short (a killed recorder or an incomplete copy): "
+            f"`propanom-bag-recover {shlex.quote(str(bag))}` can make it readable "
+            "(it keeps the records written before the cut)"
+        )
+    return BagError(message)
+
+
+def open_reader(path: Path) -> Reader:
+    """An open rosbags :class:`Reader` on a bag folder or storage file.
+
+    Raises :class:`BagError` (see :func:`unreadable`) for anything rosbags cannot open.
+    """
+    try:
+        reader = Reader(Path(path))
+        reader.open()
+    except Exception as exc:  # rosbags raises several unrelated types for bad bags
+        raise unreadable(path, exc) from exc
+    return reader
 
 
 #: Chunk compressions of written bags: mcap's own zstd chunks (what rosbag2's mcap plugin reads
@@ -357,11 +425,7 @@ def read_runs(path: Path, *, require_complete: bool = True) -> Iterator[DecodedR
     path = Path(path)
     where = str(path)
     store = interfaces.typestore()
-    try:
-        reader = Reader(path)
-        reader.open()
-    except Exception as exc:  # rosbags raises several unrelated types for bad bags
-        raise BagError(f"{where}: not a readable rosbag2 bag ({exc})") from exc
+    reader = open_reader(path)
     try:
         wanted = {t.name for t in interfaces.TELEMETRY_TOPICS}
         conns = [c for c in reader.connections if c.topic in wanted]
@@ -396,7 +460,7 @@ def read_runs(path: Path, *, require_complete: bool = True) -> Iterator[DecodedR
                     continue
                 pending[conn.topic].append(bytes(raw))
         except Exception as exc:
-            raise BagError(f"{where}: corrupt or truncated bag ({exc})") from exc
+            raise unreadable(path, exc, "corrupt or truncated bag") from exc
     finally:
         reader.close()
 

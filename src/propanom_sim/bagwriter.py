@@ -11,6 +11,7 @@ the result. :func:`recover` turns the files a killed recorder left into a comple
 from __future__ import annotations
 
 import os
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from io import StringIO
@@ -309,7 +310,7 @@ def recover(bag: Path) -> tuple[int, list[str]]:
                         info.count += 1
                         info.start_ns = min(info.start_ns, record.log_time)
                         info.end_ns = max(info.end_ns, record.log_time)
-            except (McapError, EOFError, ValueError, KeyError) as exc:
+            except (McapError, EOFError, ValueError, KeyError, struct.error) as exc:
                 notes.append(f"{path.name}: stopped at a damaged or truncated record ({exc})")
             writer.finish()
         total += info.count

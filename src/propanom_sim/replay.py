@@ -83,7 +83,7 @@ class ReplayNode(Node):
         self.diagnostics = rosnode.Diagnostics(self, "replay")
         self.published = 0
         self.done = False
-        self._reader = _open(self.bag)
+        self._reader = bags.open_reader(self.bag)
         try:
             self._store = self._reader_typestore()
             self.map = None
@@ -315,17 +315,6 @@ class ReplayNode(Node):
     def destroy_node(self) -> None:
         self._reader.close()
         super().destroy_node()
-
-
-def _open(bag: Path):
-    from rosbags.rosbag2 import Reader
-
-    try:
-        reader = Reader(Path(bag))
-        reader.open()
-    except Exception as exc:
-        raise bags.BagError(f"{bag}: not a readable rosbag2 bag ({exc})") from None
-    return reader
 
 
 def _finished(node: ReplayNode) -> bool:
