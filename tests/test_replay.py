@@ -9,6 +9,7 @@ import pytest
 
 from propanom_sim import bags, catalog, generate, interfaces
 from propanom_sim.replay import ReplayNode, main
+from stand_bags import STAND_MAP, write_stand_bag
 
 pytestmark = pytest.mark.ros
 
@@ -76,57 +77,13 @@ def test_rate_scales_the_timing(ros_context, executor, spin_until, generated):
     assert replay.published == math.ceil(250 / catalog.SAMPLE_PERIOD) or replay.published > 500
 
 
-def _write_foreign_bag(path, n=50):
-    from rosbags.rosbag2 import StoragePlugin, Writer
-
-    store = interfaces.typestore()
-    FluidPressure = store.types["sensor_msgs/msg/FluidPressure"]
-    Temperature = store.types["sensor_msgs/msg/Temperature"]
-    Float64 = store.types["std_msgs/msg/Float64"]
-    Header = store.types["std_msgs/msg/Header"]
-    Time = store.types["builtin_interfaces/msg/Time"]
-    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
-        p = w.add_connection(
-            "/stand/tower/pressure", "sensor_msgs/msg/FluidPressure", typestore=store
-        )
-        t = w.add_connection(
-            "/stand/tower/temperature", "sensor_msgs/msg/Temperature", typestore=store
-        )
-        b = w.add_connection("/stand/bottle", "std_msgs/msg/Float64", typestore=store)
-        for i in range(n):
-            ns = 10**18 + i * 500_000_000
-            head = Header(stamp=Time(sec=ns // 10**9, nanosec=ns % 10**9), frame_id="")
-            w.write(
-                t,
-                ns - 1,
-                store.serialize_cdr(
-                    Temperature(header=head, temperature=20.0 + i, variance=0.0), t.msgtype
-                ),
-            )
-            w.write(b, ns - 1, store.serialize_cdr(Float64(data=28.0 + i / 100), b.msgtype))
-            w.write(
-                p,
-                ns,
-                store.serialize_cdr(
-                    FluidPressure(header=head, fluid_pressure=3.5e7 + i, variance=0.0), p.msgtype
-                ),
-            )
-
-
 def test_map_turns_foreign_telemetry_into_sensor_frames(
     ros_context, executor, spin_until, tmp_path
 ):
     from rclpy.node import Node
 
-    _write_foreign_bag(tmp_path / "stand")
-    (tmp_path / "map.yaml").write_text(
-        "trial_id: hotfire-1\n"
-        "channels:\n"
-        "  tower_pressure: {topic: /stand/tower/pressure, field: fluid_pressure}\n"
-        "  tower_temperature: {topic: /stand/tower/temperature, field: temperature,"
-        " offset: 273.15}\n"
-        "  bottle_pressure: {topic: /stand/bottle, field: data, scale: 1.0e6}\n"
-    )
+    write_stand_bag(tmp_path / "stand")
+    (tmp_path / "map.yaml").write_text(STAND_MAP)
     probe = Node("probe", context=ros_context)
     frames, infos = [], []
     _listen(probe, interfaces.SENSORS, frames)
@@ -170,7 +127,7 @@ def test_bad_bags_and_maps_exit_with_one_readable_line(tmp_path, capsys, generat
             )
             w.write(conn, 1, b"\x00\x01\x00\x00")
     elif case == "bad-field":
-        _write_foreign_bag(bag, n=3)
+        write_stand_bag(bag, n=3)
         (tmp_path / "m.yaml").write_text(
             "channels:\n  tower_pressure: {topic: /stand/tower/pressure, field: pressure}\n"
         )

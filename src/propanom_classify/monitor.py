@@ -218,6 +218,11 @@ class LiveMonitor:
         self._states = m.state_machine()
         self.next_index = 0
 
+    @property
+    def end(self) -> int:
+        """One past the last sample index of the run (its length, or the detector's horizon)."""
+        return min(self.n_samples, self._stream.n_samples)
+
     def push(self, sample_index: int, inputs: np.ndarray) -> tuple[int, np.ndarray, float, bool]:
         """(state, proba, causal fraction, alarm) of sample ``sample_index``.
 
@@ -225,7 +230,7 @@ class LiveMonitor:
         unavailable to the detector (its windows touching them are NaN), restart the
         classifier's window at this sample, and are no steps of the state machine (a latched
         alarm and a reported class stay). ValueError, with nothing changed, for non-finite
-        inputs, a sample out of order or past the run.
+        inputs (or classifier inputs beyond float32), a sample out of order or past the run.
         """
         from propanom_detect.errors import SampleGapError
 
@@ -234,11 +239,12 @@ class LiveMonitor:
         x = np.asarray(inputs, dtype=np.float64)
         if x.shape != (len(ALL_INPUTS),) or not np.isfinite(x).all():
             raise ValueError(f"sample {i}: inputs must be {len(ALL_INPUTS)} finite values")
-        if i < self.next_index or i >= min(self.n_samples, self._stream.n_samples):
-            raise ValueError(
-                f"sample {i}: expected {self.next_index} or later, before "
-                f"{min(self.n_samples, self._stream.n_samples)}"
-            )
+        with np.errstate(over="ignore"):
+            clf = x[m._clf_cols].astype(np.float32)  # what the classifier computes in
+        if not np.isfinite(clf).all():
+            raise ValueError(f"sample {i}: classifier inputs beyond float32 range")
+        if i < self.next_index or i >= self.end:
+            raise ValueError(f"sample {i}: expected {self.next_index} or later, before {self.end}")
         try:
             provisional, _ = self._stream.push(i, x[m._det_cols])
         except SampleGapError as exc:  # the skipped samples are recorded as unavailable
@@ -249,7 +255,7 @@ class LiveMonitor:
         fraction = float(provisional.overall[-1]) / m.rule.threshold
         if m.shift_bounds is not None:
             fraction = float(np.fmax(fraction, m.limit_fractions(x).max()))
-        proba = self._classifier.push(x[m._clf_cols].astype(np.float32), i)
+        proba = self._classifier.push(clf, i)
         state, alarm = self._states.step(fraction, proba)
         return state, proba, fraction, alarm
 
@@ -282,14 +288,9 @@ def load_monitor(card: str | os.PathLike[str] | None = None, *, say=print) -> Mo
     from propanom_classify.modelfile import load_model
 
     path = Path(card) if card is not None else DEFAULT_CARD
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no monitor card")
+    detector = MDistanceDetector.load(card_detector_file(path, say=say))
     c = json.loads(path.read_text())
     model = load_model(path.parent / c["model"])
-    if "detector_file" in c:  # a fitted detector file, relative to the card
-        detector = MDistanceDetector.load(path.parent / c["detector_file"])
-    else:
-        detector = fitted_detector(c["detector"], say=say)
     rule = AlarmRule.from_dict(c["alarm"])
     return Monitor(
         model,
@@ -306,12 +307,17 @@ def load_monitor(card: str | os.PathLike[str] | None = None, *, say=print) -> Mo
 
 def fitted_detector(recipe: dict, *, say=print) -> MDistanceDetector:
     """The detector of ``recipe`` (settings, channels, nominal seeds), cached on disk."""
+    return MDistanceDetector.load(fitted_detector_file(recipe, say=say))
+
+
+def fitted_detector_file(recipe: dict, *, say=print) -> Path:
+    """The cached file of the detector of ``recipe``, fitted from the twin if not there yet."""
     import hashlib
 
     key = hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:16]
     path = cache_dir() / f"detector-{key}.npz"
     if path.is_file():
-        return MDistanceDetector.load(path)
+        return path
     seeds = [int(s) for s in recipe["nominal_seeds"]]
     say(
         f"fitting the monitor's detector on {len(seeds)} nominal twin runs (once; cached at {path})"
@@ -322,7 +328,18 @@ def fitted_detector(recipe: dict, *, say=print) -> MDistanceDetector:
     tmp = path.with_suffix(".tmp.npz")
     det.save(tmp)
     os.replace(tmp, path)
-    return det
+    return path
+
+
+def card_detector_file(card: str | os.PathLike[str] | None = None, *, say=print) -> Path:
+    """The detector file of a monitor card (default: the shipped one), fitted if needed."""
+    path = Path(card) if card is not None else DEFAULT_CARD
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no monitor card")
+    c = json.loads(path.read_text())
+    if "detector_file" in c:
+        return path.parent / c["detector_file"]
+    return fitted_detector_file(c["detector"], say=say)
 
 
 def nominal_inputs(seeds: Sequence[int], channels: Sequence[str]) -> np.ndarray:

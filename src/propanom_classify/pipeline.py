@@ -13,7 +13,6 @@ each sample before the source publishes the next.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
@@ -96,12 +95,15 @@ class Collector(Node):
             interfaces.DETECTION: self._on_detection,
             interfaces.CLASSIFICATION: self._on_classification,
             interfaces.STATE: self._on_state,
+            interfaces.VALVES: lambda msg: None,  # counted, so the recording can be checked
         }
+        self.subscribed = {topic.name for topic in topics}
         for topic, callback in topics.items():
-            # A queue for the whole run: the collector may fall behind a fast graph, never drop.
-            qos = dataclasses.replace(topic.qos, depth=max(topic.qos.depth, n_samples + 1))
             self.create_subscription(
-                topic.msg_class(), topic.name, self._counting(topic, callback), qos.to_rclpy()
+                topic.msg_class(),
+                topic.name,
+                self._counting(topic, callback),
+                topic.qos.subscription_profile(),
             )
 
     def _counting(self, topic, callback):
@@ -170,6 +172,7 @@ class Pipeline:
         real_time_factor: float = 0.0,
         trial_id: str = "",
         replay: Path | None = None,
+        map_file: Path | None = None,
         record: Path | None = None,
         record_compression: str | None = None,
     ) -> None:
@@ -220,7 +223,10 @@ class Pipeline:
             from propanom_sim.record import RecorderNode
 
             self.writer = bagwriter.BagWriter(record, compression=record_compression)
+        # Every sensor subscriber of the graph is in this process: the source starts once
+        # they have all matched, with no settle.
         subscribers = 2 + (self.classifier is not None) + (self.monitor is not None)
+        subscribers += record is not None
         if replay is not None:
             from propanom_sim.replay import ReplayNode
 
@@ -229,7 +235,13 @@ class Pipeline:
                 t.name for t in interfaces.TELEMETRY_TOPICS
             }
             self.source = ReplayNode(
-                replay, rate=real_time_factor, exclude=sorted(outputs), context=context
+                replay,
+                rate=real_time_factor,
+                exclude=sorted(outputs),
+                map_file=map_file,
+                wait_for_subscribers=subscribers,
+                settle_s=0.0,
+                context=context,
             )
         else:
             from propanom_sim.sim_node import SimNode
@@ -240,7 +252,8 @@ class Pipeline:
                     Parameter("anomaly_class", value=int(anomaly_class)),
                     Parameter("seed", value=int(seed)),
                     Parameter("real_time_factor", value=float(real_time_factor)),
-                    Parameter("wait_for_subscribers", value=subscribers + (record is not None)),
+                    Parameter("wait_for_subscribers", value=subscribers),
+                    Parameter("settle_s", value=0.0),
                     Parameter("trial_id", value=trial_id),
                 ],
             )
@@ -276,10 +289,12 @@ class Pipeline:
         if self.monitor is not None:
             done = done and c.counts[interfaces.STATE.name] >= n
         if self.recorder is not None:
-            recorded = [interfaces.SENSORS] + [interfaces.STATE] * (self.monitor is not None)
-            for name in (t.name for t in recorded):
+            # The recorder holds every message the collector saw on the topics both take
+            # (the detector's last finals are flushed at the trial's end, after the sensors).
+            for name, seen in c.counts.items():
                 topic = self.writer.topics.get(name)
-                done = done and topic is not None and topic.count >= n
+                if seen and name in self.collector.subscribed:
+                    done = done and topic is not None and topic.count >= seen
         return done
 
     def run(self, timeout_s: float = 600.0, view=None, stop_after: int = 0) -> PipelineResult:
@@ -574,6 +589,19 @@ def default_monitor_card() -> Path | None:
     return DEFAULT_CARD if DEFAULT_CARD.is_file() else None
 
 
+def default_detector(monitor_card: Path | None) -> Path:
+    """The detector the monitor card (else the shipped card) names: fitted from the twin's
+    nominal runs on first use and cached, saying so (:func:`monitor.card_detector_file`)."""
+    from propanom_classify.monitor import DEFAULT_CARD, card_detector_file
+
+    card = monitor_card or DEFAULT_CARD
+    if not Path(card).is_file():
+        raise FileNotFoundError(f"no --detector and no monitor card at {card} to take it from")
+    path = card_detector_file(card, say=lambda line: print(line, file=sys.stderr))
+    print(f"detector: {path} (from {card})", file=sys.stderr)
+    return path
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from rclpy.utilities import remove_ros_args
 
@@ -583,9 +611,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--rate", type=float, default=0.0, help="real-time factor, 0 = max")
     parser.add_argument("--replay", type=Path, help="replay this bag instead of simulating")
+    parser.add_argument(
+        "--map", type=Path, dest="map_file", help="channel map of a --replay bag of other types"
+    )
     parser.add_argument("--record", type=Path, help="record the graph into this new bag")
-    parser.add_argument("--detector", type=Path, required=True, help="detector file")
-    parser.add_argument("--model", type=Path, default=None, help="model file (optional)")
+    parser.add_argument(
+        "--detector",
+        type=Path,
+        help="detector file (default: the monitor card's, fitted from the twin on first use "
+        "and cached)",
+    )
+    parser.add_argument(
+        "--model", type=Path, default=DEFAULT_MODEL, help=f"model file (default {DEFAULT_MODEL})"
+    )
+    parser.add_argument("--no-classifier", action="store_true", help="run without the classifier")
     parser.add_argument(
         "--monitor",
         type=Path,
@@ -598,17 +637,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--no-view", action="store_true", help="no live console view")
     args = parser.parse_args(remove_ros_args(argv)[1:])
     monitor_card = None if args.no_monitor else args.monitor or default_monitor_card()
+    if args.map_file is not None and args.replay is None:
+        parser.error("--map needs --replay BAG")
     try:
         catalog.class_by_id(args.class_id)
+        detector = args.detector or default_detector(monitor_card)
+        model = None if args.no_classifier else args.model
+        if model is not None and not model.is_file():
+            raise FileNotFoundError(f"{model}: no model file (or run with --no-classifier)")
         result = run_once(
-            args.detector,
-            args.model,
+            detector,
+            model,
             monitor_card=monitor_card,
             view=not args.no_view and sys.stderr.isatty(),
             anomaly_class=args.class_id,
             seed=args.seed,
             real_time_factor=args.rate,
             replay=args.replay,
+            map_file=args.map_file,
             record=args.record,
             ros_args=argv,
         )

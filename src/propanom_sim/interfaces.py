@@ -67,6 +67,18 @@ class QosSpec:
             durability=DurabilityPolicy[self.durability.name],
         )
 
+    def subscription_profile(self) -> QoSProfile:
+        """The profile a subscriber of this topic uses: keep-all where it is reliable and
+        volatile (the per-sample streams), so a reader that acknowledged a sample keeps it
+        until its callback runs, however far behind it is (:mod:`propanom_sim.flow`).
+        Keep-last elsewhere (latched run descriptions, best-effort /clock)."""
+        from rclpy.qos import HistoryPolicy
+
+        profile = self.to_rclpy()
+        if self.reliability is Reliability.RELIABLE and self.durability is Durability.VOLATILE:
+            profile.history = HistoryPolicy.KEEP_ALL
+        return profile
+
     def to_rosbags(self) -> Qos:
         """The profile as rosbags writes it into metadata.yaml (offered_qos_profiles)."""
         zero = _QosTime(sec=0, nsec=0)  # 0 = the rmw default (no deadline, no lifespan)
@@ -83,9 +95,9 @@ class QosSpec:
         )
 
 
-#: Per-sample streams: reliable with a queue of 1.5 standard runs (4096 samples), so a
-#: consumer that falls behind by up to 9 s at 200x real time (or by half an hour at 1x: a
-#: node paused by the OS, a slow first model call) drops nothing.
+#: Per-sample streams: reliable, the writer keeping 1.5 standard runs (4096 samples) for
+#: readers that have not acknowledged them yet; readers keep all (subscription_profile), and
+#: a rate-0 source never has more than a window of samples unacknowledged (flow.AckFlow).
 SAMPLE_QOS = QosSpec(depth=4096)
 #: Run descriptions: transient local, so a late subscriber still learns the current run.
 LATCHED_QOS = QosSpec(depth=1, durability=Durability.TRANSIENT_LOCAL)

@@ -41,14 +41,23 @@ def _offered_qos(info) -> Qos:
     ).to_rosbags()
 
 
+#: How often the recorder looks for new topics to subscribe, s.
+DISCOVERY_PERIOD_S = 0.25
+
+
 def adapted_qos(offers: Sequence[Qos], depth: int = 1000):
-    """The subscription QoS rosbag2 chooses for these offers (rclpy QoSProfile)."""
+    """The subscription QoS rosbag2 chooses for these offers (rclpy QoSProfile).
+
+    Reliable volatile offers are subscribed keep-all, as the graph's own readers do
+    (:meth:`interfaces.QosSpec.subscription_profile`): a recorder that falls behind a fast
+    source keeps every message it acknowledged."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     reliable = all(o.reliability == QosReliability.RELIABLE for o in offers)
     latched = bool(offers) and all(o.durability == QosDurability.TRANSIENT_LOCAL for o in offers)
+    keep_all = reliable and not latched
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
+        history=HistoryPolicy.KEEP_ALL if keep_all else HistoryPolicy.KEEP_LAST,
         depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
@@ -72,6 +81,9 @@ class RecorderNode(Node):
         self.subscribed: dict[str, str] = {}
         self.received = 0
         self._discover()
+        # Discovery 4 times a second, so a source's start gate (flow.StartGate) sees the
+        # recorder match well within its settle; the writer flushes once a second.
+        self.create_timer(DISCOVERY_PERIOD_S, self._discover)
         self.create_timer(1.0, self._tick)
         self.diagnostics.update(rosnode.OK, f"recording into {writer.path}")
 
@@ -110,7 +122,6 @@ class RecorderNode(Node):
 
     def _tick(self) -> None:
         self.writer.flush()
-        self._discover()
         self.diagnostics.set_values(
             messages=self.received, topics=len(self.subscribed), files=len(self.writer.files)
         )

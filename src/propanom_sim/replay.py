@@ -24,7 +24,7 @@ from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from propanom_sim import bags, catalog, channel_map, interfaces, rosnode, telemetry
+from propanom_sim import bags, catalog, channel_map, flow, interfaces, rosnode, telemetry
 
 
 class ReplayError(ValueError):
@@ -70,11 +70,17 @@ class ReplayNode(Node):
         exclude: Sequence[str] = (),
         clock: bool = False,
         map_file: Path | None = None,
+        wait_for_subscribers: int = 0,
+        settle_s: float = flow.DEFAULT_SETTLE_S,
         **kwargs,
     ) -> None:
         super().__init__("propanom_replay", **kwargs)
         if rate < 0 or not math.isfinite(rate):
             raise ReplayError(f"--rate must be >= 0, got {rate}")
+        if wait_for_subscribers < 0:
+            raise ReplayError(f"--wait-for-subscribers must be >= 0, got {wait_for_subscribers}")
+        if not settle_s >= 0:
+            raise ReplayError(f"--settle must be >= 0 s, got {settle_s}")
         self.bag = Path(bag)
         self.rate = rate
         self.loop = loop
@@ -99,6 +105,14 @@ class ReplayNode(Node):
                     Clock, interfaces.CLOCK.name, interfaces.CLOCK.qos.to_rclpy()
                 )
             self._start()
+            publishers = list(self._topic_pubs.values())
+            self._gate: flow.StartGate | None = flow.StartGate(
+                publishers,
+                self._topic_pubs.get(interfaces.SENSORS.name, publishers[0]),
+                min_subscribers=wait_for_subscribers,
+                settle_s=settle_s,
+            )
+            self._flow = flow.AckFlow(publishers)
         except Exception:
             self._reader.close()
             raise
@@ -221,16 +235,25 @@ class ReplayNode(Node):
     def _tick(self) -> None:
         if self.done:
             return
+        if self._gate is not None:  # the graph is not there yet (flow.StartGate)
+            if not self._gate.ready():
+                self.diagnostics.update(rosnode.OK, self._gate.status())
+                return
+            self._gate = None
+            self._wall_t0 = time.monotonic()
+            self.diagnostics.update(rosnode.OK, f"replaying {self.bag} at rate {self.rate:g}")
         try:
             if self.rate == 0:
                 # One timestamp group (one sample of every topic) per executor turn, so the
-                # subscribers in the same process keep up.
-                if self._pending is not None:
+                # subscribers in the same process keep up; at most a window of samples
+                # unacknowledged, so those in other processes do too (flow.AckFlow).
+                if self._pending is not None and self._flow.may_publish():
                     stamp = self._pending[1]
                     while self._pending is not None and self._pending[1] == stamp:
                         self._emit(*self._pending)
                         self._pending = next(self._messages, None)
             else:
+                self._flow.report_stall(self.diagnostics)
                 while self._pending is not None and self._due(self._pending[1]):
                     self._emit(*self._pending)
                     self._pending = next(self._messages, None)
@@ -253,6 +276,7 @@ class ReplayNode(Node):
             if store is not None:
                 raw = telemetry.upgrade_valve_states(raw, store)
             self._topic_pubs[conn.topic].publish(bytes(raw))
+            self._flow.published()
         else:
             values = self._assembler.update(
                 conn.topic, self._store.deserialize_cdr(raw, conn.msgtype)
@@ -310,6 +334,7 @@ class ReplayNode(Node):
         self._topic_pubs[interfaces.SENSORS.name].publish(
             bytes(store.serialize_cdr(frame, interfaces.SENSORS.msgtype))
         )
+        self._flow.published()
         self._sample += 1
 
     def destroy_node(self) -> None:
@@ -336,6 +361,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--clock", action="store_true", help="publish /clock from the bag time")
     parser.add_argument("--map", type=Path, dest="map_file", help="channel map for other types")
     parser.add_argument("--exit", action="store_true", help="exit when the bag is done")
+    parser.add_argument(
+        "--wait-for-subscribers",
+        type=int,
+        default=0,
+        metavar="N",
+        help="start once the sensor topic has N matched subscribers",
+    )
+    parser.add_argument(
+        "--settle",
+        type=float,
+        default=flow.DEFAULT_SETTLE_S,
+        metavar="S",
+        help="then once no subscriber has matched for S s "
+        f"(default {flow.DEFAULT_SETTLE_S:g}; 0 = at once)",
+    )
     args = parser.parse_args(remove_ros_args(argv)[1:])
 
     def make_node() -> ReplayNode:
@@ -347,6 +387,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             topics=args.topics,
             clock=args.clock,
             map_file=args.map_file,
+            wait_for_subscribers=args.wait_for_subscribers,
+            settle_s=args.settle,
         )
 
     try:

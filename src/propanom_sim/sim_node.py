@@ -18,7 +18,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
-from propanom_sim import catalog, interfaces, rosnode, telemetry
+from propanom_sim import catalog, flow, interfaces, rosnode, telemetry
 from propanom_sim.instruments import ValveTelemetry
 
 
@@ -60,6 +60,14 @@ class SimNode(Node):
                 "start a trial only once this many sensor subscribers have matched", 0, 100
             ),
         )
+        self.settle_s = p.declare(
+            self,
+            "settle_s",
+            flow.DEFAULT_SETTLE_S,
+            p.float_param(
+                "then start only once no subscriber has matched for this long, s", 0.0, 3600.0
+            ),
+        )
         self.shutdown_when_done = p.declare(
             self,
             "shutdown_when_done",
@@ -78,6 +86,8 @@ class SimNode(Node):
         self._pub_truth = pub(interfaces.TRUTH)
         self._pub_clock = pub(interfaces.CLOCK, Clock)
         self.diagnostics = rosnode.Diagnostics(self, "simulator")
+        self._gate: flow.StartGate | None = None  # made for each trial
+        self._flow = flow.AckFlow([self._pub_sensors, self._pub_valves, self._pub_truth])
 
         self.trials_done = 0
         self.samples_published = 0
@@ -145,6 +155,22 @@ class SimNode(Node):
             seed=seed,
         )
 
+    def _graph_ready(self) -> bool:
+        """The start gate of the next trial (:class:`flow.StartGate`), reported while closed."""
+        if self._gate is None:
+            publishers = [self._pub_trial, self._pub_sensors, self._pub_valves, self._pub_truth]
+            self._gate = flow.StartGate(
+                publishers,
+                self._pub_sensors,
+                min_subscribers=self.wait_for_subscribers,
+                settle_s=self.settle_s if self.trials_done == 0 else 0.0,
+            )
+        if self._gate.ready():
+            self._gate = None
+            return True
+        self.diagnostics.update(rosnode.OK, self._gate.status())
+        return False
+
     def _elapsed_of(self, index: int) -> float:
         assert self._run is not None
         return float(self._run.timestamps[index] - self._run.start_ns) / telemetry.NS_PER_S
@@ -157,16 +183,18 @@ class SimNode(Node):
         if self._run is None:
             if self.trials_done >= self.trials:
                 return
-            if self._pub_sensors.get_subscription_count() < self.wait_for_subscribers:
-                self.diagnostics.update(rosnode.OK, "waiting for subscribers")
+            if not self._graph_ready():
                 return
             self._start_trial()
             if self._run is None:
                 return
         run = self._run
         if self.real_time_factor == 0:
+            if not self._flow.may_publish():
+                return  # the readers have not acknowledged the last window yet
             due = self._next + 1
         else:
+            self._flow.report_stall(self.diagnostics)
             ahead = (time.monotonic() - self._t0) * self.real_time_factor
             due = self._next
             while due < run.n_samples and self._elapsed_of(due) <= ahead:
@@ -180,6 +208,7 @@ class SimNode(Node):
             sec, nanosec = divmod(stamp, telemetry.NS_PER_S)
             self._pub_clock.publish(Clock(clock=Time(sec=sec, nanosec=nanosec)))
             self.samples_published += 1
+            self._flow.published()
         self._next = min(due, run.n_samples)
         self.diagnostics.set_values(sample=self._next, samples_published=self.samples_published)
         if self._next >= run.n_samples:
