@@ -150,12 +150,208 @@ def confusable_set(class_id: int) -> frozenset[int]:
 
 
 def class_by_id(class_id: int) -> AnomalyClass:
-    """The class with this id; ValueError naming the id when there is none."""
+    """The trained class with this id; ValueError naming the id when there is none.
+
+    Out-of-catalog fault ids (:data:`NOVEL`, 100 up) are not trained classes: they raise too,
+    with a message that points to :func:`novel_by_id`.
+    """
     if isinstance(class_id, bool) or not isinstance(class_id, int | np.integer):
         raise ValueError(f"class_id must be an integer in 0..{N_CLASSES - 1}, got {class_id!r}")
     if not 0 <= int(class_id) < N_CLASSES:
+        if is_novel(class_id):
+            raise ValueError(
+                f"class_id {int(class_id)} is the out-of-catalog fault "
+                f"{_NOVEL_BY_ID[int(class_id)].name!r} (catalog.novel_by_id), "
+                f"not a trained class in 0..{N_CLASSES - 1}"
+            )
         raise ValueError(f"class_id must be in 0..{N_CLASSES - 1}, got {class_id}")
     return ANOMALY_CLASSES[int(class_id)]
+
+
+# --- Out-of-catalog faults: for evaluation only (docs/plant.md) ------------------------------
+
+
+class NovelKind(StrEnum):
+    """Where an out-of-catalog fault acts: on a measured sensor, or on the plant itself."""
+
+    SENSOR = "sensor"
+    PLANT = "plant"
+
+
+class NovelMode(StrEnum):
+    """The failure an out-of-catalog fault injects."""
+
+    BIAS = "bias"
+    DRIFT = "drift"
+    STUCK = "stuck"
+    NOISE_BURST = "noise burst"
+    DROPOUT = "dropout"
+    BOTTLE_LEAK = "bottle external leak"
+    ULLAGE_LEAK = "ullage external leak"
+    SOURCE_SAG = "source pressure sag"
+    PT1_FAIL_CLOSED = "SOV-PT1 fail closed alone"
+    LOX_SLOW = "LO2 loading slow"
+    LOX_FAST = "LO2 loading fast"
+
+
+#: Sensor fault modes in id order: id = NOVEL_SENSOR_BASE + 5 * channel index + mode index.
+SENSOR_FAULT_MODES: tuple[NovelMode, ...] = (
+    NovelMode.BIAS,
+    NovelMode.DRIFT,
+    NovelMode.STUCK,
+    NovelMode.NOISE_BURST,
+    NovelMode.DROPOUT,
+)
+#: Plant fault modes in id order: id = NOVEL_PLANT_BASE + index.
+PLANT_FAULT_MODES: tuple[NovelMode, ...] = (
+    NovelMode.BOTTLE_LEAK,
+    NovelMode.ULLAGE_LEAK,
+    NovelMode.SOURCE_SAG,
+    NovelMode.PT1_FAIL_CLOSED,
+    NovelMode.LOX_SLOW,
+    NovelMode.LOX_FAST,
+)
+NOVEL_SENSOR_BASE: int = 100
+NOVEL_PLANT_BASE: int = 140
+
+_SENSOR_SHORT = {
+    NovelMode.BIAS: "bias",
+    NovelMode.DRIFT: "drift",
+    NovelMode.STUCK: "stuck",
+    NovelMode.NOISE_BURST: "noise",
+    NovelMode.DROPOUT: "dropout",
+}
+_PLANT_SHORT = {
+    NovelMode.BOTTLE_LEAK: "bottle leak",
+    NovelMode.ULLAGE_LEAK: "ullage leak",
+    NovelMode.SOURCE_SAG: "source sag",
+    NovelMode.PT1_FAIL_CLOSED: "PT1 closed",
+    NovelMode.LOX_SLOW: "LO2 slow",
+    NovelMode.LOX_FAST: "LO2 fast",
+}
+
+
+@dataclass(frozen=True)
+class NovelFault:
+    """An out-of-catalog fault: never trained on, simulated for evaluation only.
+
+    ``kind``: "sensor" (the measured value of ``channel`` is wrong, the plant is healthy) or
+    "plant" (the physics changes; ``channel`` is None). ``mode``: a :class:`NovelMode` value.
+    """
+
+    id: int
+    name: str
+    kind: str
+    channel: str | None
+    mode: str
+
+    @property
+    def short_name(self) -> str:
+        """A short label for plots and tables, e.g. "bias P_bottle", "bottle leak"."""
+        if self.channel is None:
+            return _PLANT_SHORT[NovelMode(self.mode)]
+        return f"{_SENSOR_SHORT[NovelMode(self.mode)]} {CHANNEL_SHORT[self.channel]}"
+
+    @property
+    def channel_index(self) -> int | None:
+        """Index of ``channel`` in :data:`CHANNELS` (None for plant faults)."""
+        return None if self.channel is None else CHANNELS.index(self.channel)
+
+
+#: Short channel labels for display.
+CHANNEL_SHORT: dict[str, str] = {
+    "tower_pressure": "P_tower",
+    "tower_temperature": "T_tower",
+    "bottle_pressure": "P_bottle",
+    "bottle_temperature": "T_bottle",
+    "ullage_pressure": "P_ullage",
+    "ullage_temperature": "T_ullage",
+    "lox_level": "LO2 level",
+}
+
+
+def _build_novel() -> tuple[NovelFault, ...]:
+    out = []
+    for c, channel in enumerate(CHANNELS):
+        for m, mode in enumerate(SENSOR_FAULT_MODES):
+            out.append(
+                NovelFault(
+                    NOVEL_SENSOR_BASE + 5 * c + m,
+                    f"{channel} sensor {mode.value}",
+                    NovelKind.SENSOR.value,
+                    channel,
+                    mode.value,
+                )
+            )
+    for m, mode in enumerate(PLANT_FAULT_MODES):
+        out.append(
+            NovelFault(NOVEL_PLANT_BASE + m, mode.value, NovelKind.PLANT.value, None, mode.value)
+        )
+    return tuple(out)
+
+
+#: The out-of-catalog faults (ids 100-134 sensor faults, 140-145 plant faults). The classifier
+#: is never trained on them and model selection never sees them: dataset writers, the
+#: generator and training refuse their ids (:func:`require_trained`).
+NOVEL: tuple[NovelFault, ...] = _build_novel()
+_NOVEL_BY_ID: dict[int, NovelFault] = {f.id: f for f in NOVEL}
+#: Ids of :data:`NOVEL`, in order.
+NOVEL_IDS: tuple[int, ...] = tuple(f.id for f in NOVEL)
+
+
+def is_novel(class_id: object) -> bool:
+    """Whether ``class_id`` is the id of an out-of-catalog fault (:data:`NOVEL`)."""
+    if isinstance(class_id, bool) or not isinstance(class_id, int | np.integer):
+        return False
+    return int(class_id) in _NOVEL_BY_ID
+
+
+def novel_by_id(class_id: int) -> NovelFault:
+    """The out-of-catalog fault with this id; ValueError naming the id when there is none."""
+    if not is_novel(class_id):
+        raise ValueError(
+            f"class_id {class_id!r} is not an out-of-catalog fault "
+            f"(ids {NOVEL_SENSOR_BASE}-{NOVEL_SENSOR_BASE + 34} sensor, "
+            f"{NOVEL_PLANT_BASE}-{NOVEL_PLANT_BASE + len(PLANT_FAULT_MODES) - 1} plant)"
+        )
+    return _NOVEL_BY_ID[int(class_id)]
+
+
+def sensor_fault_id(channel: str, mode: str) -> int:
+    """Id of the sensor fault ``mode`` (a :class:`NovelMode` value) on ``channel``."""
+    return (
+        NOVEL_SENSOR_BASE + 5 * CHANNELS.index(channel) + SENSOR_FAULT_MODES.index(NovelMode(mode))
+    )
+
+
+def class_name(class_id: int) -> str:
+    """Name of a trained class (0..24) or of an out-of-catalog fault (100 up)."""
+    if is_novel(class_id):
+        return _NOVEL_BY_ID[int(class_id)].name
+    return class_by_id(class_id).name
+
+
+def require_trained(class_id: object, where: str = "") -> int:
+    """``class_id`` as an int if it is a trained class (0..24); ValueError naming it if not.
+
+    Training, dataset and model-selection entry points call this: an out-of-catalog fault id
+    is refused with a message saying those faults are for evaluation only.
+    """
+    prefix = f"{where}: " if where else ""
+    if is_novel(class_id):
+        f = _NOVEL_BY_ID[int(class_id)]  # type: ignore[arg-type]
+        raise ValueError(
+            f"{prefix}class_id {f.id} is the out-of-catalog fault {f.name!r}: novel faults are "
+            f"for evaluation only, never for training, datasets or model selection "
+            f"(trained classes are 0..{N_CLASSES - 1})"
+        )
+    if isinstance(class_id, bool) or not isinstance(class_id, int | np.integer):
+        raise ValueError(
+            f"{prefix}class_id must be an integer in 0..{N_CLASSES - 1}, got {class_id!r}"
+        )
+    if not 0 <= int(class_id) < N_CLASSES:
+        raise ValueError(f"{prefix}class_id must be in 0..{N_CLASSES - 1}, got {class_id}")
+    return int(class_id)
 
 
 # --- Time grid and phases of a trial (design.md, "The plant") ---------------------------------

@@ -83,7 +83,7 @@ def run(p, grid, bps, y0, sens, pos, cmd, lock, flow_out, evf, evi, stf, sti, cn
     tmp = np.empty(n)
     x = np.empty(pl.N_VALVES)
     flow = np.empty(pl.N_VALVES)
-    leak = np.zeros(pl.N_VALVES)
+    leak = np.zeros(pl.N_LEAK)
     g0 = np.empty(4)
     g1 = np.empty(4)
     vs = np.zeros((pl.N_VALVES, 4))

@@ -15,7 +15,9 @@ Per wall j (heat capacity C_j): C_j dTw_j/dt = Q_ambient->wall - Q_wall->gas (- 
 
 The state vector also carries running integrals of the boundary terms (mass and enthalpy in
 from the source, mass and enthalpy vented, compression work of the liquid, heat from ambient,
-heat to the liquid) so that the mass and energy audit of a trial is exact bookkeeping.
+heat to the liquid, mass and enthalpy lost through external leaks) so that the mass and
+energy audit of a trial is exact bookkeeping, and the source pressure (constant unless an
+out-of-catalog source sag ramps it; the source gas keeps its temperature).
 Everything here is a numba-compiled function of arrays; ``PARAM_NAMES`` lays out the
 parameter vector that settings.py fills.
 """
@@ -111,6 +113,12 @@ PARAM_NAMES: tuple[str, ...] = (
     "t_end_s",
     "source_density_kg_m3",
     "source_enthalpy_j_kg",
+    # Out-of-catalog plant faults (valves.NV_* codes; 0 = none), evaluation only.
+    "novel_mode",
+    "novel_start_s",
+    "novel_end_s",
+    "novel_value",
+    "novel_value2",
 )
 N_PARAMS = len(PARAM_NAMES)
 PARAM_INDEX: dict[str, int] = {name: i for i, name in enumerate(PARAM_NAMES)}
@@ -131,11 +139,15 @@ VLIQ0, Q_SLOW, T_SLOW_END, Q_FAST, T_FILL_END = 55, 56, 57, 58, 59
 P_T0, T_T0, P_B0, T_B0, P_U0, T_U0, TW_T0, TW_B0, TW_U0 = 60, 61, 62, 63, 64, 65, 66, 67, 68
 A_COMP, A_MODE, A_TS, A_TE, A_VAL = 69, 70, 71, 72, 73
 H_MAX, T_END, RHO_SRC, H_SRC = 74, 75, 76, 77
+NV_MODE, NV_TS, NV_TE, NV_VAL, NV_VAL2 = 78, 79, 80, 81, 82
 
 # State vector layout.
 M_T, U_T, M_B, U_B, M_U, U_U, TW_T, TW_B, TW_U, V_LIQ = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9
 M_IN, M_VENT, H_IN, H_VENT, W_LIQ, Q_AMB, Q_GLIQ, Q_WLIQ = 10, 11, 12, 13, 14, 15, 16, 17
-N_STATE = 18
+#: Helium leaked to ambient through external leaks (mass, enthalpy) and the source pressure:
+#: constant, and exactly the parameter source_pressure_pa, unless a source sag moves it.
+M_LEAK, H_LEAK, P_SOURCE = 18, 19, 20
+N_STATE = 21
 STATE_NAMES: tuple[str, ...] = (
     "tower_mass_kg",
     "tower_energy_j",
@@ -155,7 +167,16 @@ STATE_NAMES: tuple[str, ...] = (
     "heat_ambient_to_walls_j",
     "heat_gas_to_liquid_j",
     "heat_wall_to_liquid_j",
+    "mass_leaked_kg",
+    "enthalpy_leaked_j",
+    "source_pressure_pa",
 )
+
+#: Layout of the per-step boundary vector ``leak`` the right-hand side reads: internal-leak
+#: CdA of each valve (m^2, indices 0..4), external-leak CdA of the Helium Bottle and of the
+#: ullage to ambient (m^2), and the rate of change of the source pressure (Pa/s).
+XL_BOTTLE, XL_ULLAGE, SRC_RATE = 5, 6, 7
+N_LEAK = 8
 
 N_VALVES = 5
 #: Critical pressure ratio of helium, (2/(gamma+1))^(gamma/(gamma-1)).
@@ -196,6 +217,15 @@ def orifice(cda: float, p1: float, rho1: float, h1: float, p2: float, rho2: floa
         return m, m * h1
     m = cda * math.sqrt(p2 * rho2) * flow_function(p1 / p2)
     return -m, -m * h2
+
+
+@njit(cache=True)
+def vent(cda: float, p1: float, rho1: float, h1: float, p_amb: float):
+    """Mass flow (kg/s) and enthalpy flow (W) out of a volume to ambient (never inward)."""
+    if cda <= 0.0 or p1 <= p_amb:
+        return 0.0, 0.0
+    m = cda * math.sqrt(p1 * rho1) * flow_function(p_amb / p1)
+    return m, m * h1
 
 
 @njit(cache=True)
@@ -254,17 +284,25 @@ def rhs(
 ) -> None:
     """Time derivative of the state ``y`` into ``dydt``; valve mass flows (kg/s) into ``flow``.
 
-    ``x``: valve positions (0..1), ``leak``: extra leak CdA per valve (m^2), ``q_lox``: LO2
-    volumetric loading rate (m^3/s). Valve flow area = CdA_max x + leak.
+    ``x``: valve positions (0..1), ``leak``: the boundary vector (layout :data:`N_LEAK`:
+    extra leak CdA per valve, m^2; external-leak CdA of Bottle and ullage, m^2; source
+    pressure rate, Pa/s), ``q_lox``: LO2 volumetric loading rate (m^3/s). Valve flow area =
+    CdA_max x + leak.
     """
     rho_t, temp_t, p_t, h_t = gas_state(y[M_T], y[U_T], p[V_TOWER])
     rho_b, temp_b, p_b, h_b = gas_state(y[M_B], y[U_B], p[V_BOTTLE])
     v_ull = p[V_TANK] - y[V_LIQ]
     rho_u, temp_u, p_u, h_u = gas_state(y[M_U], y[U_U], v_ull)
+    p_s = p[P_SRC]
     rho_s = p[RHO_SRC]
     h_s = p[H_SRC]
+    if y[P_SOURCE] != p_s:
+        # Source pressure sag: the source keeps its temperature, density and enthalpy follow.
+        p_s = y[P_SOURCE]
+        rho_s = he.density(p_s, p[T_SRC])
+        h_s = he.enthalpy(rho_s, p[T_SRC])
 
-    m0, e0 = orifice(p[CDA0] * x[0] + leak[0], p[P_SRC], rho_s, h_s, p_t, rho_t, h_t)
+    m0, e0 = orifice(p[CDA0] * x[0] + leak[0], p_s, rho_s, h_s, p_t, rho_t, h_t)
     m1, e1 = orifice(p[CDA0 + 1] * x[1] + leak[1], p_t, rho_t, h_t, p_b, rho_b, h_b)
     m2, e2 = orifice(p[CDA0 + 2] * x[2] + leak[2], p_b, rho_b, h_b, p_u, rho_u, h_u)
     m3, e3 = orifice(p[CDA0 + 3] * x[3] + leak[3], p_b, rho_b, h_b, p_u, rho_u, h_u)
@@ -316,6 +354,24 @@ def rhs(
     dydt[Q_AMB] = q_at + q_ab + q_au
     dydt[Q_GLIQ] = q_gl
     dydt[Q_WLIQ] = q_wl
+    # External leaks to ambient (out-of-catalog faults): mass and enthalpy leave the volume.
+    m_leak = 0.0
+    h_leak = 0.0
+    if leak[XL_BOTTLE] > 0.0:
+        m5, e5 = vent(leak[XL_BOTTLE], p_b, rho_b, h_b, p[P_AMB])
+        dydt[M_B] -= m5
+        dydt[U_B] -= e5
+        m_leak += m5
+        h_leak += e5
+    if leak[XL_ULLAGE] > 0.0:
+        m6, e6 = vent(leak[XL_ULLAGE], p_u, rho_u, h_u, p[P_AMB])
+        dydt[M_U] -= m6
+        dydt[U_U] -= e6
+        m_leak += m6
+        h_leak += e6
+    dydt[M_LEAK] = m_leak
+    dydt[H_LEAK] = h_leak
+    dydt[P_SOURCE] = leak[SRC_RATE]
 
 
 @njit(cache=True)
@@ -336,6 +392,7 @@ def initial_state(p: np.ndarray, y: np.ndarray) -> None:
     y[TW_B] = p[TW_B0]
     y[TW_U] = p[TW_U0]
     y[V_LIQ] = p[VLIQ0]
+    y[P_SOURCE] = p[P_SRC]
 
 
 @njit(cache=True)

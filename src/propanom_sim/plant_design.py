@@ -49,3 +49,8 @@ T_PRELAUNCH_STEP3_S = 1230.0
 #: Integrator steps per output sample (max step = sample period / this); 1 keeps the fixed-step
 #: trial within 0.1 % of the SciPy reference (tested limit 0.5 %).
 STEPS_PER_SAMPLE = 1
+
+#: 1-sigma transducer noise per channel (catalog.CHANNELS order, SI units): 0.02 % of a
+#: 50 MPa range for Tower and Bottle, 0.03 % of 700 kPa for the ullage, 0.2 K for the
+#: temperatures, 2 mm for the LO2 level probe. Out-of-catalog sensor faults are sized in it.
+SENSOR_NOISE_SIGMA: tuple[float, ...] = (10.0e3, 0.2, 10.0e3, 0.2, 200.0, 0.2, 0.002)

@@ -20,6 +20,8 @@ RTOL = 1.0e-9
 _ATOL_FLOOR = np.array(
     [1e-9, 1e-3, 1e-9, 1e-3, 1e-9, 1e-3, 1e-7, 1e-7, 1e-7, 1e-9, 1e-9, 1e-9, *[1e-3] * 6]
 )
+#: ... and of the mass and enthalpy leaked to ambient and the source pressure (Pa).
+_ATOL_FLOOR = np.concatenate([_ATOL_FLOOR, [1e-9, 1e-3, 1e-3]])
 
 
 def run_reference(p: np.ndarray, rtol: float = RTOL):
@@ -43,7 +45,7 @@ def run_reference(p: np.ndarray, rtol: float = RTOL):
     x = np.empty(pl.N_VALVES)
     flow = np.empty(pl.N_VALVES)
     dydt = np.empty(pl.N_STATE)
-    leak = np.zeros(pl.N_VALVES)
+    leak = np.zeros(pl.N_LEAK)
 
     y = raw.y0.copy()
     t = 0.0

@@ -15,6 +15,11 @@ Internal-leak fractions are drawn from Table A.1 raised to the twin's measured m
 detectable leak (``leak_bounds="detectable"``, the default; ``"table-a1"`` draws the paper's
 bounds as printed): see :func:`generator_leak_log10_bounds` and docs/detectability.md.
 ``overrides`` sets anomaly fields for studies (e.g. a given leak at a given start).
+
+Out-of-catalog faults (``catalog.NOVEL``, ids 100 up, evaluation only) are drawn by the same
+``sample_settings(class_id, seed)``: same dispersions, their own fields (NaN for every other
+class, and left out of :meth:`TrialSettings.to_dict` where unused), ranges in the
+``NOVEL_*`` constants below and in docs/plant.md, "Out-of-catalog faults (evaluation only)".
 """
 
 from __future__ import annotations
@@ -28,8 +33,8 @@ from typing import Any
 import numpy as np
 
 from propanom_sim import catalog
-from propanom_sim.catalog import Component, Duration, FailureMode
-from propanom_sim.plant_design import T_UNLOCK_S, TANK_VOLUME_M3
+from propanom_sim.catalog import Component, Duration, FailureMode, NovelMode
+from propanom_sim.plant_design import SENSOR_NOISE_SIGMA, T_UNLOCK_S, TANK_VOLUME_M3
 
 # --- Dispersion ranges: (low, high) of each bounded normal; also the validation range. -------
 DISPERSIONS: dict[str, tuple[float, float]] = {
@@ -212,6 +217,70 @@ ANOMALY_PARAMETERS: tuple[str, ...] = (
 
 NAN = float("nan")
 
+# --- Out-of-catalog faults (evaluation only; docs/plant.md) -----------------------------------
+#: Sensor faults are sized in the channel's noise sigma (plant_design.SENSOR_NOISE_SIGMA):
+#: bias step |b| (random sign), from its start to the end of the run.
+NOVEL_BIAS_SIGMAS = (3.0, 20.0)
+#: Drift: a ramp of random sign that reaches NOVEL_DRIFT_SIGMAS in NOVEL_DRIFT_TIME_S (s),
+#: then keeps going to the end of the run.
+NOVEL_DRIFT_SIGMAS = (5.0, 20.0)
+NOVEL_DRIFT_TIME_S = (120.0, 600.0)
+#: Noise burst: extra white noise of NOVEL_NOISE_FACTOR x sigma for NOVEL_NOISE_DURATION_S.
+NOVEL_NOISE_FACTOR = (3.0, 10.0)
+NOVEL_NOISE_DURATION_S = (20.0, 120.0)
+#: Dropout to NaN for NOVEL_DROPOUT_DURATION_S.
+NOVEL_DROPOUT_DURATION_S = (5.0, 60.0)
+#: Start times (uniform, s) of the faults that last to the end: bias and stuck, drift.
+NOVEL_STEP_START_S = (START_MARGIN_S, 1200.0)
+NOVEL_DRIFT_START_S = (START_MARGIN_S, 1000.0)
+#: External leak to ambient, log10 of its CdA (m^2): Helium Bottle, ullage; start uniform.
+NOVEL_BOTTLE_LEAK_LOG10_CDA = (-8.5, -7.0)
+NOVEL_ULLAGE_LEAK_LOG10_CDA = (-6.0, -5.0)
+NOVEL_LEAK_START_S = (START_MARGIN_S, 1150.0)
+#: Source pressure sag: depth (Pa) reached linearly over the ramp (s), held to the end.
+NOVEL_SAG_PA = (2.0e6, 6.0e6)
+NOVEL_SAG_RAMP_S = (60.0, 300.0)
+#: Off-nominal LO2 loading: fast-fill rate factor from the start time (slow, fast).
+NOVEL_LOX_SLOW_FACTOR = (0.70, 0.85)
+NOVEL_LOX_FAST_FACTOR = (1.15, 1.30)
+
+#: The parameter fields of each out-of-catalog mode.
+NOVEL_MODE_PARAMETERS: dict[NovelMode, tuple[str, ...]] = {
+    NovelMode.BIAS: ("sensor_bias",),
+    NovelMode.DRIFT: ("sensor_drift_rate_per_s",),
+    NovelMode.STUCK: (),
+    NovelMode.NOISE_BURST: ("sensor_noise_sigma",),
+    NovelMode.DROPOUT: (),
+    NovelMode.BOTTLE_LEAK: ("external_leak_cda_m2",),
+    NovelMode.ULLAGE_LEAK: ("external_leak_cda_m2",),
+    NovelMode.SOURCE_SAG: ("source_sag_pa", "source_sag_ramp_s"),
+    NovelMode.PT1_FAIL_CLOSED: (),
+    NovelMode.LOX_SLOW: ("lox_rate_factor",),
+    NovelMode.LOX_FAST: ("lox_rate_factor",),
+}
+NOVEL_PARAMETERS: tuple[str, ...] = (
+    "sensor_bias",
+    "sensor_drift_rate_per_s",
+    "sensor_noise_sigma",
+    "external_leak_cda_m2",
+    "source_sag_pa",
+    "source_sag_ramp_s",
+    "lox_rate_factor",
+)
+#: Out-of-catalog modes that last a window; every other one lasts to the end of the run.
+NOVEL_WINDOWED = (NovelMode.NOISE_BURST, NovelMode.DROPOUT)
+#: Validation envelopes (what overrides may set; the draws lie inside): sensor faults in
+#: noise sigmas of their channel, leaks in log10 CdA.
+NOVEL_LIMITS: dict[str, tuple[float, float]] = {
+    "sensor_bias": (0.5, 100.0),
+    "sensor_drift_rate_per_s": (1.0e-4, 1.0),
+    "sensor_noise_sigma": (0.5, 100.0),
+    "external_leak_cda_m2": (-10.0, -3.0),
+    "source_sag_pa": (1.0e5, 15.0e6),
+    "source_sag_ramp_s": (1.0, catalog.DURATION),
+}
+NOVEL_LOX_LIMITS = {NovelMode.LOX_SLOW: (0.3, 0.99), NovelMode.LOX_FAST: (1.01, 2.0)}
+
 
 @dataclass(frozen=True)
 class TrialSettings:
@@ -264,12 +333,37 @@ class TrialSettings:
     slow_closing_delay_s: float = NAN
     lrv_anomalous_crack_pa: float = NAN
     lrv_anomalous_reseat_pa: float = NAN
+    # Out-of-catalog faults (catalog.NOVEL, evaluation only): channel units for sensor faults.
+    sensor_bias: float = NAN
+    sensor_drift_rate_per_s: float = NAN
+    sensor_noise_sigma: float = NAN
+    external_leak_cda_m2: float = NAN
+    source_sag_pa: float = NAN
+    source_sag_ramp_s: float = NAN
+    lox_rate_factor: float = NAN
 
     def __post_init__(self) -> None:
         _validate(self)
 
     @property
-    def anomaly(self) -> catalog.AnomalyClass:
+    def anomaly(self) -> catalog.AnomalyClass | catalog.NovelFault:
+        """The trained class (0..24), or the out-of-catalog fault for a novel id (100 up)."""
+        if catalog.is_novel(self.class_id):
+            return catalog.novel_by_id(self.class_id)
+        return catalog.class_by_id(self.class_id)
+
+    @property
+    def novel(self) -> catalog.NovelFault | None:
+        """The out-of-catalog fault of this trial, None for trained classes."""
+        return catalog.novel_by_id(self.class_id) if catalog.is_novel(self.class_id) else None
+
+    @property
+    def is_novel(self) -> bool:
+        return catalog.is_novel(self.class_id)
+
+    @property
+    def trained_class(self) -> catalog.AnomalyClass:
+        """The trained class; ValueError for an out-of-catalog fault."""
         return catalog.class_by_id(self.class_id)
 
     @property
@@ -280,11 +374,13 @@ class TrialSettings:
         return self.lox_slow_fill_end_s + (v_target - v_slow) / self.lox_fill_rate_m3s
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-safe dict (NaN written as None)."""
+        """JSON-safe dict (NaN written as None; unused out-of-catalog fields left out)."""
         out: dict[str, Any] = {}
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, float) and math.isnan(v):
+                if f.name in NOVEL_PARAMETERS:
+                    continue
                 v = None
             out[f.name] = v
         return out
@@ -311,7 +407,22 @@ class TrialSettings:
 
     def anomaly_items(self) -> list[tuple[str, str]]:
         """Key/value strings of the anomaly settings (for TrialInfo messages)."""
-        c = self.anomaly
+        novel = self.novel
+        if novel is not None:
+            items = [
+                ("class_id", str(self.class_id)),
+                ("class_name", novel.name),
+                ("novel", "true"),
+                ("kind", novel.kind),
+                ("channel", novel.channel or "none"),
+                ("mode", novel.mode),
+                ("anomaly_start_s", repr(float(self.anomaly_start_s))),
+                ("anomaly_end_s", repr(float(self.anomaly_end_s))),
+            ]
+            for name in NOVEL_MODE_PARAMETERS[NovelMode(novel.mode)]:
+                items.append((name, repr(float(getattr(self, name)))))
+            return items
+        c = self.trained_class
         items = [
             ("class_id", str(self.class_id)),
             ("class_name", c.name),
@@ -346,7 +457,8 @@ def _validate(s: TrialSettings) -> None:
     _check_int("noise_seed", s.noise_seed)
     if isinstance(s.class_id, bool) or not isinstance(s.class_id, int | np.integer):
         raise ValueError(f"class_id must be an integer, got {s.class_id!r}")
-    cls = catalog.class_by_id(s.class_id)
+    novel = catalog.novel_by_id(s.class_id) if catalog.is_novel(s.class_id) else None
+    cls = catalog.class_by_id(s.class_id) if novel is None else None
     for name, (lo, hi) in RANGES.items():
         _check_float(name, getattr(s, name), lo, hi)
     for lo_name, hi_name in (
@@ -371,6 +483,13 @@ def _validate(s: TrialSettings) -> None:
             f"({s.lox_slow_fill_end_s:g}, {catalog.PHASES[0][2]:g}) s"
         )
     # Anomaly settings.
+    if novel is not None:
+        _validate_novel(s, novel)
+        return
+    assert cls is not None
+    for name in NOVEL_PARAMETERS:
+        if not math.isnan(getattr(s, name)):
+            raise ValueError(f"{name} must be NaN (unused) for class {cls.id} ({cls.name})")
     param = MODE_PARAMETER[cls.mode]
     for name in ANOMALY_PARAMETERS:
         v = getattr(s, name)
@@ -427,6 +546,58 @@ def _validate(s: TrialSettings) -> None:
         else:
             lo, hi = max(s.lrv_reseat_pa - 3.0 * width, 110.0e3), s.lrv_reseat_pa - 0.1 * width
         _check_float(param, v, lo, hi)
+
+
+def _validate_novel(s: TrialSettings, f: catalog.NovelFault) -> None:
+    """Validate the anomaly fields of an out-of-catalog fault trial."""
+    mode = NovelMode(f.mode)
+    used = NOVEL_MODE_PARAMETERS[mode]
+    for name in ANOMALY_PARAMETERS + NOVEL_PARAMETERS:
+        v = getattr(s, name)
+        if name not in used and not (isinstance(v, float) and math.isnan(v)):
+            raise ValueError(f"{name} must be NaN (unused) for class {f.id} ({f.name})")
+    _check_float("anomaly_start_s", s.anomaly_start_s, 0.0, catalog.DURATION)
+    _check_float("anomaly_end_s", s.anomaly_end_s, 0.0, catalog.DURATION)
+    if mode in NOVEL_WINDOWED:
+        if not s.anomaly_end_s > s.anomaly_start_s:
+            raise ValueError("anomaly_end_s must be after anomaly_start_s")
+    elif s.anomaly_end_s != catalog.DURATION:
+        raise ValueError(
+            f"anomaly_end_s must be {catalog.DURATION:g} (lasts to the end of the run)"
+        )
+    sigma = SENSOR_NOISE_SIGMA[f.channel_index] if f.channel is not None else 1.0
+    for name in used:
+        v = getattr(s, name)
+        _check_float(name, v, -math.inf, math.inf)
+        v = float(v)
+        if name == "lox_rate_factor":
+            _check_float(name, v, *NOVEL_LOX_LIMITS[mode])
+        elif name == "external_leak_cda_m2":
+            if v <= 0.0:
+                raise ValueError(f"{name} must be positive (a leak area), got {v:g}")
+            lo, hi = NOVEL_LIMITS[name]
+            if not lo <= math.log10(v) <= hi:
+                raise ValueError(f"{name} must have log10 in [{lo:g}, {hi:g}], got {v:g}")
+        elif name.startswith("sensor_"):
+            lo, hi = NOVEL_LIMITS[name]
+            if name == "sensor_noise_sigma" and v <= 0.0:
+                raise ValueError(f"{name} must be positive, got {v:g}")
+            if not lo <= abs(v) / sigma <= hi:
+                raise ValueError(
+                    f"{name} must be {lo:g} to {hi:g} noise sigmas of {f.channel} "
+                    f"({sigma:g}) in magnitude, got {v:g}"
+                )
+        else:
+            _check_float(name, v, *NOVEL_LIMITS[name])
+    if mode is NovelMode.SOURCE_SAG and s.source_pressure_pa - s.source_sag_pa < 5.0e6:
+        raise ValueError("source_sag_pa must leave the source above 5 MPa")
+    if mode in (NovelMode.LOX_SLOW, NovelMode.LOX_FAST) and not (
+        s.lox_slow_fill_end_s <= s.anomaly_start_s < s.lox_fill_end_s
+    ):
+        raise ValueError(
+            f"anomaly_start_s must be inside the fast fill [{s.lox_slow_fill_end_s:g}, "
+            f"{s.lox_fill_end_s:g}) s for {f.name}, got {s.anomaly_start_s:g}"
+        )
 
 
 def bounded_normal(rng: np.random.Generator, lo: float, hi: float) -> float:
@@ -574,7 +745,11 @@ def sample_settings(
     leak_bounds: str = DEFAULT_LEAK_BOUNDS,
     overrides: Mapping[str, float] | None = None,
 ) -> TrialSettings:
-    """Draw the settings of one trial of ``class_id`` (0..24) for ``seed`` (>= 0).
+    """Draw the settings of one trial of ``class_id`` for ``seed`` (>= 0).
+
+    ``class_id``: a trained class (0..24) or an out-of-catalog fault (``catalog.NOVEL``,
+    100 up; evaluation only), drawn from ``SeedSequence([seed, 1, class_id])`` on the same
+    dispersions as the nominal trial of the seed.
 
     ``leak_bounds`` picks the internal-leak bounds (:data:`LEAK_BOUND_VERSIONS`); it changes
     only the leak fraction, never the random stream, so both versions share start times.
@@ -592,7 +767,23 @@ def sample_settings(
 
 
 def _apply_overrides(s: TrialSettings, overrides: Mapping[str, float]) -> TrialSettings:
-    cls = s.anomaly
+    novel = s.novel
+    if novel is not None:
+        mode = NovelMode(novel.mode)
+        allowed = {"anomaly_start_s", *NOVEL_MODE_PARAMETERS[mode]}
+        if mode in NOVEL_WINDOWED:
+            allowed.add("anomaly_end_s")
+        bad = sorted(set(overrides) - allowed)
+        if bad:
+            raise ValueError(
+                f"cannot override {', '.join(bad)} for class {novel.id} ({novel.name}); "
+                f"allowed: {', '.join(sorted(allowed))}"
+            )
+        kw = {k: float(v) for k, v in overrides.items()}
+        if "anomaly_start_s" in kw and "anomaly_end_s" not in kw and mode in NOVEL_WINDOWED:
+            kw["anomaly_end_s"] = kw["anomaly_start_s"] + (s.anomaly_end_s - s.anomaly_start_s)
+        return dataclasses.replace(s, **kw)
+    cls = s.trained_class
     allowed = {"anomaly_start_s", "anomaly_end_s"}
     if MODE_PARAMETER[cls.mode] is not None:
         allowed.add(str(MODE_PARAMETER[cls.mode]))
@@ -639,7 +830,89 @@ def generator_leak_log10_bounds(
     return raised, min(max(hi, raised + MIN_LEAK_LOG10_WIDTH), cap)
 
 
+def _sample_novel(f: catalog.NovelFault, seed: int) -> TrialSettings:
+    """Draw an out-of-catalog fault trial on the dispersions of the nominal trial of ``seed``."""
+    base = nominal_settings(seed)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1, int(f.id)]))
+    mode = NovelMode(f.mode)
+    end = catalog.DURATION
+    extra: dict[str, float] = {}
+    if f.channel is not None:
+        sigma = SENSOR_NOISE_SIGMA[CHANNELS_INDEX[f.channel]]
+        if mode in NOVEL_WINDOWED:
+            bounds = (
+                NOVEL_NOISE_DURATION_S
+                if mode is NovelMode.NOISE_BURST
+                else NOVEL_DROPOUT_DURATION_S
+            )
+            duration = bounded_normal(rng, *bounds)
+            start = float(rng.uniform(START_MARGIN_S, catalog.DURATION - START_MARGIN_S - duration))
+            end = start + duration
+        else:
+            lo, hi = NOVEL_DRIFT_START_S if mode is NovelMode.DRIFT else NOVEL_STEP_START_S
+            start = float(rng.uniform(lo, hi))
+        sign = 1.0 if rng.uniform() < 0.5 else -1.0
+        if mode is NovelMode.BIAS:
+            extra["sensor_bias"] = sign * bounded_normal(rng, *NOVEL_BIAS_SIGMAS) * sigma
+        elif mode is NovelMode.DRIFT:
+            size = bounded_normal(rng, *NOVEL_DRIFT_SIGMAS) * sigma
+            extra["sensor_drift_rate_per_s"] = (
+                sign * size / bounded_normal(rng, *NOVEL_DRIFT_TIME_S)
+            )
+        elif mode is NovelMode.NOISE_BURST:
+            extra["sensor_noise_sigma"] = bounded_normal(rng, *NOVEL_NOISE_FACTOR) * sigma
+    elif mode in (NovelMode.BOTTLE_LEAK, NovelMode.ULLAGE_LEAK):
+        start = float(rng.uniform(*NOVEL_LEAK_START_S))
+        bounds = (
+            NOVEL_BOTTLE_LEAK_LOG10_CDA
+            if mode is NovelMode.BOTTLE_LEAK
+            else NOVEL_ULLAGE_LEAK_LOG10_CDA
+        )
+        extra["external_leak_cda_m2"] = 10.0 ** bounded_normal(rng, *bounds)
+    elif mode is NovelMode.SOURCE_SAG:
+        from propanom_sim.simulate import fault_free_events
+
+        depth = bounded_normal(rng, *NOVEL_SAG_PA)
+        ramp = bounded_normal(rng, *NOVEL_SAG_RAMP_S)
+        # The sag shows when SOV-TOW refills the Tower: the ramp is half to fully developed
+        # at a refill of the fault-free run (a random one after the first seconds).
+        opens = [
+            t for t, v, k in fault_free_events(base) if v == "SOV-TOW" and k == "open" and t > 30.0
+        ]
+        if opens:
+            t_open = opens[int(rng.integers(len(opens)))]
+            start = max(t_open - float(rng.uniform(0.5, 1.0)) * ramp, START_MARGIN_S)
+        else:
+            start = float(rng.uniform(START_MARGIN_S, 1100.0))
+        extra["source_sag_pa"] = depth
+        extra["source_sag_ramp_s"] = ramp
+    elif mode is NovelMode.PT1_FAIL_CLOSED:
+        from propanom_sim.simulate import fault_free_events
+
+        # Just before an open command of SOV-PT1 (the valve test and pre-launch cycles).
+        opens = [t for t, v, k in fault_free_events(base) if v == "SOV-PT1" and k == "open"]
+        if opens:
+            t_open = opens[int(rng.integers(len(opens)))]
+            start = max(t_open - float(rng.uniform(0.05, 2.0)), START_MARGIN_S)
+        else:
+            start = float(rng.uniform(1095.0, 1245.0))
+    else:  # LO2 loading rate, from a start inside the first half of the fast fill
+        bounds = NOVEL_LOX_SLOW_FACTOR if mode is NovelMode.LOX_SLOW else NOVEL_LOX_FAST_FACTOR
+        extra["lox_rate_factor"] = bounded_normal(rng, *bounds)
+        t0 = base.lox_slow_fill_end_s + START_MARGIN_S
+        start = float(rng.uniform(t0, t0 + 0.5 * (base.lox_fill_end_s - t0)))
+    return dataclasses.replace(
+        base, class_id=int(f.id), anomaly_start_s=start, anomaly_end_s=end, **extra
+    )
+
+
+CHANNELS_INDEX: dict[str, int] = {c: i for i, c in enumerate(catalog.CHANNELS)}
+
+
 def _sample_settings(class_id: int, seed: int, leak_bounds: str) -> TrialSettings:
+    if catalog.is_novel(class_id):
+        _check_int("seed", seed)
+        return _sample_novel(catalog.novel_by_id(class_id), seed)
     cls = catalog.class_by_id(class_id)
     base = nominal_settings(seed)
     if cls.mode is FailureMode.NOMINAL:

@@ -12,13 +12,13 @@ from propanom_sim import helium as he
 from propanom_sim import plant as pl
 from propanom_sim import plant_design as pd
 from propanom_sim import valves as vl
-from propanom_sim.catalog import Component, FailureMode
+from propanom_sim.catalog import Component, FailureMode, NovelMode
 from propanom_sim.settings import TrialSettings
 
 #: 1-sigma transducer noise per channel (catalog.CHANNELS order, SI units): 0.02 % of a
 #: 50 MPa range for Tower and Bottle, 0.03 % of 700 kPa for the ullage, 0.2 K for the
-#: temperatures, 2 mm for the LO2 level probe.
-SENSOR_NOISE_SIGMA: tuple[float, ...] = (10.0e3, 0.2, 10.0e3, 0.2, 200.0, 0.2, 0.002)
+#: temperatures, 2 mm for the LO2 level probe (defined in plant_design).
+SENSOR_NOISE_SIGMA: tuple[float, ...] = pd.SENSOR_NOISE_SIGMA
 
 _COMPONENT_CODE = {Component.SOV_TOW: 0, Component.SOV_HB: 1, Component.SOV_PT: 2, Component.LRV: 3}
 _MODE_CODE = {
@@ -142,11 +142,19 @@ def build_params(settings: TrialSettings, fault: bool = True) -> np.ndarray:
         "anomaly_start_s": math.inf,
         "anomaly_end_s": math.inf,
         "anomaly_value": 0.0,
+        "novel_mode": float(vl.NV_NONE),
+        "novel_start_s": math.inf,
+        "novel_end_s": math.inf,
+        "novel_value": 0.0,
+        "novel_value2": 0.0,
         "max_step_s": catalog.SAMPLE_PERIOD / pd.STEPS_PER_SAMPLE,
         "t_end_s": catalog.DURATION,
     }
-    cls = s.anomaly
-    if fault and cls.component is not None:
+    novel = s.novel
+    if fault and novel is not None and novel.channel is None:
+        vals.update(_novel_plant_params(s, NovelMode(novel.mode)))
+    cls = s.anomaly if novel is None else None
+    if fault and cls is not None and cls.component is not None:
         vals["anomaly_component"] = float(_COMPONENT_CODE[cls.component])
         vals["anomaly_mode"] = float(_MODE_CODE[cls.mode])
         vals["anomaly_start_s"] = s.anomaly_start_s
@@ -165,6 +173,81 @@ def build_params(settings: TrialSettings, fault: bool = True) -> np.ndarray:
     for name, value in vals.items():
         p[pl.PARAM_INDEX[name]] = value
     return p
+
+
+_NOVEL_CODE = {
+    NovelMode.BOTTLE_LEAK: vl.NV_BOTTLE_LEAK,
+    NovelMode.ULLAGE_LEAK: vl.NV_ULLAGE_LEAK,
+    NovelMode.SOURCE_SAG: vl.NV_SOURCE_SAG,
+    NovelMode.PT1_FAIL_CLOSED: vl.NV_PT1_CLOSED,
+    NovelMode.LOX_SLOW: vl.NV_LOX_RATE,
+    NovelMode.LOX_FAST: vl.NV_LOX_RATE,
+}
+
+
+def _novel_plant_params(s: TrialSettings, mode: NovelMode) -> dict[str, float]:
+    """Kernel parameters (plant.NV_*) of an out-of-catalog plant fault."""
+    out = {
+        "novel_mode": float(_NOVEL_CODE[mode]),
+        "novel_start_s": s.anomaly_start_s,
+        "novel_end_s": math.inf,
+        "novel_value": 0.0,
+        "novel_value2": 0.0,
+    }
+    if mode in (NovelMode.BOTTLE_LEAK, NovelMode.ULLAGE_LEAK):
+        out["novel_value"] = s.external_leak_cda_m2
+    elif mode is NovelMode.SOURCE_SAG:
+        # The source pressure falls linearly by source_sag_pa over the ramp, then holds.
+        out["novel_end_s"] = s.anomaly_start_s + s.source_sag_ramp_s
+        out["novel_value"] = -s.source_sag_pa / s.source_sag_ramp_s
+    elif mode in (NovelMode.LOX_SLOW, NovelMode.LOX_FAST):
+        # From the start the fast fill runs at factor x its rate until the target level, or
+        # until the loading phase ends (1100 s) if it is too slow to get there.
+        v_target = (1.0 - s.lox_final_ullage_fraction) * pd.TANK_VOLUME_M3
+        v_start = (
+            s.lox_initial_volume_m3
+            + s.lox_slow_fill_rate_m3s * s.lox_slow_fill_end_s
+            + s.lox_fill_rate_m3s * (s.anomaly_start_s - s.lox_slow_fill_end_s)
+        )
+        rate = s.lox_fill_rate_m3s * s.lox_rate_factor
+        out["novel_value"] = s.lox_rate_factor
+        out["novel_value2"] = min(
+            s.anomaly_start_s + (v_target - v_start) / rate, catalog.PHASES[0][2]
+        )
+    return out
+
+
+def apply_sensor_fault(
+    sensors: np.ndarray, time: np.ndarray, settings: TrialSettings
+) -> np.ndarray:
+    """The measured ``sensors`` with an out-of-catalog sensor fault applied (in place).
+
+    Acts on the fault's channel in its window [anomaly_start, anomaly_end] only (the samples
+    its labels cover); the plant, and so ``sensors_true``, is untouched.
+    """
+    f = settings.novel
+    if f is None or f.channel is None:
+        return sensors
+    c = catalog.CHANNELS.index(f.channel)
+    start = float(settings.anomaly_start_s)
+    mask = (time >= start) & (time <= float(settings.anomaly_end_s))
+    if not mask.any():
+        return sensors
+    mode = NovelMode(f.mode)
+    if mode is NovelMode.BIAS:
+        sensors[mask, c] += settings.sensor_bias
+    elif mode is NovelMode.DRIFT:
+        sensors[mask, c] += settings.sensor_drift_rate_per_s * (time[mask] - start)
+    elif mode is NovelMode.STUCK:
+        # The transducer output freezes at its last reading before the fault.
+        k0 = int(np.argmax(mask))
+        sensors[mask, c] = sensors[max(k0 - 1, 0), c]
+    elif mode is NovelMode.NOISE_BURST:
+        rng = np.random.default_rng(np.random.SeedSequence([settings.noise_seed, 3, f.id]))
+        sensors[mask, c] += rng.standard_normal(int(mask.sum())) * settings.sensor_noise_sigma
+    elif mode is NovelMode.DROPOUT:
+        sensors[mask, c] = np.nan
+    return sensors
 
 
 @dataclass
@@ -245,9 +328,10 @@ def audit(y0: np.ndarray, y1: np.ndarray, p: np.ndarray) -> dict[str, float]:
     """Mass and energy audit of a run from its initial and final state.
 
     Mass: helium in from the source = change of helium stored (Tower + Bottle + ullage) +
-    helium vented by the LRV. Energy (gas volumes and walls together):
-    enthalpy in - enthalpy vented + work of the rising liquid on the ullage + heat from
-    ambient to the walls - heat from ullage gas and tank wall into the liquid
+    helium vented by the LRV + helium leaked to ambient (external leaks, out-of-catalog
+    faults). Energy (gas volumes and walls together): enthalpy in - enthalpy vented -
+    enthalpy leaked + work of the rising liquid on the ullage + heat from ambient to the
+    walls - heat from ullage gas and tank wall into the liquid
     = change of (internal energy of the gas + C_wall T_wall). Errors are relative to the
     total helium handled (stored at start + in) and to the sum of the absolute energy terms.
     """
@@ -255,7 +339,8 @@ def audit(y0: np.ndarray, y1: np.ndarray, p: np.ndarray) -> dict[str, float]:
     m_store1 = y1[pl.M_T] + y1[pl.M_B] + y1[pl.M_U]
     m_in = y1[pl.M_IN] - y0[pl.M_IN]
     m_vent = y1[pl.M_VENT] - y0[pl.M_VENT]
-    m_err = (m_store1 - m_store0) - (m_in - m_vent)
+    m_leak = y1[pl.M_LEAK] - y0[pl.M_LEAK]
+    m_err = (m_store1 - m_store0) - (m_in - m_vent - m_leak)
 
     def energy(y: np.ndarray) -> float:
         return float(
@@ -275,6 +360,7 @@ def audit(y0: np.ndarray, y1: np.ndarray, p: np.ndarray) -> dict[str, float]:
         "heat_ambient_to_walls_j": y1[pl.Q_AMB] - y0[pl.Q_AMB],
         "heat_gas_to_liquid_j": -(y1[pl.Q_GLIQ] - y0[pl.Q_GLIQ]),
         "heat_wall_to_liquid_j": -(y1[pl.Q_WLIQ] - y0[pl.Q_WLIQ]),
+        "enthalpy_leaked_j": -(y1[pl.H_LEAK] - y0[pl.H_LEAK]),
     }
     d_e = energy(y1) - energy(y0)
     e_err = d_e - sum(terms.values())
@@ -282,6 +368,7 @@ def audit(y0: np.ndarray, y1: np.ndarray, p: np.ndarray) -> dict[str, float]:
     out = {
         "mass_in_kg": float(m_in),
         "mass_vented_kg": float(m_vent),
+        "mass_leaked_kg": float(m_leak),
         "mass_stored_initial_kg": float(m_store0),
         "mass_stored_final_kg": float(m_store1),
         "mass_error_kg": float(m_err),
@@ -299,6 +386,8 @@ def audit(y0: np.ndarray, y1: np.ndarray, p: np.ndarray) -> dict[str, float]:
     out["heat_ambient_to_walls_j"] = float(terms["heat_ambient_to_walls_j"])
     out["heat_gas_to_liquid_j"] = float(-terms["heat_gas_to_liquid_j"])
     out["heat_wall_to_liquid_j"] = float(-terms["heat_wall_to_liquid_j"])
+    out["enthalpy_leaked_j"] = float(-terms["enthalpy_leaked_j"])
+    out["source_pressure_final_pa"] = float(y1[pl.P_SOURCE])
     return out
 
 
@@ -308,6 +397,8 @@ def simulate(settings: TrialSettings, method: str = "numba", noise: bool = True)
     ``method``: "numba" (fixed-step compiled kernel, the production path) or "reference"
     (SciPy solve_ivp, tight tolerances, same equations and logic: the accuracy oracle).
     ``noise``: add seeded transducer noise to ``sensors`` (``sensors_true`` is noise-free).
+    An out-of-catalog sensor fault acts on ``sensors`` only (with or without noise); a plant
+    fault acts on the plant (both).
     """
     if not isinstance(settings, TrialSettings):
         raise ValueError(f"settings must be a TrialSettings, got {type(settings).__name__}")
@@ -326,6 +417,7 @@ def simulate(settings: TrialSettings, method: str = "numba", noise: bool = True)
     if noise:
         rng = np.random.default_rng(settings.noise_seed)
         sensors += rng.standard_normal(sensors.shape) * np.asarray(SENSOR_NOISE_SIGMA)
+    apply_sensor_fault(sensors, time, settings)
     labels = np.zeros(time.shape[0], dtype=np.int64)
     start = float(settings.anomaly_start_s)
     end = float(settings.anomaly_end_s)

@@ -13,7 +13,8 @@ Command logic (all on true, noise-free pressures):
 - LRV relief logic: crack (command open) at P_ullage >= crack, reseat at P_ullage <= reseat;
   a lockup command forces it closed and suspends the logic.
 
-Faults act on targets and stroke rates (see docs/plant.md for the catalog mapping).
+Faults act on targets and stroke rates (see docs/plant.md for the catalog mapping); the
+out-of-catalog plant faults (NV_*) on SOV-PT1 alone, the boundary vector and the LO2 rate.
 Every function is numba-compiled and also called from the SciPy reference path.
 """
 
@@ -34,6 +35,17 @@ MODE_SLOW_CLOSE = 5
 MODE_CRACK = 6
 MODE_LOCKUP_FAILURE = 7
 MODE_RESEAT = 8
+
+# Out-of-catalog plant faults (plant.NV_MODE; evaluation only, docs/plant.md). Window
+# [novel_start, novel_end) of the kernel: NV_SOURCE_SAG ramps the source pressure at
+# novel_value (Pa/s) inside it; NV_LOX_RATE multiplies the fast-fill rate by novel_value from
+# novel_start until novel_value2 (the new fill end, s).
+NV_NONE = 0
+NV_BOTTLE_LEAK = 1
+NV_ULLAGE_LEAK = 2
+NV_SOURCE_SAG = 3
+NV_PT1_CLOSED = 4
+NV_LOX_RATE = 5
 
 # Event kinds, in the order of EVENT_KINDS.
 EV_OPEN, EV_CLOSE, EV_CRACK, EV_RESEAT, EV_LOCKUP, EV_UNLOCK = 0, 1, 2, 3, 4, 5
@@ -66,6 +78,12 @@ def fault_mode(p: np.ndarray, i: int, t: float) -> int:
     if affects(p, i) and p[pl.A_TS] <= t < p[pl.A_TE]:
         return int(p[pl.A_MODE])
     return MODE_NONE
+
+
+@njit(cache=True)
+def novel_active(p: np.ndarray, mode: int, t: float) -> bool:
+    """Whether out-of-catalog plant fault ``mode`` acts at ``t`` (window [start, end))."""
+    return int(p[pl.NV_MODE]) == mode and p[pl.NV_TS] <= t < p[pl.NV_TE]
 
 
 @njit(cache=True)
@@ -105,6 +123,8 @@ def retarget(
         tgt = 0.0
     elif mode == MODE_FAIL_OPEN:
         tgt = p[pl.A_VAL]
+    if i == 2 and novel_active(p, NV_PT1_CLOSED, t):
+        tgt = 0.0  # SOV-PT1 fails closed alone; SOV-PT2 follows the command
     if tgt > x:
         stroke = p[pl.OPEN0 + i]
         if mode == MODE_SLOW_OPEN:
@@ -271,6 +291,11 @@ def lox_rate(p: np.ndarray, t: float) -> float:
     """LO2 volumetric loading rate (m^3/s) at ``t``: slow fill, fast fill, then replenish."""
     if t < p[pl.T_SLOW_END]:
         return p[pl.Q_SLOW]
+    if int(p[pl.NV_MODE]) == NV_LOX_RATE and t >= p[pl.NV_TS]:
+        # Off-nominal loading: the fast fill runs at novel_value x its rate until novel_value2.
+        if t < p[pl.NV_VAL2]:
+            return p[pl.Q_FAST] * p[pl.NV_VAL]
+        return 0.0
     if t < p[pl.T_FILL_END]:
         return p[pl.Q_FAST]
     return 0.0
@@ -278,12 +303,17 @@ def lox_rate(p: np.ndarray, t: float) -> float:
 
 @njit(cache=True)
 def leak_areas(p: np.ndarray, t: float, out: np.ndarray) -> None:
-    """Internal-leak CdA (m^2) per valve at ``t``: leak fraction times the valve's CdA."""
+    """The boundary vector at ``t`` (plant.N_LEAK layout): internal-leak CdA (m^2) per valve
+    (leak fraction times the valve's CdA), external-leak CdA of the Bottle and the ullage
+    (m^2) and the source pressure rate (Pa/s) of the out-of-catalog plant faults."""
     for i in range(pl.N_VALVES):
         if fault_mode(p, i, t) == MODE_LEAK:
             out[i] = p[pl.A_VAL] * p[pl.CDA0 + i]
         else:
             out[i] = 0.0
+    out[pl.XL_BOTTLE] = p[pl.NV_VAL] if novel_active(p, NV_BOTTLE_LEAK, t) else 0.0
+    out[pl.XL_ULLAGE] = p[pl.NV_VAL] if novel_active(p, NV_ULLAGE_LEAK, t) else 0.0
+    out[pl.SRC_RATE] = p[pl.NV_VAL] if novel_active(p, NV_SOURCE_SAG, t) else 0.0
 
 
 def static_breakpoints(p: np.ndarray) -> np.ndarray:
@@ -299,5 +329,9 @@ def static_breakpoints(p: np.ndarray) -> np.ndarray:
     ]
     if p[pl.A_COMP] >= 0:
         times += [p[pl.A_TS], p[pl.A_TE]]
+    if p[pl.NV_MODE] > 0:
+        times += [p[pl.NV_TS], p[pl.NV_TE]]
+        if int(p[pl.NV_MODE]) == NV_LOX_RATE:
+            times.append(p[pl.NV_VAL2])
     arr = np.array([x for x in times if 0.0 < x < p[pl.T_END]], dtype=np.float64)
     return np.unique(arr)
