@@ -115,3 +115,41 @@ def test_run_inputs_rejects_wrong_shapes():
         run_inputs(("r1", np.zeros((10, 7))))
     with pytest.raises(ValueError, match="Trial or a"):
         run_inputs(42)
+
+
+def test_a_failing_transducer_is_a_sensor_fault_in_batch_and_live(monitor):
+    """Stuck and dropped-out channels give the sensor-fault state, latched, naming the channel;
+    the live path (a NaN sample included) equals the batch one."""
+    import dataclasses
+
+    from propanom_classify.monitor import NO_CHANNEL, SENSOR_FAULT
+    from propanom_detect.sensor_checks import SensorChecks
+
+    nominal = nominal_inputs(range(900, 908), catalog.CHANNELS)
+    checks = SensorChecks().fit(nominal).calibrate(nominal)
+    mon = Monitor(
+        monitor.classifier,
+        monitor.detector,
+        monitor.rule,
+        shift_bounds=monitor.shift_bounds,
+        classifier_rule=monitor.classifier_rule,
+        sensor_checks=checks,
+    )
+    _, x = run_inputs(simulate(sample_settings(class_id=0, seed=40)))
+    stuck, dropped = x.copy(), x.copy()
+    stuck[300:, 4] = stuck[300, 4]
+    dropped[200:204, 1] = np.nan
+    batch = mon.assess_inputs(["clean", "stuck", "dropout"], np.stack([x, stuck, dropped]))
+    clean, a_stuck, a_drop = batch
+    assert (clean.state != SENSOR_FAULT).all() and (clean.sensor_channel == NO_CHANNEL).all()
+    first = int(np.flatnonzero(a_stuck.state == SENSOR_FAULT)[0])
+    assert 300 <= first <= 304 and (a_stuck.state[first:] == SENSOR_FAULT).all()
+    assert a_stuck.sensor_channel[-1] == 4 and a_stuck.alarm[first:].all()
+    assert a_drop.state[200] == SENSOR_FAULT and a_drop.sensor_channel[-1] == 1
+    torch.set_num_threads(1)
+    for run, a in ((stuck, a_stuck), (dropped, a_drop)):
+        live = mon.live()
+        for k in range(500):  # both are causal: the start of the run is enough
+            state, _proba, _fraction, alarm = live.push(k, run[k])
+            assert state == a.state[k] and alarm == a.alarm[k], (a.trial_id, k)
+        assert live.sensor_channel == a.sensor_channel[-1]

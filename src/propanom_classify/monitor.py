@@ -5,7 +5,11 @@ What a control room acts on is not the class probabilities but one state per sam
 - ``0``: nominal (no alarm);
 - ``1..24``: an anomaly class, reported once the alarm is up and the classifier has named
   the same class on ``debounce`` consecutive samples (the latest such class is shown);
-- ``-1``: alarmed, but no class reported yet ("unknown anomaly").
+- ``-1``: alarmed, but no class reported yet ("unknown anomaly");
+- ``-2``: a sensor fault: one transducer fails its validation checks
+  (``propanom_detect.sensor_checks``: dropout, stuck, excess noise, an isolated step), the
+  channel named with the state. It raises the alarm, is latched, and takes precedence over a
+  class: a bad transducer corrupts what the classifier sees.
 
 The alarm is causal and latched (``propanom_detect.alarm``): the detector's causal fraction
 (backward windows only, per-channel cutoffs in product mode) together with the valve
@@ -31,12 +35,16 @@ import numpy as np
 
 from propanom_detect.alarm import AlarmRule, AlarmTracker
 from propanom_detect.detector import MDistanceDetector
+from propanom_detect.sensor_checks import SensorChecks
 from propanom_sim import catalog
 from propanom_sim.valve_features import limit_fractions, trial_valve_features
 
 #: Every input a monitor may use, in column order: the sensors, then the valve features.
 ALL_INPUTS: tuple[str, ...] = catalog.INPUT_SETS["sensors+valves"]
 UNKNOWN = -1
+SENSOR_FAULT = -2
+#: Channel value of a sample with no sensor fault.
+NO_CHANNEL = -1
 
 
 @dataclass
@@ -44,10 +52,11 @@ class Assessment:
     """The monitor's view of one run (T samples)."""
 
     trial_id: str
-    state: np.ndarray  # (T,) int: 0 nominal, 1..24 reported class, -1 unknown anomaly
+    state: np.ndarray  # (T,) int: 0 nominal, 1..24 class, -1 unknown anomaly, -2 sensor fault
     proba: np.ndarray  # (T, 25) class probabilities
     overall: np.ndarray  # (T,) causal alarm fraction, 1 = alarm level (detector, valve limits)
     alarm: np.ndarray  # (T,) bool, latched
+    sensor_channel: np.ndarray | None = None  # (T,) latched faulty channel index, -1 none
 
     @property
     def first_report(self) -> int:
@@ -91,13 +100,22 @@ class StateMachine:
         self._run_class = -1
         self._run_length = 0
         self._reported = 0
+        #: The latched faulty channel (index into catalog.CHANNELS), NO_CHANNEL if none.
+        self.sensor_channel = NO_CHANNEL
 
-    def step(self, fraction: float, proba: np.ndarray) -> tuple[int, bool]:
-        """(state, alarm) after one sample with causal fraction ``fraction`` and ``proba``."""
+    def step(
+        self, fraction: float, proba: np.ndarray, sensor_channel: int = NO_CHANNEL
+    ) -> tuple[int, bool]:
+        """(state, alarm) after one sample with causal fraction ``fraction``, ``proba`` and
+        the channel failing its sensor checks at this sample (NO_CHANNEL: none)."""
         alarm = self.tracker.update(float(fraction))
         if self.classifier_tracker is not None:
             score = float(classifier_score(proba))
             alarm = self.classifier_tracker.update(score) or alarm
+        if self.sensor_channel == NO_CHANNEL and sensor_channel != NO_CHANNEL:
+            self.sensor_channel = int(sensor_channel)
+        if self.sensor_channel != NO_CHANNEL:
+            return SENSOR_FAULT, True
         cls = int(np.argmax(proba))
         if cls == self._run_class:
             self._run_length += 1
@@ -108,6 +126,20 @@ class StateMachine:
         if cls != catalog.NOMINAL and self._run_length >= self.debounce:
             self._reported = cls
         return (self._reported if self._reported else UNKNOWN), True
+
+
+def hold_last_good(x: np.ndarray) -> np.ndarray:
+    """``x (..., T, C)`` with each non-finite value replaced by the channel's last finite one
+    (the first finite one before any): what a ground system shows for a dropped sensor."""
+    x = np.asarray(x, dtype=np.float64)
+    bad = ~np.isfinite(x)
+    if not bad.any():
+        return x
+    t = np.arange(x.shape[-2])[:, None]
+    last = np.maximum.accumulate(np.where(bad, -1, t), axis=-2)
+    first = np.argmax(~bad, axis=-2)[..., None, :]
+    idx = np.where(last < 0, first, last)
+    return np.take_along_axis(x, idx, axis=-2)
 
 
 def run_inputs(run: Any) -> tuple[str, np.ndarray]:
@@ -142,9 +174,12 @@ class Monitor:
         shift_bounds: list[list[float]] | None = None,
         classifier_rule: AlarmRule | None = None,
         debounce: int = 3,
+        sensor_checks: SensorChecks | None = None,
         card: dict | None = None,
     ) -> None:
         self.classifier = classifier
+        #: None: no sensor validation (the state never names a sensor fault).
+        self.sensor_checks = sensor_checks
         self.detector = detector
         self.rule = rule
         self.classifier_rule = classifier_rule
@@ -173,17 +208,35 @@ class Monitor:
         assert self.shift_bounds is not None
         return limit_fractions(x[..., len(catalog.CHANNELS) :], self.shift_bounds)
 
+    def sensor_faults(self, x: np.ndarray) -> np.ndarray:
+        """(M, T) the channel failing its sensor checks at each sample (the lowest index when
+        several do), NO_CHANNEL where none does or without checks."""
+        n_sensors = len(catalog.CHANNELS)
+        if self.sensor_checks is None:
+            return np.full(x.shape[:2], NO_CHANNEL)
+        flags = self.sensor_checks.flags(x[..., :n_sensors]) > 0
+        return np.where(flags.any(axis=-1), flags.argmax(axis=-1), NO_CHANNEL)
+
     def assess_inputs(self, trial_ids: Sequence[str], x: np.ndarray) -> list[Assessment]:
-        """Assess runs given as inputs ``x (M, T, len(ALL_INPUTS))``."""
+        """Assess runs given as inputs ``x (M, T, len(ALL_INPUTS))``.
+
+        Non-finite sensor values (a transducer dropout) fail the sensor checks; the detector
+        and classifier see the channel's last good value in their place."""
+        sensor = self.sensor_faults(x)
+        x = hold_last_good(x)
         overall = self.causal_fraction(x)
         proba = self.classifier.predict_proba(x[..., self._clf_cols])
         out = []
         for i, trial_id in enumerate(trial_ids):
             sm = self.state_machine()
-            steps = [sm.step(f, p) for f, p in zip(overall[i], proba[i], strict=True)]
+            steps = []
+            channel = np.empty(x.shape[1], dtype=np.int64)
+            for t, (f, p, c) in enumerate(zip(overall[i], proba[i], sensor[i], strict=True)):
+                steps.append(sm.step(f, p, int(c)))
+                channel[t] = sm.sensor_channel
             state = np.array([s for s, _ in steps], dtype=np.int64)
             alarm = np.array([a for _, a in steps], dtype=bool)
-            out.append(Assessment(str(trial_id), state, proba[i], overall[i], alarm))
+            out.append(Assessment(str(trial_id), state, proba[i], overall[i], alarm, channel))
         return out
 
     def assess(self, runs: Sequence[Any]) -> list[Assessment]:
@@ -216,7 +269,14 @@ class LiveMonitor:
         self._stream = m.detector.stream()
         self._classifier = m.classifier.window_stream(self.n_samples)
         self._states = m.state_machine()
+        self._sensors = m.sensor_checks.stream() if m.sensor_checks is not None else None
+        self._last_good: np.ndarray | None = None
         self.next_index = 0
+
+    @property
+    def sensor_channel(self) -> int:
+        """The latched faulty channel (index into catalog.CHANNELS), NO_CHANNEL if none."""
+        return self._states.sensor_channel
 
     @property
     def end(self) -> int:
@@ -229,16 +289,26 @@ class LiveMonitor:
         Samples come in order. Skipped samples (a gap, or bad samples the caller dropped) are
         unavailable to the detector (its windows touching them are NaN), restart the
         classifier's window at this sample, and are no steps of the state machine (a latched
-        alarm and a reported class stay). ValueError, with nothing changed, for non-finite
-        inputs (or classifier inputs beyond float32), a sample out of order or past the run.
+        alarm and a reported class stay). With sensor checks, a non-finite sensor value is a
+        dropout: it fails the checks and the channel's last good value stands in for it.
+        ValueError, with nothing changed, for other non-finite inputs (or classifier inputs
+        beyond float32), a sample out of order or past the run.
         """
         from propanom_detect.errors import SampleGapError
 
         m = self.monitor
         i = int(sample_index)
         x = np.asarray(inputs, dtype=np.float64)
-        if x.shape != (len(ALL_INPUTS),) or not np.isfinite(x).all():
+        n_sensors = len(catalog.CHANNELS)
+        if x.shape != (len(ALL_INPUTS),):
+            raise ValueError(f"sample {i}: inputs must be {len(ALL_INPUTS)} values, got {x.shape}")
+        dropped = ~np.isfinite(x[:n_sensors])
+        held = m.sensor_checks is not None and self._last_good is not None
+        if not np.isfinite(x[n_sensors:]).all() or (dropped.any() and not held):
             raise ValueError(f"sample {i}: inputs must be {len(ALL_INPUTS)} finite values")
+        if dropped.any():  # a sensor dropout: its last good value for detector and classifier
+            x = x.copy()
+            x[:n_sensors][dropped] = self._last_good[dropped]
         with np.errstate(over="ignore"):
             clf = x[m._clf_cols].astype(np.float32)  # what the classifier computes in
         if not np.isfinite(clf).all():
@@ -251,12 +321,20 @@ class LiveMonitor:
             provisional, _ = exc.result
         if i != self._classifier.next_index:
             self._classifier = m.classifier.window_stream(self.n_samples, i)
+        sensor = NO_CHANNEL
+        if m.sensor_checks is not None:
+            if i != self.next_index:  # differences across a gap say nothing of a sensor
+                self._sensors = m.sensor_checks.stream()
+            raw = np.asarray(inputs, dtype=np.float64)[:n_sensors]
+            flags = self._sensors.push(raw) > 0
+            sensor = int(flags.argmax()) if flags.any() else NO_CHANNEL
         self.next_index = i + 1
+        self._last_good = x[:n_sensors].copy()
         fraction = float(provisional.overall[-1]) / m.rule.threshold
         if m.shift_bounds is not None:
             fraction = float(np.fmax(fraction, m.limit_fractions(x).max()))
         proba = self._classifier.push(clf, i)
-        state, alarm = self._states.step(fraction, proba)
+        state, alarm = self._states.step(fraction, proba, sensor)
         return state, proba, fraction, alarm
 
 
@@ -301,6 +379,7 @@ def load_monitor(card: str | os.PathLike[str] | None = None, *, say=print) -> Mo
         if "classifier_alarm" in c
         else None,
         debounce=int(c.get("debounce", 3)),
+        sensor_checks=SensorChecks.from_dict(c["sensor_checks"]) if "sensor_checks" in c else None,
         card=c,
     )
 
