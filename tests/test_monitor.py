@@ -120,8 +120,6 @@ def test_run_inputs_rejects_wrong_shapes():
 def test_a_failing_transducer_is_a_sensor_fault_in_batch_and_live(monitor):
     """Stuck and dropped-out channels give the sensor-fault state, latched, naming the channel;
     the live path (a NaN sample included) equals the batch one."""
-    import dataclasses
-
     from propanom_classify.monitor import NO_CHANNEL, SENSOR_FAULT
     from propanom_detect.sensor_checks import SensorChecks
 

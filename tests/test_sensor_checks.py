@@ -28,7 +28,7 @@ def test_noise_sigma_is_the_transducers(checks):
 
 
 def test_healthy_runs_pass_and_each_failure_names_its_channel(runs, checks):
-    nominal, fault = runs
+    nominal, _fault = runs
     assert not (checks.flags(nominal[8:]) > 0).any()
     sig = np.asarray(SENSOR_NOISE_SIGMA)
     for c in range(len(catalog.CHANNELS)):
