@@ -45,6 +45,8 @@ from propanom_sim.catalog import (
     N_SAMPLES,
     VALVE_FEATURES,
     VALVES,
+    is_novel,
+    require_trained,
     sample_times,
 )
 
@@ -89,9 +91,19 @@ def _hash_array_chunks(arr: np.ndarray, chunk: int = 256) -> str:
     return h.hexdigest()
 
 
+def _refuse_novel(class_id: Any, where: str) -> None:
+    """DatasetError for an out-of-catalog fault id: those are for evaluation only."""
+    if is_novel(class_id):
+        try:
+            require_trained(class_id, where)
+        except ValueError as e:
+            raise DatasetError(str(e)) from None
+
+
 def _check_labels(name: str, labels: np.ndarray, where: str) -> None:
     if labels.size and (labels.min() < 0 or labels.max() >= N_CLASSES):
         bad = labels[(labels < 0) | (labels >= N_CLASSES)][0]
+        _refuse_novel(int(bad), f"{where}: field '{name}'")
         raise DatasetError(f"{where}: field '{name}' has class id {bad}, not in 0..{N_CLASSES - 1}")
 
 
@@ -244,6 +256,7 @@ class DatasetWriter:
             raise DatasetError(f"{self.path}: writer is closed")
         i = len(self._trials)
         where = f"trial {trial_id!r} (index {i})"
+        _refuse_novel(class_id, where)
         if i >= self.n_trials:
             raise DatasetError(f"{where}: writer is full ({self.n_trials} trials planned)")
         if str(trial_id) in self._ids:
@@ -449,6 +462,8 @@ class Dataset:
         split_raw = json.loads((path / "split.json").read_text())
         split = {s: np.asarray(split_raw[s], dtype=np.int64) for s in SPLITS}
         trials = json.loads((path / "trials.json").read_text())
+        for t in trials:
+            _refuse_novel(t.get("class_id"), f"{path}: trial {t.get('trial_id')!r}")
         if len(trials) != header["n_trials"]:
             raise DatasetError(
                 f"{path}: trials.json has {len(trials)} trials, header says {header['n_trials']}"

@@ -75,6 +75,8 @@ def build(
 ) -> Dataset:
     """Simulate ``plan`` (and counterfactuals) into dataset ``out``; returns it opened."""
     out = Path(out)
+    for _, class_id, _ in plan:
+        catalog.require_trained(class_id, "study data")  # out-of-catalog faults: evaluation only
     n = len(plan)
     writer = DatasetWriter(out, n, catalog.N_SAMPLES, valve_features=True, overwrite=True)
     n_inputs = len(catalog.INPUT_SETS[INPUT_SET])

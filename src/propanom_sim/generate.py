@@ -59,7 +59,7 @@ def plan_trials(n_trials: int, seed: int, classes: Sequence[int] | None = None) 
     """A balanced, shuffled assignment of classes to trials; the same for the same inputs."""
     classes = list(range(catalog.N_CLASSES)) if classes is None else list(classes)
     for class_id in classes:
-        catalog.class_by_id(class_id)
+        catalog.require_trained(class_id)  # out-of-catalog faults: evaluation only
     if n_trials < 1:
         raise ValueError(f"trials must be at least 1, got {n_trials}")
     assignment = np.resize(np.asarray(classes, dtype=int), n_trials)

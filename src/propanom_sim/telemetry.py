@@ -423,7 +423,7 @@ def truth_layout(trial_id: str, class_id: int, frame_id: str = "") -> FixedLayou
         sample_index=0,
         elapsed=0.0,
         class_id=class_id,
-        class_name=catalog.CLASSES[class_id],
+        class_name=catalog.class_name(class_id),
     )
     return FixedLayout(interfaces.TRUTH.msgtype, template, _header_fields())
 
@@ -555,7 +555,7 @@ def trial_info_cdr(
         channel_units=list(catalog.CHANNEL_UNITS),
         valve_names=list(catalog.VALVES),
         class_id=class_id,
-        class_name=catalog.CLASSES[class_id],
+        class_name=catalog.class_name(class_id),
         anomaly_start=math.nan if start is None else float(start),
         anomaly_end=math.nan if end is None else float(end),
         seed=int(seed),
