@@ -30,7 +30,7 @@ def plot_trial(trial, out: str, nominal=None) -> None:
     s = trial.settings
     t = trial.time
     x = trial.sensors
-    zoom = trial.class_id != 0
+    zoom = trial.class_id != 0 and not catalog.is_novel(trial.class_id)  # a valve to zoom on
     n_rows = 5 if zoom else 4
     ratios = [1.2, 1.6, 1.0, 0.8, 1.2][:n_rows]
     fig, axes = plt.subplots(
@@ -38,7 +38,7 @@ def plot_trial(trial, out: str, nominal=None) -> None:
     )
     for a in axes[1:4]:
         a.sharex(axes[0])
-    title = f"class {trial.class_id}: {catalog.CLASSES[trial.class_id]}  (seed {s.seed})"
+    title = f"class {trial.class_id}: {catalog.class_name(trial.class_id)}  (seed {s.seed})"
     if trial.class_id:
         title += f"\nanomaly {trial.anomaly_start:.2f}-{trial.anomaly_end:.2f} s"
     fig.suptitle(title)
