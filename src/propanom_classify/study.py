@@ -31,6 +31,7 @@ from propanom_classify.dataset import Dataset
 from propanom_classify.monitor import ALL_INPUTS, Monitor, fitted_detector
 from propanom_detect.alarm import calibrate
 from propanom_detect.relabel import relabel, relabel_paired
+from propanom_detect.sensor_checks import SensorChecks
 from propanom_sim import catalog
 from propanom_sim.valve_features import fit_shift_bounds
 
@@ -186,6 +187,30 @@ def write_card(
     return path
 
 
+def fit_sensor_checks(ds: Dataset, calib: Dataset, n_faults: int = 720) -> SensorChecks:
+    """Sensor checks fitted on the detector's nominal training runs, calibrated on the
+    calibration set's nominal runs and ``n_faults`` trained-fault runs of the training split
+    (the first by index), so valve faults rarely trip them."""
+    sensors = len(catalog.CHANNELS)
+    train = np.sort(ds.split["train"])
+    nominal = [i for i in train if ds.trials[i]["class_id"] == 0]
+    faults = [i for i in train if ds.trials[i]["class_id"] != 0][:n_faults]
+    checks = SensorChecks().fit(np.asarray(ds.sensors[nominal])[..., :sensors], catalog.CHANNELS)
+    runs = np.concatenate(
+        [np.asarray(calib.sensors)[..., :sensors], np.asarray(ds.sensors[faults])[..., :sensors]]
+    )
+    return checks.calibrate(runs)
+
+
+def add_sensor_checks(card: Path, checks: SensorChecks, made_by: str) -> Path:
+    """Write ``checks`` into the monitor card ``card`` (the rest of it unchanged)."""
+    c = json.loads(card.read_text())
+    c["sensor_checks"] = checks.to_dict()
+    c["sensor_checks_made_by"] = made_by
+    card.write_text(json.dumps(c, indent=1) + "\n")
+    return card
+
+
 def model_card(models: Path, card: Path, log: dict, header: dict) -> Path:
     """models/propanom-monitor.md: what the shipped monitor is and the commands that made it."""
     t = header["training"]
@@ -308,6 +333,11 @@ def build_parser() -> argparse.ArgumentParser:
         "(choose it on the validation split; the shipped card's was)",
     )
     p.add_argument(
+        "--sensor-checks",
+        metavar="CARD",
+        help="fit the sensor validation checks and write them into the monitor card CARD",
+    )
+    p.add_argument(
         "--paper-card",
         metavar="CARD",
         help="also write the paper-mode monitor card CARD (for --model, the paper-mode model)",
@@ -326,6 +356,11 @@ def _main(args: argparse.Namespace) -> int:
     ds, calib = Dataset.open(out / "train"), Dataset.open(out / "calib")
     if args.paper_card:
         print(f"wrote {paper_card(Path(args.paper_card), ds, calib, Path(args.model))}")
+        return 0
+    if args.sensor_checks:
+        made_by = f"propanom-study --out {args.out} --sensor-checks {args.sensor_checks}"
+        card = add_sensor_checks(Path(args.sensor_checks), fit_sensor_checks(ds, calib), made_by)
+        print(f"wrote the sensor checks into {card}")
         return 0
     if args.ship and args.model:
         import shutil

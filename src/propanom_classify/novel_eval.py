@@ -1,0 +1,198 @@
+"""Faults outside the catalog: does the operator state say "unknown" or "sensor fault"?
+
+``propanom-novel-eval --out DIR --seed S`` simulates fresh runs of every out-of-catalog fault
+(``catalog.NOVEL``: sensor faults on each channel, plant faults outside the valve catalog;
+never seen by training, calibration or model selection) and of every trained class, and
+scores the monitor's operator state (``Monitor.assess``) on them:
+
+- out-of-catalog faults, per fault: share alarmed; among the alarmed, the share whose first
+  report is a trained class (wrong by construction), the share called a sensor fault and,
+  for sensor faults, the share naming the right channel; target >= 80 % of alarmed ones not
+  reported as a trained class, and the right channel >= 80 %;
+- trained classes: among the alarmed, the share never reported as a class (left "unknown")
+  and the share called a sensor fault; target <= 5 % unknown.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from propanom_classify._cli import Parser, run_main
+from propanom_classify.monitor import SENSOR_FAULT, UNKNOWN, Assessment, load_monitor, run_inputs
+from propanom_sim import catalog
+
+
+def _simulate(job: tuple[int, int]) -> tuple[int, int, np.ndarray, float]:
+    """(class id, seed, (T, inputs) monitor inputs, fault start s) of one fresh run."""
+    from propanom_sim import sample_settings, simulate
+
+    class_id, seed = job
+    trial = simulate(sample_settings(class_id=class_id, seed=seed))
+    return class_id, seed, run_inputs(trial)[1], float(trial.settings.anomaly_start_s)
+
+
+def outcome(a: Assessment, start_s: float) -> dict:
+    """What the operator was told on one run: alarmed (first alarm at or after the fault's
+    start; an earlier one is a false alarm, "early"), the first report (a class, "sensor
+    fault" or "unknown") and the channel named."""
+    times = catalog.sample_times()
+    raised = np.flatnonzero(a.alarm)
+    early = bool(raised.size) and times[raised[0]] < (start_s if np.isfinite(start_s) else 0.0)
+    alarmed = bool(raised.size) and not early
+    shown = a.state[a.alarm]
+    classes = shown[shown > 0]
+    sensor = shown[shown == SENSOR_FAULT]
+    if not alarmed:
+        first = "early" if early else "none"
+    elif classes.size and (not sensor.size or _index(shown, classes[0]) < _index(shown, -2)):
+        first = "class"
+    elif sensor.size:
+        first = "sensor fault"
+    else:
+        first = "unknown"
+    channel = int(a.sensor_channel[-1]) if a.sensor_channel is not None else -1
+    return {
+        "alarmed": alarmed,
+        "early": early,
+        "first": first,
+        "class": int(classes[0]) if classes.size else 0,
+        "channel": catalog.CHANNELS[channel] if channel >= 0 else None,
+        "ends_unknown": alarmed and int(a.state[-1]) == UNKNOWN,
+    }
+
+
+def _index(states: np.ndarray, value: int) -> int:
+    return int(np.flatnonzero(states == value)[0])
+
+
+def summarize(rows: list[dict]) -> dict:
+    """Per fault id and per group: counts and shares (of the alarmed runs)."""
+
+    def stats(rs: list[dict]) -> dict:
+        alarmed = [r for r in rs if r["alarmed"]]
+        n = len(alarmed)
+        out = {"runs": len(rs), "alarmed": n, "alarmed_share": n / len(rs) if rs else None}
+        for key in ("class", "sensor fault", "unknown"):
+            k = sum(r["first"] == key for r in alarmed)
+            out[f"{key.replace(' ', '_')}_share"] = k / n if n else None
+        out["not_a_trained_class_share"] = (
+            sum(r["first"] != "class" for r in alarmed) / n if n else None
+        )
+        named = [r for r in alarmed if r["first"] == "sensor fault" and r.get("true_channel")]
+        if any(r.get("true_channel") for r in rs):
+            sensor = [r for r in alarmed if r.get("true_channel")]
+            out["right_channel_share"] = (
+                sum(r["channel"] == r["true_channel"] for r in sensor) / len(sensor)
+                if sensor
+                else None
+            )
+            out["named_right_of_named"] = (
+                sum(r["channel"] == r["true_channel"] for r in named) / len(named)
+                if named
+                else None
+            )
+        return out
+
+    by_id: dict[str, dict] = {}
+    for cid in sorted({r["class_id"] for r in rows}):
+        by_id[str(cid)] = {
+            "name": rows_name(cid),
+            **stats([r for r in rows if r["class_id"] == cid]),
+        }
+    novel = [r for r in rows if catalog.is_novel(r["class_id"])]
+    trained = [r for r in rows if not catalog.is_novel(r["class_id"])]
+    groups = {
+        "all out-of-catalog": stats(novel),
+        "sensor faults": stats([r for r in novel if r["kind"] == "sensor"]),
+        "plant faults": stats([r for r in novel if r["kind"] == "plant"]),
+        "trained classes": stats(trained),
+    }
+    for mode in sorted({r["mode"] for r in novel}):
+        groups[f"mode: {mode}"] = stats([r for r in novel if r["mode"] == mode])
+    return {"per_fault": by_id, "groups": groups}
+
+
+def rows_name(class_id: int) -> str:
+    return (
+        catalog.novel_by_id(class_id).name
+        if catalog.is_novel(class_id)
+        else catalog.CLASSES[class_id]
+    )
+
+
+def table(summary: dict) -> str:
+    """Markdown: per group and per fault, alarmed and what the alarmed runs were called."""
+
+    def pct(x) -> str:
+        return "—" if x is None else f"{100 * x:.0f} %"
+
+    head = (
+        "| faults | runs | alarmed | not a trained class | sensor fault | unknown | trained class "
+        "| right channel |\n|---|---|---|---|---|---|---|---|\n"
+    )
+
+    def line(name: str, s: dict) -> str:
+        return (
+            f"| {name} | {s['runs']} | {pct(s['alarmed_share'])} | "
+            f"{pct(s['not_a_trained_class_share'])} | {pct(s['sensor_fault_share'])} | "
+            f"{pct(s['unknown_share'])} | {pct(s['class_share'])} | "
+            f"{pct(s.get('right_channel_share'))} |\n"
+        )
+
+    out = head + "".join(line(k, v) for k, v in summary["groups"].items())
+    out += (
+        "\n" + head + "".join(line(f"{k} {v['name']}", v) for k, v in summary["per_fault"].items())
+    )
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = Parser(prog="propanom-novel-eval", description=__doc__.splitlines()[0])
+    p.add_argument("--out", required=True, help="folder for novel-eval.json and novel-eval.md")
+    p.add_argument("--seed", type=int, required=True, help="first seed (fresh: never tuned on)")
+    p.add_argument("--per-fault", type=int, default=3, help="runs per out-of-catalog fault")
+    p.add_argument("--per-class", type=int, default=3, help="runs per trained anomaly class")
+    p.add_argument("--monitor", default=None, help="monitor card (default: the shipped one)")
+    p.add_argument("--workers", type=int, default=2)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_main("propanom-novel-eval", lambda: _main(args))
+
+
+def _main(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    monitor = load_monitor(args.monitor)
+    jobs = [(f.id, args.seed + k) for f in catalog.NOVEL for k in range(args.per_fault)]
+    jobs += [(c, args.seed + k) for c in range(1, catalog.N_CLASSES) for k in range(args.per_class)]
+    rows = []
+    with ProcessPoolExecutor(args.workers) as pool:
+        for class_id, seed, x, start in tqdm(
+            pool.map(_simulate, jobs), total=len(jobs), desc="runs", unit="run"
+        ):
+            (a,) = monitor.assess([(f"{class_id}-{seed}", x)])
+            row = {"class_id": class_id, "seed": seed, **outcome(a, start)}
+            if catalog.is_novel(class_id):
+                f = catalog.novel_by_id(class_id)
+                row.update(kind=f.kind, mode=f.mode, true_channel=f.channel)
+            rows.append(row)
+    summary = summarize(rows)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "novel-eval.json").write_text(json.dumps({"rows": rows, **summary}, indent=1))
+    (out / "novel-eval.md").write_text(table(summary))
+    print(table(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
