@@ -28,8 +28,8 @@ from rclpy.parameter import Parameter
 from propanom_sim import catalog, interfaces
 
 DEFAULT_MODEL = Path("models") / "propanom-lstm.pt"
-#: Collector value of a sample with no OperatorState (the operator states are -1..24).
-NO_STATE = -2
+#: Collector value of a sample with no OperatorState (the operator states are -2..24).
+NO_STATE = -99
 
 
 @dataclass
