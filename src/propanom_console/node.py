@@ -1,0 +1,324 @@
+"""propanom-console: the live web console and the Foxglove bridge, as one ROS 2 node.
+
+The node subscribes the graph's topics with ``raw=True`` and hands each message's CDR bytes to
+the console model (one append) and to the Foxglove bridge (one call into foxglove-sdk, skipped
+while no Foxglove client subscribes): a subscription callback does nothing else, so the
+console costs the executor it shares (``propanom-pipeline --console``) next to nothing.
+Decoding, the page's rows and every WebSocket live on the web server's own thread and event
+loop (:mod:`propanom_console.server`). Its subscriptions are keep-last: a console that falls
+behind skips samples itself and never holds a source back (the graph's readers are keep-all,
+docs/graph.md "Start order and flow control").
+
+``propanom-console --bag BAG`` serves a recorded bag after the fact (no ROS graph): the whole
+run at once, with the page's timeline to scrub through it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from rclpy.node import Node
+
+from propanom_console.model import TOPICS as CONSOLE_TOPICS
+from propanom_console.model import ConsoleModel, load_messages
+from propanom_console.server import ConsoleServer, needs_token, new_token
+from propanom_sim import interfaces, rosnode
+
+
+class ConsoleNode(Node):
+    """Serves the page (``host``:``port``) and the Foxglove bridge (``foxglove_port``)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("propanom_console", **kwargs)
+        self.diagnostics = rosnode.Diagnostics(self, "web console")
+        host = rosnode.declare(
+            self,
+            "host",
+            "127.0.0.1",
+            rosnode.str_param(
+                "address the page is served on; beyond loopback it takes a token",
+                read_only=True,
+            ),
+        )
+        port = rosnode.declare(
+            self,
+            "port",
+            8080,
+            rosnode.int_param("HTTP port of the page (0: any free port)", 0, 65535, True),
+        )
+        token = rosnode.declare(
+            self,
+            "token",
+            "",
+            rosnode.str_param(
+                "token every request must carry (generated and printed when host is beyond "
+                "loopback and none is given)",
+                read_only=True,
+            ),
+        )
+        use_foxglove = rosnode.declare(
+            self,
+            "foxglove",
+            True,
+            rosnode.bool_param("serve the graph's topics to Foxglove/Lichtblick", True),
+        )
+        foxglove_port = rosnode.declare(
+            self,
+            "foxglove_port",
+            8765,
+            rosnode.int_param(
+                "port of the Foxglove WebSocket server on 127.0.0.1 (0: any free port)",
+                0,
+                65535,
+                True,
+            ),
+        )
+        self.model = ConsoleModel()
+        self.token_generated = False
+        if needs_token(host) and not token:
+            token = new_token()
+            self.token_generated = True
+        self.server: ConsoleServer | None = None
+        self.url: str | None = None
+        self.bridge = None
+        problems = []
+        try:
+            self.server = ConsoleServer(self.model, host=host, port=port, token=token or None)
+            self.url = self.server.start()
+        except (OSError, ValueError, TimeoutError) as exc:
+            self.server = None
+            problems.append(f"cannot serve the page on {host}:{port}: {exc}")
+        topics = list(CONSOLE_TOPICS)
+        if use_foxglove:
+            from propanom_console.foxglove_bridge import FoxgloveBridge
+
+            extra = [t for t in interfaces.TOPICS if t not in topics]
+            try:
+                self.bridge = FoxgloveBridge([*topics, *extra], port=foxglove_port)
+                topics += extra
+            except Exception as exc:  # foxglove-sdk raises its own errors (port taken)
+                problems.append(f"no Foxglove bridge on port {foxglove_port}: {exc}")
+        for topic in topics:
+            self.create_subscription(
+                topic.msg_class(),
+                topic.name,
+                self._forward(topic.name, topic in CONSOLE_TOPICS),
+                topic.qos.to_rclpy(),  # keep-last: the console never holds a source back
+                raw=True,
+            )
+        self._started = time.monotonic()
+        self.create_timer(1.0, self._report)
+        if problems:
+            self.diagnostics.update(rosnode.ERROR, "; ".join(problems))
+        else:
+            self.diagnostics.update(rosnode.OK, f"serving {self.public_url}")
+        self._report()
+
+    @property
+    def public_url(self) -> str:
+        """The page's URL without its token (for logs and /diagnostics)."""
+        return (self.url or "").split("?", 1)[0]
+
+    def _forward(self, name: str, to_page: bool):
+        submit = self.model.submit if to_page else None
+        bridge = self.bridge
+
+        def on_message(raw: bytes) -> None:
+            if submit is not None:
+                submit(name, raw)
+            if bridge is not None:
+                bridge.log(name, raw)
+
+        return on_message
+
+    def _report(self) -> None:
+        m = self.model
+        values: dict[str, Any] = {
+            "url": self.public_url,
+            "messages_received": sum(m.received.values()),
+            "pending": m.pending,
+            "dropped": m.dropped,
+            "errors": m.errors,
+            "last_error": m.last_error,
+        }
+        if self.server is not None:
+            values.update(
+                clients=self.server.clients,
+                sent=self.server.sent,
+                closed_slow=self.server.closed_slow,
+                decode_s=f"{self.server.process_s:.3f}",
+            )
+        if self.bridge is not None:
+            values.update(foxglove=self.bridge.url, foxglove_forwarded=self.bridge.forwarded)
+        self.diagnostics.set_values(**values)
+
+    def exit_counts(self) -> str:
+        """What went in and out (logged when the node exits)."""
+        sent = self.server.sent if self.server is not None else 0
+        return f"{sum(self.model.received.values())} messages received, {sent} page updates sent"
+
+    def destroy_node(self) -> None:
+        if self.server is not None:
+            self.server.stop()
+        if self.bridge is not None:
+            self.bridge.stop()
+        super().destroy_node()
+
+
+def attach(pipeline: Any, **parameters: Any) -> ConsoleNode:
+    """Add a console node to a :class:`propanom_classify.pipeline.Pipeline`'s executor
+    (``propanom-pipeline --console``) and print where the page is."""
+    from rclpy.parameter import Parameter
+
+    node = ConsoleNode(
+        context=pipeline.context,
+        parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()],
+    )
+    pipeline.executor.add_node(node)
+    pipeline.nodes.insert(0, node)
+    say(node)
+    return node
+
+
+def linger(pipeline: Any, node: ConsoleNode) -> None:
+    """After the run: keep the console serving until Ctrl-C, where someone is there to
+    press it (stdin a terminal); return at once otherwise."""
+    if node.server is None or not sys.stdin.isatty():
+        return
+    print(f"console: still serving {node.url} (Ctrl-C to exit)", file=sys.stderr, flush=True)
+    try:
+        while True:
+            pipeline.executor.spin_once(timeout_sec=0.1)
+    except KeyboardInterrupt:
+        pass
+
+
+def say(node: ConsoleNode) -> None:
+    if node.url:
+        print(f"console: {node.url}", file=sys.stderr, flush=True)
+        if node.token_generated:
+            print("console: token generated for this run (it is in the URL)", file=sys.stderr)
+    if node.bridge is not None:
+        print(f"foxglove: {node.bridge.url}", file=sys.stderr, flush=True)
+    if node.diagnostics.level >= rosnode.ERROR:
+        print(f"console: error: {node.diagnostics.message}", file=sys.stderr, flush=True)
+
+
+def bag_messages(path: Path, model: ConsoleModel):
+    """(topic, CDR bytes, bag time ns) of the console's topics in a bag, in time order; a
+    topic recorded with an older definition than the installed one decodes with the bag's."""
+    from rosbags.highlevel import AnyReader
+
+    from propanom_console.codec import StreamDecoder
+    from propanom_console.model import STREAMS
+    from propanom_sim import bags
+
+    wanted = {t.name for t in CONSOLE_TOPICS}
+    try:
+        reader = AnyReader([Path(path)], default_typestore=interfaces.typestore())
+        reader.open()
+    except Exception as exc:  # rosbags raises its own errors
+        raise bags.unreadable(Path(path), exc) from None
+    try:
+        connections = [c for c in reader.connections if c.topic in wanted]
+        for conn in connections:
+            if conn.topic in STREAMS:
+                definition = getattr(conn.msgdef, "data", "") or ""
+                store = interfaces.decoding_typestore(conn.msgtype, definition)
+                if store is not interfaces.typestore():
+                    model.decoders[conn.topic] = StreamDecoder(conn.msgtype, store)
+        for conn, timestamp, raw in reader.messages(connections=connections):
+            yield conn.topic, bytes(raw), int(timestamp)
+    finally:
+        reader.close()
+
+
+def serve_bag(path: Path, host: str, port: int, token: str | None, trial: str | None) -> int:
+    """``propanom-console --bag BAG``: the bag's run on the page until Ctrl-C or SIGTERM."""
+    model = ConsoleModel()
+    try:
+        n = load_messages(model, bag_messages(path, model))
+    except ValueError as exc:
+        print(f"propanom-console: error: {exc}", file=sys.stderr)
+        return 1
+    if trial is not None:
+        if trial not in model.runs:
+            known = ", ".join(model.runs) or "none"
+            print(f"propanom-console: error: no run {trial!r} (runs: {known})", file=sys.stderr)
+            return 1
+        model.current = model.runs[trial]
+    if model.current is None:
+        print(f"propanom-console: error: {path}: no propanom telemetry", file=sys.stderr)
+        return 1
+    server = ConsoleServer(model, host=host, port=port, token=token, title=f"bag {path}")
+    try:
+        url = server.start()
+    except (OSError, ValueError) as exc:
+        print(f"propanom-console: error: cannot serve on {host}:{port}: {exc}", file=sys.stderr)
+        return 1
+    run = model.current
+    print(f"{path}: {n} messages, run {run.trial_id} ({run.rows['sensors']} samples)")
+    print(f"console: {url}", flush=True)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        while not stop.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
+    return 0
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """``propanom-console [--host H] [--port P] [--token T] [--no-foxglove] [--bag BAG]``."""
+    from rclpy.parameter import Parameter
+    from rclpy.utilities import remove_ros_args
+
+    argv = list(sys.argv if args is None else args)
+    parser = argparse.ArgumentParser(
+        prog="propanom-console", description=__doc__.split("\n")[0].split(": ", 1)[-1]
+    )
+    parser.add_argument("--host", help="serve on this address (beyond loopback: a token)")
+    parser.add_argument("--port", type=int, help="HTTP port of the page (default 8080)")
+    parser.add_argument("--token", help="the token to require (default: generated if needed)")
+    parser.add_argument("--no-foxglove", action="store_true", help="no Foxglove bridge")
+    parser.add_argument("--foxglove-port", type=int, help="Foxglove bridge port (default 8765)")
+    parser.add_argument("--bag", type=Path, help="serve this recorded bag (no ROS graph)")
+    parser.add_argument("--trial", help="with --bag: the run to show (default: the last)")
+    opts = parser.parse_args(remove_ros_args(argv)[1:])
+    for name in ("port", "foxglove_port"):
+        value = getattr(opts, name)
+        if value is not None and not 0 <= value <= 65535:
+            parser.error(f"--{name.replace('_', '-')} must be 0..65535")
+    if opts.bag is not None:
+        host = opts.host or "127.0.0.1"
+        token = opts.token or (new_token() if needs_token(host) else None)
+        return serve_bag(opts.bag, host, 8080 if opts.port is None else opts.port, token, opts.trial)
+    given = {
+        "host": opts.host,
+        "port": opts.port,
+        "token": opts.token,
+        "foxglove": False if opts.no_foxglove else None,
+        "foxglove_port": opts.foxglove_port,
+    }
+    overrides = [Parameter(k, value=v) for k, v in given.items() if v is not None]
+
+    def make() -> ConsoleNode:
+        node = ConsoleNode(parameter_overrides=overrides)
+        say(node)
+        return node
+
+    return rosnode.spin(make, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
