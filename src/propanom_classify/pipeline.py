@@ -640,7 +640,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.map_file is not None and args.replay is None:
         parser.error("--map needs --replay BAG")
     try:
-        catalog.class_by_id(args.class_id)
+        catalog.class_name(args.class_id)  # a catalog class or an out-of-catalog fault
         detector = args.detector or default_detector(monitor_card)
         model = None if args.no_classifier else args.model
         if model is not None and not model.is_file():

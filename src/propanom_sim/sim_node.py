@@ -29,7 +29,15 @@ class SimNode(Node):
         super().__init__("propanom_sim", **kwargs)
         p = rosnode
         self.anomaly_class = p.declare(
-            self, "anomaly_class", 0, p.int_param("anomaly class id, 0 = nominal", 0, 24)
+            self,
+            "anomaly_class",
+            0,
+            p.int_param(
+                "anomaly class id: 0 = nominal, 1..24 the catalog, 100.. out-of-catalog faults "
+                "(catalog.NOVEL, for evaluation)",
+                0,
+                max(catalog.NOVEL_IDS),
+            ),
         )
         self.seed = p.declare(
             self,
@@ -109,6 +117,12 @@ class SimNode(Node):
                 return SetParametersResult(
                     successful=False, reason="trial_id must not contain whitespace"
                 )
+            if param.name == "anomaly_class" and not _known_class(param.value):
+                return SetParametersResult(
+                    successful=False,
+                    reason=f"anomaly_class {param.value} is neither a catalog class (0..24) "
+                    "nor an out-of-catalog fault (catalog.NOVEL_IDS)",
+                )
         for param in params:
             setattr(self, param.name, param.value)
             if param.name == "real_time_factor" and self._run is not None:
@@ -151,7 +165,7 @@ class SimNode(Node):
             rosnode.OK,
             f"running trial {trial_id}",
             trial_id=trial_id,
-            anomaly_class=catalog.CLASSES[self.anomaly_class],
+            anomaly_class=catalog.class_name(self.anomaly_class),
             seed=seed,
         )
 
@@ -219,6 +233,10 @@ class SimNode(Node):
                 if self.shutdown_when_done:
                     rosnode.wait_for_delivery(self)  # subscribers get the whole run first
                     self.context.try_shutdown()
+
+
+def _known_class(class_id: int) -> bool:
+    return 0 <= class_id < catalog.N_CLASSES or catalog.is_novel(class_id)
 
 
 def main(args: Sequence[str] | None = None) -> int:
