@@ -47,9 +47,7 @@ class FoxgloveBridge:
             self.channels[topic.name] = foxglove.Channel(
                 topic.name, schema=schema, message_encoding="cdr", context=self.context
             )
-        self.server = foxglove.start_server(
-            name=name, host=host, port=port, context=self.context
-        )
+        self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context)
         self.host = host
         self.port = int(self.server.port)
         self.forwarded = 0

@@ -195,9 +195,7 @@ class ConsoleModel:
         self.errors = 0
         self.last_error = ""
         self.decoders = {
-            topic: StreamDecoder(
-                interfaces.topic_by_name(topic).msgtype, self.store
-            )
+            topic: StreamDecoder(interfaces.topic_by_name(topic).msgtype, self.store)
             for topic in STREAMS
         }
         self.runs: dict[str, Run] = {}

@@ -302,7 +302,9 @@ def main(args: Sequence[str] | None = None) -> int:
     if opts.bag is not None:
         host = opts.host or "127.0.0.1"
         token = opts.token or (new_token() if needs_token(host) else None)
-        return serve_bag(opts.bag, host, 8080 if opts.port is None else opts.port, token, opts.trial)
+        return serve_bag(
+            opts.bag, host, 8080 if opts.port is None else opts.port, token, opts.trial
+        )
     given = {
         "host": opts.host,
         "port": opts.port,

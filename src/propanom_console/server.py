@@ -29,6 +29,7 @@ import ipaddress
 import json
 import logging
 import secrets
+import sys
 import threading
 import time
 from importlib import resources
@@ -83,6 +84,15 @@ def needs_token(host: str) -> bool:
 
 def new_token() -> str:
     return secrets.token_urlsafe(24)
+
+
+class _OneLine(logging.LoggerAdapter):
+    """aiohttp's request logger, one line per bad request instead of a traceback."""
+
+    def exception(self, msg, *args, exc_info=True, **kwargs) -> None:
+        error = exc_info if isinstance(exc_info, BaseException) else sys.exc_info()[1]
+        text = str(error).splitlines()[0] if error is not None and str(error) else ""
+        self.logger.warning("%s: %s", msg % args if args else msg, text or type(error).__name__)
 
 
 def _static(name: str) -> bytes:
@@ -184,7 +194,12 @@ class ConsoleServer:
         app.router.add_get("/static/{name}", self._asset)
         app.router.add_get("/ws", self._websocket)
         app.router.add_get("/api/state", self._state)
-        runner = web.AppRunner(app, access_log=None, handle_signals=False)
+        runner = web.AppRunner(
+            app,
+            access_log=None,
+            handle_signals=False,
+            logger=_OneLine(logging.getLogger("aiohttp.server"), {}),
+        )
         await runner.setup()
         try:
             site = web.TCPSite(runner, self.host, self.port, reuse_address=True)

@@ -1,0 +1,555 @@
+"""propanom-console: the model and its decoder (plain Python), the web server's security and
+flow (no ROS), the node, and the page in a real headless Chromium against a running graph."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import http.client
+import json
+import math
+import shutil
+import socket
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from propanom_console import model as cmodel
+from propanom_console.codec import StreamDecoder
+from propanom_console.model import ConsoleModel, load_messages
+from propanom_console.server import ConsoleServer, host_name, is_loopback, needs_token
+from propanom_sim import catalog, interfaces, sample_settings, simulate, telemetry
+from propanom_sim.instruments import ValveTelemetry
+
+REPO = Path(__file__).resolve().parents[1]
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMEDRIVER = shutil.which("chromedriver")
+
+
+def _strict(text: str):
+    """JSON as a browser parses it: NaN and Infinity are not JSON."""
+
+    def refuse(name):
+        raise ValueError(f"{name} in JSON")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+@pytest.fixture(scope="module")
+def encoded_run():
+    """A twin run of class 21 as the sim publishes it (CDR bytes), with valve telemetry."""
+    trial = simulate(sample_settings(class_id=21, seed=7))
+    return telemetry.encode_run(
+        trial,
+        "console-21-7",
+        seed=7,
+        settings={},
+        start_ns=1_800_000_000 * 10**9,
+        instruments=ValveTelemetry.from_trial(trial),
+    )
+
+
+def _telemetry(run, upto: int | None = None):
+    """(topic, CDR, time) of a run's TrialInfo, sensors and valves (up to sample ``upto``)."""
+    out = []
+    for topic, t, raw in run.messages():
+        if topic is interfaces.TRUTH:
+            continue
+        out.append((topic.name, raw, t))
+    if upto is not None:
+        out = out[: 1 + 2 * upto]
+    return out
+
+
+# -- the decoder ----------------------------------------------------------------------------
+def _store_msg(msgtype: str, **fields):
+    store = interfaces.typestore()
+    cls = store.types[msgtype]
+    header = store.types["std_msgs/msg/Header"](
+        stamp=store.types["builtin_interfaces/msg/Time"](sec=12, nanosec=5), frame_id="stand"
+    )
+    return cls(header=header, **fields)
+
+
+@pytest.mark.ros
+def test_the_decoder_reads_rclpy_bytes_as_the_typestore_does():
+    """Fast DDS leaves alignment padding uninitialised: the layouts compare strings and
+    lengths only, and every field equals the typestore's decoding of the same bytes."""
+    from rclpy.serialization import serialize_message
+
+    from propanom_msgs.msg import ClassProbabilities, OperatorState, ValveStates
+
+    store = interfaces.typestore()
+    raws = []
+    for i in range(60):
+        k = i % 5
+        raws.append(
+            serialize_message(
+                ClassProbabilities(
+                    trial_id="run-a" if i < 40 else "run-bb",
+                    sample_index=i,
+                    elapsed=i * 0.5,
+                    class_names=list(catalog.CLASSES),
+                    probabilities=list(np.linspace(0, 1, catalog.N_CLASSES) * (i % 7) / 7),
+                    predicted_class=k,
+                    predicted_name=catalog.CLASSES[k],
+                    confidence=0.25 * (i % 4),
+                    context_samples=i,
+                )
+            )
+        )
+    decoder = StreamDecoder(interfaces.CLASSIFICATION.msgtype)
+    batches = decoder.decode(raws)
+    assert sorted(int(i) for b in batches for i in b.index) == list(range(60))
+    assert decoder.slow <= 10, "one layout per (trial id, class name), not per message"
+    for b in batches:
+        for row, i in enumerate(b.index):
+            want = store.deserialize_cdr(raws[i], interfaces.CLASSIFICATION.msgtype)
+            assert b.template.trial_id == want.trial_id
+            assert b.template.predicted_name == want.predicted_name
+            assert b.columns["sample_index"][row] == want.sample_index
+            np.testing.assert_array_equal(b.columns["probabilities"][row], want.probabilities)
+            assert b.columns["confidence"][row] == want.confidence
+    # Valve states: the event arrays make one layout per count; empty arrays stay (n, 0).
+    raws = [
+        serialize_message(
+            ValveStates(
+                trial_id="run-a",
+                sample_index=i,
+                valve_names=list(catalog.VALVES),
+                commanded_open=[bool((i >> v) & 1) for v in range(5)],
+                position=[i / 100] * 5,
+                open_switch=[True, False, True, False, True],
+                closed_switch=[False] * 5,
+                event_elapsed=[i + 0.001 * e for e in range(i % 3)],
+                event_valve=[e for e in range(i % 3)],
+                event_kind=[6] * (i % 3),
+            )
+        )
+        for i in range(30)
+    ]
+    decoder = StreamDecoder(interfaces.VALVES.msgtype)
+    batches = decoder.decode(raws)
+    assert decoder.slow == 3
+    for b in batches:
+        for row, i in enumerate(b.index):
+            want = store.deserialize_cdr(raws[i], interfaces.VALVES.msgtype)
+            np.testing.assert_array_equal(b.columns["commanded_open"][row], want.commanded_open)
+            np.testing.assert_array_equal(b.columns["event_elapsed"][row], want.event_elapsed)
+            np.testing.assert_array_equal(b.columns["event_kind"][row], want.event_kind)
+            assert b.columns["event_kind"].shape[1] == len(want.event_kind)
+    raws = [
+        serialize_message(OperatorState(trial_id="r", sample_index=i, state=s, state_name=n))
+        for i, (s, n) in enumerate([(0, "nominal"), (-1, "unknown anomaly"), (21, "x")] * 3)
+    ]
+    batches = StreamDecoder(interfaces.STATE.msgtype).decode(raws)
+    states = {
+        int(b.columns["state"][r]): b.template.state_name
+        for b in batches
+        for r in range(len(b.index))
+    }
+    assert states == {0: "nominal", -1: "unknown anomaly", 21: "x"}
+
+
+def test_the_decoder_refuses_bytes_that_are_no_message():
+    with pytest.raises(ValueError, match="undecodable"):
+        StreamDecoder(interfaces.SENSORS.msgtype).decode([b"\x00\x01\x00\x00garbage"])
+
+
+# -- the model -------------------------------------------------------------------------------
+def test_snapshot_then_deltas_hold_every_sample_once(encoded_run):
+    model = ConsoleModel()
+    messages = _telemetry(encoded_run)
+    load_messages(model, messages[:101])  # TrialInfo and 50 samples
+    text, cursor = model.message(None)
+    snap = _strict(text)
+    assert snap["type"] == "snapshot" and snap["meta"]["trial_id"] == "console-21-7"
+    assert snap["meta"]["n_samples"] == catalog.N_SAMPLES
+    assert [r[0] for r in snap["streams"]["sensors"]] == list(range(50))
+    assert not model.has_news(cursor)
+    load_messages(model, messages[101:])
+    text, cursor = model.message(cursor)
+    delta = _strict(text)
+    assert delta["type"] == "delta"
+    got = sorted(r[0] for r in delta["streams"]["sensors"])
+    assert got == list(range(50, catalog.N_SAMPLES))
+    assert sorted(r[0] for r in delta["streams"]["valves"]) == list(range(50, catalog.N_SAMPLES))
+    # Values as the trial has them, SI units, in the row layout the page reads.
+    row = next(r for r in delta["streams"]["sensors"] if r[0] == 1000)
+    trial_values = telemetry.sensor_layout("console-21-7").decode(encoded_run.sensors[1000:1001])
+    np.testing.assert_allclose(row[3:], trial_values["values"][0])
+    assert math.isclose(row[1], 1000 * catalog.SAMPLE_PERIOD, rel_tol=1e-12)
+    assert delta["status"]["samples"] == catalog.N_SAMPLES
+    # The valve events the run carries are all there.
+    events = sum(len(r[6]) for r in snap["streams"]["valves"] + delta["streams"]["valves"])
+    assert events == len(ValveTelemetry.from_trial(simulate(sample_settings(21, 7))).event_kind)
+
+
+def test_a_new_trial_info_of_the_same_run_starts_a_new_page_run(encoded_run):
+    model = ConsoleModel()
+    load_messages(model, _telemetry(encoded_run, upto=20))
+    _, cursor = model.message(None)
+    load_messages(model, _telemetry(encoded_run, upto=5))  # a replay of the same run
+    snap = _strict(model.message(cursor)[0])
+    assert snap["type"] == "snapshot"
+    assert sorted(r[0] for r in snap["streams"]["sensors"]) == list(range(5))
+
+
+def _outputs(trial_id: str, n: int, *, nan_at: int = 30):
+    """(topic, CDR, time) of sensors with a NaN channel, detections and operator states."""
+    store = interfaces.typestore()
+    out = []
+    for i in range(n):
+        t = 10**18 + i * 10**9
+        values = np.full(7, 1.0e6)
+        if i >= nan_at:
+            values[2] = np.nan
+        frame = _store_msg(
+            interfaces.SENSORS.msgtype,
+            trial_id=trial_id,
+            sample_index=i,
+            elapsed=i * 0.5,
+            channel_names=list(catalog.CHANNELS),
+            values=values,
+        )
+        overall = 0.5 if i < 10 else 3.0
+        det = _store_msg(
+            interfaces.DETECTION.msgtype,
+            trial_id=trial_id,
+            sample_index=i,
+            elapsed=i * 0.5,
+            overall=overall,
+            anomalous=overall > 1,
+            window_sizes=np.array([1, 20], dtype=np.uint32),
+            window_strides=np.array([1, 1], dtype=np.uint32),
+            forward_backward=np.array([overall, overall]),
+            channel_names=list(catalog.CHANNELS),
+            per_channel=np.arange(7, dtype=float),
+            final=True,
+        )
+        state = 0 if i < 12 else (-1 if i < 20 else 21)
+        name = "nominal" if state == 0 else ("unknown anomaly" if state < 0 else "x21")
+        op = _store_msg(
+            interfaces.STATE.msgtype,
+            trial_id=trial_id,
+            sample_index=i,
+            elapsed=i * 0.5,
+            state=state,
+            state_name=name,
+            alarm=i >= 12,
+            alarm_fraction=1.5 if i >= 12 else 0.2,
+            first_alarm_elapsed=6.0 if i >= 12 else math.nan,
+            first_reported_class=21 if i >= 20 else 0,
+            first_report_elapsed=10.0 if i >= 20 else math.nan,
+            confidence=0.9,
+        )
+        for topic, msg in (
+            (interfaces.SENSORS, frame),
+            (interfaces.DETECTION, det),
+            (interfaces.STATE, op),
+        ):
+            out.append((topic.name, bytes(store.serialize_cdr(msg, topic.msgtype)), t))
+    return out
+
+
+def test_the_alarm_log_says_what_changed_and_nan_is_null():
+    model = ConsoleModel()
+    load_messages(model, _outputs("log-run", 40))
+    snap = _strict(model.message(None)[0])  # NaN readings went out as null
+    log = snap["streams"]["log"]
+    texts = [row[3] for row in log]
+    assert any(t.startswith("detector: F_ovr 3.00 > 1") for t in texts), texts
+    assert "state: unknown anomaly" in texts
+    assert "state: x21 (0.90)" in texts
+    assert any(t.startswith("ALARM latched") for t in texts)
+    assert "sensor fault: bottle_pressure has no valid reading" in texts
+    alarm = next(row for row in log if row[3].startswith("ALARM"))
+    assert alarm[1] == 12 and alarm[2] == cmodel.LOG_ALARM
+    rows = snap["streams"]["sensors"]
+    assert rows[35][3 + 2] is None and rows[35][3] == 1.0e6
+    state_rows = {r[0]: r for r in snap["streams"]["state"]}
+    assert state_rows[25][1] == 21 and state_rows[5][4] is None  # first alarm not yet: null
+
+
+def test_bad_bytes_are_counted_not_raised():
+    model = ConsoleModel()
+    model.submit(interfaces.SENSORS.name, b"\x00\x01\x00\x00\xff")
+    model.submit(interfaces.TRIAL.name, b"nonsense")
+    model.submit(interfaces.DIAGNOSTICS.name, b"")
+    model.submit("/not/ours", b"")
+    model.process()
+    assert model.errors == 3 and "undecodable" in model.last_error
+    assert model.current is None
+    assert _strict(model.message(None)[0])["type"] == "idle"
+
+
+def test_submit_is_cheap_and_bounded(monkeypatch):
+    """The graph's side is one append: 20k messages well under a second, and past the
+    bound the oldest are dropped (counted) rather than memory growing."""
+    monkeypatch.setattr(cmodel, "MAX_PENDING", 1000)
+    model = ConsoleModel()
+    start = time.perf_counter()
+    for _ in range(20_000):
+        model.submit(interfaces.SENSORS.name, b"x")
+    assert time.perf_counter() - start < 1.0
+    assert model.pending == 1000 and model.dropped == 19_000
+    assert model.received[interfaces.SENSORS.name] == 20_000
+
+
+# -- the server ------------------------------------------------------------------------------
+def test_loopback_and_token_rules():
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.4")
+    assert needs_token("0.0.0.0") and not needs_token("127.0.0.1")
+    assert host_name("127.0.0.1:8080") == "127.0.0.1" and host_name("[::1]:80") == "[::1]"
+    with pytest.raises(ValueError, match="needs a token"):
+        ConsoleServer(ConsoleModel(), host="0.0.0.0", port=0)
+
+
+@pytest.fixture
+def served(encoded_run):
+    model = ConsoleModel()
+    load_messages(model, _telemetry(encoded_run, upto=100))
+    server = ConsoleServer(model, port=0)
+    server.start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+def _request(port: int, method: str, path: str, headers: dict | None = None):
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    try:
+        conn.request(method, path, headers=headers or {})
+        response = conn.getresponse()
+        return (
+            response.status,
+            dict(response.getheaders()),
+            response.read().decode(errors="replace"),
+        )
+    finally:
+        conn.close()
+
+
+def _raw(port: int, data: bytes) -> str:
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
+        sock.sendall(data)
+        chunks = []
+        with contextlib.suppress(TimeoutError, ConnectionResetError):
+            while chunk := sock.recv(65536):
+                chunks.append(chunk)
+    return b"".join(chunks).decode(errors="replace")
+
+
+def test_the_page_its_assets_and_4xx_for_everything_else(served):
+    port = served.port
+    status, headers, body = _request(port, "GET", "/")
+    assert (
+        status == 200
+        and "<canvas" in body
+        and "default-src 'none'" in headers["Content-Security-Policy"]
+    )
+    assert "http" not in body.replace("http-equiv", ""), "no external asset in the page"
+    status, headers, js = _request(port, "GET", "/static/console.js")
+    assert status == 200 and headers["Content-Type"].startswith("application/javascript")
+    assert "http://" not in js and "https://" not in js, "no CDN, nothing fetched"
+    assert _request(port, "GET", "/static/console.css")[0] == 200
+    state = _strict(_request(port, "GET", "/api/state")[2])
+    assert state["type"] == "snapshot" and len(state["streams"]["sensors"]) == 100
+    for path in ("/nope", "/static/../server.py", "/static/%2e%2e%2fserver.py", "/static/x.js"):
+        status, _, body = _request(port, "GET", path)
+        assert status == 404, path
+    for method in ("POST", "PUT", "DELETE"):
+        status, _, body = _request(port, method, "/")
+        assert status == 405 and "Traceback" not in body
+    status, _, body = _request(port, "GET", "/", {"Host": "evil.example:8080"})
+    assert status == 403, "a loopback console answers loopback host names only"
+    status, _, body = _request(port, "GET", "/ws")
+    assert status == 400 and "Traceback" not in body
+    garbage = (
+        b"\x16\x03\x01\x02\x00\x01\x00\x01\xfc\x03\x03\r\n\r\n",  # TLS on the HTTP port
+        b"GET /" + b"a" * 20000 + b" HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n",
+        b"GARBAGE\r\n\r\n",
+        b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: abc\r\n\r\n",
+    )
+    for data in garbage:
+        reply = _raw(port, data)
+        assert reply.startswith("HTTP/1.") and " 400 " in reply.split("\r\n")[0], reply[:80]
+        assert "Traceback" not in reply and 'File "' not in reply
+    assert _request(port, "GET", "/")[0] == 200, "still serving"
+
+
+async def _ws_messages(url: str, n: int, timeout: float = 10.0, **kwargs):
+    import aiohttp
+
+    out = []
+    async with aiohttp.ClientSession() as session:
+        async with session.ws_connect(
+            url, timeout=aiohttp.ClientWSTimeout(ws_close=2), **kwargs
+        ) as ws:
+            deadline = time.monotonic() + timeout
+            while len(out) < n:
+                msg = await ws.receive(timeout=max(deadline - time.monotonic(), 0.01))
+                if msg.type != aiohttp.WSMsgType.TEXT:
+                    break
+                out.append(_strict(msg.data))
+    return out
+
+
+def test_websocket_snapshot_and_cross_origin_refused(served):
+    import aiohttp
+
+    url = f"ws://127.0.0.1:{served.port}/ws"
+    hello, snap = asyncio.run(_ws_messages(url, 2))
+    assert hello["type"] == "hello" and snap["type"] == "snapshot"
+    assert len(snap["streams"]["sensors"]) == 100
+
+    async def foreign():
+        async with aiohttp.ClientSession() as session:
+            await session.ws_connect(url, origin="http://evil.example")
+
+    with pytest.raises(aiohttp.WSServerHandshakeError) as exc:
+        asyncio.run(foreign())
+    assert exc.value.status == 403
+
+
+def test_the_page_is_read_only(served, encoded_run):
+    """Whatever a client sends is dropped: nothing reaches the model, the socket stays."""
+    import aiohttp
+
+    before = dict(served.model.received)
+
+    async def talk():
+        async with aiohttp.ClientSession() as session:
+            async with session.ws_connect(f"ws://127.0.0.1:{served.port}/ws") as ws:
+                await ws.receive(timeout=5)
+                await ws.send_str(json.dumps({"op": "set", "topic": "/propanom/state"}))
+                await ws.send_bytes(b"\x00" * 100)
+                msg = await ws.receive(timeout=5)  # the snapshot, then status once a second
+                msg2 = await ws.receive(timeout=5)
+                return msg.type, msg2.type
+
+    assert asyncio.run(talk()) == (aiohttp.WSMsgType.TEXT, aiohttp.WSMsgType.TEXT)
+    assert served.model.received == before
+
+
+def test_a_token_is_required_when_given(encoded_run):
+    import aiohttp
+
+    model = ConsoleModel()
+    server = ConsoleServer(model, port=0, token="s3cret-token")
+    server.start()
+    try:
+        port = server.port
+        assert _request(port, "GET", "/")[0] == 401
+        assert _request(port, "GET", "/static/console.js")[0] == 401
+        assert _request(port, "GET", "/?token=wrong")[0] == 401
+        status, headers, _ = _request(port, "GET", "/?token=s3cret-token")
+        assert status == 200 and "propanom_console_token=s3cret-token" in headers["Set-Cookie"]
+        assert "HttpOnly" in headers["Set-Cookie"] and "SameSite=Strict" in headers["Set-Cookie"]
+        cookie = {"Cookie": "propanom_console_token=s3cret-token"}
+        assert _request(port, "GET", "/static/console.js", cookie)[0] == 200
+        bearer = {"Authorization": "Bearer s3cret-token"}
+        assert _request(port, "GET", "/api/state", bearer)[0] == 200
+        with pytest.raises(aiohttp.WSServerHandshakeError):
+            asyncio.run(_ws_messages(f"ws://127.0.0.1:{port}/ws", 1))
+        got = asyncio.run(_ws_messages(f"ws://127.0.0.1:{port}/ws?token=s3cret-token", 1))
+        assert got[0]["type"] == "hello"
+        assert server.url.endswith("/?token=s3cret-token")
+    finally:
+        server.stop()
+
+
+def test_a_stalled_client_holds_up_neither_the_feed_nor_other_clients(encoded_run):
+    """One client never reads: the feeding thread's submits stay O(1), another client gets
+    every sample, and the stalled one is closed once its socket takes nothing for a while."""
+    import aiohttp
+
+    model = ConsoleModel()
+    server = ConsoleServer(model, port=0, send_timeout_s=2.0)
+    server.start()
+    messages = _telemetry(encoded_run)
+    url = f"ws://127.0.0.1:{server.port}/ws"
+    stalled = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # before the window
+        stalled.settimeout(10)
+        stalled.connect(("127.0.0.1", server.port))
+        stalled.sendall(
+            b"GET /ws HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\n"
+            b"Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+            b"Sec-WebSocket-Version: 13\r\n\r\n"
+        )
+        deadline = time.monotonic() + 10
+        while server.clients < 1 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert server.clients == 1
+
+        seen: set[int] = set()
+
+        async def reader():
+            async with aiohttp.ClientSession() as session:
+                async with session.ws_connect(url) as ws:
+                    end = time.monotonic() + 60
+                    while len(seen) < catalog.N_SAMPLES and time.monotonic() < end:
+                        msg = await ws.receive(timeout=10)
+                        if msg.type != aiohttp.WSMsgType.TEXT:
+                            break
+                        data = _strict(msg.data)
+                        for row in (data.get("streams") or {}).get("sensors", []):
+                            seen.add(row[0])
+
+        worst = 0.0
+
+        def feed():
+            nonlocal worst
+            time.sleep(0.5)
+            for topic, raw, t in messages:
+                start = time.perf_counter()
+                model.submit(topic, raw, t)
+                worst = max(worst, time.perf_counter() - start)
+                time.sleep(0.0001)
+
+        feeder = threading.Thread(target=feed)
+        feeder.start()
+        asyncio.run(reader())
+        feeder.join(30)
+        assert seen == set(range(catalog.N_SAMPLES)), "the reading client got every sample"
+        assert worst < 0.05, f"a submit took {worst * 1e3:.1f} ms"
+    finally:
+        stalled.close()
+        server.stop()
+
+
+def test_a_client_whose_socket_takes_nothing_is_closed(encoded_run):
+    """The sender waits at most send_timeout_s for a socket to take a message, then closes
+    it (policy violation, "too slow"): a dead or frozen browser costs one task, for a while."""
+    model = ConsoleModel()
+    load_messages(model, _telemetry(encoded_run, upto=10))
+    server = ConsoleServer(model, port=0, send_timeout_s=0.2)
+
+    class Frozen:
+        closed = False
+        sent = 0
+        code = None
+
+        async def send_str(self, text):
+            self.sent += 1
+            if self.sent > 1:  # takes the hello, then nothing
+                await asyncio.sleep(3600)
+
+        async def close(self, code, message):
+            self.closed, self.code = True, code
+
+    ws = Frozen()
+
+    async def main():
+        server._news = asyncio.Condition()
+        await asyncio.wait_for(server._send_loop(ws), 5.0)
+
+    asyncio.run(main())
+    assert ws.closed and ws.code == 1008 and server.closed_slow == 1
