@@ -36,6 +36,7 @@ def test_outcome_names_what_came_first_after_the_fault():
     # An alarm before the fault's start is no detection of it.
     o = outcome(assessment({10: UNKNOWN}), start)
     assert o["alarmed"] is False and o["first"] == "early"
+    assert all(type(v) in (bool, int, str, type(None)) for v in o.values())  # JSON-safe
 
 
 def test_summary_shares_are_of_the_alarmed_runs():

@@ -43,7 +43,7 @@ def outcome(a: Assessment, start_s: float) -> dict:
     fault" or "unknown") and the channel named."""
     times = catalog.sample_times()
     raised = np.flatnonzero(a.alarm)
-    early = bool(raised.size) and times[raised[0]] < (start_s if np.isfinite(start_s) else 0.0)
+    early = bool(raised.size) and bool(times[raised[0]] < (start_s if np.isfinite(start_s) else 0))
     alarmed = bool(raised.size) and not early
     shown = a.state[a.alarm]
     classes = shown[shown > 0]
@@ -63,7 +63,7 @@ def outcome(a: Assessment, start_s: float) -> dict:
         "first": first,
         "class": int(classes[0]) if classes.size else 0,
         "channel": catalog.CHANNELS[channel] if channel >= 0 else None,
-        "ends_unknown": alarmed and int(a.state[-1]) == UNKNOWN,
+        "ends_unknown": bool(alarmed and int(a.state[-1]) == UNKNOWN),
     }
 
 
@@ -188,8 +188,8 @@ def _main(args: argparse.Namespace) -> int:
     summary = summarize(rows)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "novel-eval.json").write_text(json.dumps({"rows": rows, **summary}, indent=1))
     (out / "novel-eval.md").write_text(table(summary))
+    (out / "novel-eval.json").write_text(json.dumps({"rows": rows, **summary}, indent=1))
     print(table(summary))
     return 0
 
