@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -48,13 +49,10 @@ def _graph(ros_context, executor, path, context="window"):
 
     from propanom_classify.node import ClassifierNode
 
-    node = ClassifierNode(
-        context=ros_context,
-        parameter_overrides=[
-            Parameter("model_file", value=str(path)),
-            Parameter("context", value=context),
-        ],
-    )
+    overrides = [Parameter("context", value=context)]
+    if path is not None:  # None: no model_file given
+        overrides.append(Parameter("model_file", value=str(path)))
+    node = ClassifierNode(context=ros_context, parameter_overrides=overrides)
     probe = Node("probe", context=ros_context)
     got = {"probs": [], "diag": []}
     topic = interfaces.CLASSIFICATION
@@ -88,7 +86,7 @@ def test_one_probability_message_per_sample_equal_to_batch(
         interfaces.TRIAL.msg_class(), interfaces.TRIAL.name, interfaces.TRIAL.qos.to_rclpy()
     )
     trial_pub.publish(info)
-    spin_until(lambda: "c1" in node._expected, what="the classifier to get the TrialInfo")
+    spin_until(lambda: "c1" in node.expected, what="the classifier to get the TrialInfo")
     for i in range(N_SAMPLES):
         pub.publish(_frame("c1", i, x[i]))
         executor.spin_once(timeout_sec=0.01)
@@ -105,7 +103,7 @@ def test_one_probability_message_per_sample_equal_to_batch(
     assert msgs[5].header.stamp.sec == 2005
 
 
-def test_bad_frames_give_no_probabilities_and_an_error(
+def test_bad_frames_give_no_probabilities_and_a_warning(
     ros_context, executor, spin_until, model_file
 ):
     path, _model = model_file
@@ -128,7 +126,72 @@ def test_bad_frames_give_no_probabilities_and_an_error(
     assert len(indices) == 37
     after_gap = next(m for m in got["probs"] if m.sample_index == 31)
     assert after_gap.context_samples == 1, "the window restarts after a gap"
-    errors = [s.message for s in got["diag"] if s.level == bytes([rosnode.ERROR])]
+    warnings = [s.message for s in got["diag"] if s.level == bytes([rosnode.WARN])]
     for needle in ("sample 10", "sample 20", "sample 31"):
-        assert any(needle in e for e in errors), f"no ERROR for {needle}: {errors}"
+        assert any(needle in e for e in warnings), f"no WARN for {needle}: {warnings}"
+    assert node.health.errors == 3
+    assert node.context.ok()
+
+
+@pytest.mark.parametrize("how", ["unset", "not-a-model"])
+def test_without_a_model_the_node_stays_in_error_until_one_is_set(
+    ros_context, executor, spin_until, model_file, tmp_path, how
+):
+    """Issue 12: a node that cannot work must not turn OK on its own, and says why."""
+    path, _model = model_file
+    bad = None
+    if how == "not-a-model":
+        bad = tmp_path / "notes.pt"
+        bad.write_text("not a model")
+    node, pub, got = _graph(ros_context, executor, bad)
+    spin_until(lambda: pub.get_subscription_count() >= 1, what="the classifier to subscribe")
+    pub.publish(_frame("e1", 0, np.full(7, 1e5)))
+    end = time.monotonic() + 3.0  # longer than the 2 s a bad input is held
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+    assert len(got["diag"]) >= 2, "the status is published once a second"
+    assert {s.level for s in got["diag"]} == {bytes([rosnode.ERROR])}, got["diag"]
+    why = "is not set" if how == "unset" else "notes.pt"
+    assert all("no model loaded" in s.message and why in s.message for s in got["diag"])
+    assert node.frames_received == 1 and not got["probs"]
+
+    refused = node.set_parameters([Parameter("model_file", value=str(tmp_path / "none.pt"))])
+    assert not refused[0].successful and "none.pt" in refused[0].reason
+    assert node.diagnostics.level == rosnode.ERROR and node.live is None
+
+    assert node.set_parameters([Parameter("model_file", value=str(path))])[0].successful
+    spin_until(
+        lambda: got["diag"][-1].level == bytes([rosnode.OK]), what="an OK status once loaded"
+    )
+    x = np.random.default_rng(5).normal(1e5, 2e4, size=(30, 7))
+    for i in range(30):
+        pub.publish(_frame("e2", i, x[i]))
+        executor.spin_once(timeout_sec=0.01)
+    spin_until(lambda: len(got["probs"]) >= 30, timeout=20, what="30 messages")
+    assert [m.sample_index for m in got["probs"]] == list(range(30))
+
+
+def test_a_repeated_or_stale_sample_is_ignored_and_the_window_goes_on(
+    ros_context, executor, spin_until, model_file
+):
+    path, model = model_file
+    x = np.random.default_rng(6).normal(1e5, 2e4, size=(40, 7))
+    node, pub, got = _graph(ros_context, executor, path)
+    spin_until(lambda: pub.get_subscription_count() >= 1, what="the classifier to subscribe")
+    for i in range(40):
+        # 31: finite as float64, not as the float32 the model computes in
+        pub.publish(_frame("c3", i, np.full(7, 1e300) if i == 31 else x[i]))
+        if i == 20:
+            pub.publish(_frame("c3", 20, x[20]))  # repeated
+            pub.publish(_frame("c3", 5, x[5]))  # stale
+        executor.spin_once(timeout_sec=0.01)
+    spin_until(lambda: len(got["probs"]) >= 39, timeout=20, what="39 messages")
+    executor.spin_once(timeout_sec=0.2)
+    msgs = got["probs"]
+    assert [m.sample_index for m in msgs] == [i for i in range(40) if i != 31]
+    expected = model.predict_proba(x[None])[0]
+    probs = np.array([m.probabilities for m in msgs])
+    np.testing.assert_allclose(probs[:31], expected[:31], rtol=1e-5, atol=1e-6)
+    assert msgs[31].context_samples == 1, "the window restarts after the refused sample"
+    assert node.health.errors == 3
     assert node.context.ok()

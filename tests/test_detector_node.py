@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -49,13 +50,13 @@ def _info(trial_id: str, n: int):
 
 
 def _graph(ros_context, executor, path):
+    """The node (``path`` None: no detector_file given) and a probe with its publishers."""
     from rclpy.node import Node
 
     from propanom_detect.node import DetectorNode
 
-    det_node = DetectorNode(
-        context=ros_context, parameter_overrides=[Parameter("detector_file", value=str(path))]
-    )
+    overrides = [] if path is None else [Parameter("detector_file", value=str(path))]
+    det_node = DetectorNode(context=ros_context, parameter_overrides=overrides)
     probe = Node("probe", context=ros_context)
     got = {"final": [], "provisional": [], "diag": []}
     for key, topic in (
@@ -125,7 +126,7 @@ def test_a_run_without_trial_info_still_gets_every_final(
     )
 
 
-def test_bad_input_gives_error_diagnostic_and_node_keeps_running(
+def test_bad_input_gives_a_warning_and_node_keeps_running(
     ros_context, executor, spin_until, detector_file
 ):
     path, _det, base = detector_file
@@ -148,9 +149,11 @@ def test_bad_input_gives_error_diagnostic_and_node_keeps_running(
             sensors.publish(_frame("t2", 99, values))  # a repeated sample
         executor.spin_once(timeout_sec=0.01)
     spin_until(lambda: len(got["final"]) >= N_SAMPLES, timeout=20, what=f"{N_SAMPLES} finals")
-    errors = [s.message for s in got["diag"] if s.level == bytes([rosnode.ERROR])]
+    warnings = [s.message for s in got["diag"] if s.level == bytes([rosnode.WARN])]
     for needle in ("sample 30", "sample 50", "sample 71", "sample 99"):
-        assert any(needle in e for e in errors), f"no ERROR diagnostic for {needle}: {errors}"
+        assert any(needle in e for e in warnings), f"no WARN diagnostic for {needle}: {warnings}"
+    assert node.health.errors == 4
+    assert {kv.key: kv.value for kv in got["diag"][-1].values}["errors"] == "4"
     finals = got["final"]
     assert [m.sample_index for m in finals] == list(range(N_SAMPLES))
     assert math.isnan(finals[30].overall) and math.isnan(finals[70].overall)
@@ -185,3 +188,46 @@ def test_stalled_input_raises_a_warning(ros_context, executor, spin_until, detec
         timeout=5,
         what="a WARN diagnostic about the stalled input",
     )
+
+
+def _spin_for(executor, seconds: float) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+
+
+@pytest.mark.parametrize("how", ["unset", "not-a-detector"])
+def test_without_a_detector_the_node_stays_in_error_until_one_is_set(
+    ros_context, executor, spin_until, detector_file, tmp_path, how
+):
+    """Issue 12: a node that cannot work must not turn OK on its own, and says why."""
+    path, _det, base = detector_file
+    bad = None
+    if how == "not-a-detector":
+        bad = tmp_path / "notes.npz"
+        bad.write_text("not a detector")
+    node, pubs, got = _graph(ros_context, executor, bad)
+    spin_until(lambda: pubs[interfaces.SENSORS.name].get_subscription_count() >= 1, what="match")
+    pubs[interfaces.SENSORS.name].publish(_frame("e1", 0, base[0, 0].repeat(len(CHANNELS))))
+    _spin_for(executor, 3.0)  # longer than the 2 s a bad input is held
+    assert len(got["diag"]) >= 2, "the status is published once a second"
+    assert {s.level for s in got["diag"]} == {bytes([rosnode.ERROR])}, got["diag"]
+    why = "is not set" if how == "unset" else "notes.npz"
+    assert all("no detector loaded" in s.message and why in s.message for s in got["diag"])
+    assert node.frames_received == 1 and not got["final"]
+
+    refused = node.set_parameters([Parameter("detector_file", value=str(tmp_path / "none"))])
+    assert not refused[0].successful and "none" in refused[0].reason
+    assert node.diagnostics.level == rosnode.ERROR and node.stream is None
+
+    assert node.set_parameters([Parameter("detector_file", value=str(path))])[0].successful
+    spin_until(
+        lambda: got["diag"][-1].level == bytes([rosnode.OK]), what="an OK status once loaded"
+    )
+    pubs[interfaces.TRIAL.name].publish(_info("e2", N_SAMPLES))
+    executor.spin_once(timeout_sec=0.1)
+    for i in range(N_SAMPLES):
+        pubs[interfaces.SENSORS.name].publish(_frame("e2", i, base[0, i].repeat(len(CHANNELS))))
+        executor.spin_once(timeout_sec=0.01)
+    spin_until(lambda: len(got["final"]) >= N_SAMPLES, timeout=20, what=f"{N_SAMPLES} finals")
+    assert [m.sample_index for m in got["final"]] == list(range(N_SAMPLES))

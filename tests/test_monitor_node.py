@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -117,7 +118,7 @@ def _graph(ros_context, executor, card):
 def _publish_run(executor, spin_until, node, pubs, run, replace=None):
     """Publish a run's TrialInfo, then sensors and valves (valves first on odd samples)."""
     pubs[interfaces.TRIAL.name].publish(run.trial_info)
-    spin_until(lambda: run.trial_id in node._expected, what="the monitor to get the TrialInfo")
+    spin_until(lambda: run.trial_id in node.expected, what="the monitor to get the TrialInfo")
     replace = replace or {}
     for i in range(run.n_samples):
         sensors, valves, _ = run.sample(i)
@@ -135,7 +136,8 @@ def _states(got, trial_id):
 
 
 def _errors(got):
-    return [s.message for s in got["diag"] if s.level == bytes([rosnode.ERROR])]
+    """What the node said about bad input (WARN) or faults (ERROR)."""
+    return [s.message for s in got["diag"] if s.level[0] in (rosnode.WARN, rosnode.ERROR)]
 
 
 def test_one_state_per_sample_equal_to_assess(
@@ -176,7 +178,7 @@ def test_one_state_per_sample_equal_to_assess(
     assert not _errors(got), _errors(got)
 
 
-def test_bad_input_gives_an_error_and_the_next_trial_runs_through(
+def test_bad_input_gives_a_warning_and_the_next_trial_runs_through(
     ros_context, executor, spin_until, card, trial, expected
 ):
     from rclpy.serialization import deserialize_message, serialize_message
@@ -244,20 +246,29 @@ def _first_samples(run, n):
     )
 
 
-def test_a_card_that_does_not_load_keeps_the_node_in_error(ros_context, tmp_path):
-    from propanom_classify.monitor_node import MonitorNode
+@pytest.mark.parametrize("how", ["missing", "not-a-card"])
+def test_a_card_that_does_not_load_keeps_the_node_in_error_until_one_is_set(
+    ros_context, executor, spin_until, card, tmp_path, how
+):
+    """Issue 12: a node that cannot work must not turn OK on its own, and says why."""
+    bad = tmp_path / "none.json"
+    if how == "not-a-card":
+        bad.write_text("{}")
+    node, _pubs, got = _graph(ros_context, executor, bad)
+    assert node.live is None
+    end = time.monotonic() + 3.0  # longer than the 2 s a bad input is held
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+    assert len(got["diag"]) >= 2, "the status is published once a second"
+    assert {s.level for s in got["diag"]} == {bytes([rosnode.ERROR])}, got["diag"]
+    assert all("no monitor loaded" in s.message for s in got["diag"])
+    assert all("none.json" in s.message for s in got["diag"]), "the message names the card"
 
-    node = MonitorNode(
-        context=ros_context,
-        parameter_overrides=[Parameter("monitor_card", value=str(tmp_path / "none.json"))],
+    assert node.set_parameters([Parameter("monitor_card", value=str(card))])[0].successful
+    spin_until(
+        lambda: got["diag"][-1].level == bytes([rosnode.OK]), what="an OK status once loaded"
     )
-    try:
-        assert node.live is None
-        assert node.diagnostics.level == rosnode.ERROR
-        assert "no monitor loaded" in node.diagnostics.message
-        assert "none.json" in node.diagnostics.message
-    finally:
-        node.destroy_node()
+    assert node.live is not None
 
 
 def test_pipeline_summary_carries_the_operator_state(ros_context, card, tmp_path):

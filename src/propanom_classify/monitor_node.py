@@ -9,10 +9,12 @@ A sample's inputs are its SensorFrame (channels matched by name onto ``catalog.C
 and the valve features of its ValveStates (``telemetry.ValveFeatureStream``). The two are
 paired by (trial id, sample index), whichever arrives first, in a bounded buffer. A new trial
 id starts a new run. Bad input (NaN/inf, a channel list that is not the catalog's, valve
-states without limit-switch telemetry, a gap, a repeated sample) gives an ERROR on
-/diagnostics naming the trial and sample and no state for that sample; the node goes on
-(the detector sees the skipped samples as unavailable, the classifier's window restarts, a
-latched alarm stays). A monitor card that cannot be loaded leaves the node in ERROR.
+states without limit-switch telemetry or with malformed events, a gap, a repeated sample) is
+counted and reported on /diagnostics (WARN, ``last_error``) naming the trial and sample, and
+gives no state for that sample; the node goes on (the detector sees the skipped samples as
+unavailable, the classifier's window restarts, a latched alarm stays). A monitor card that
+cannot be loaded leaves the node in ERROR, saying why, until ``monitor_card`` is set at run
+time to one that loads.
 """
 
 from __future__ import annotations
@@ -22,7 +24,6 @@ import time
 from collections.abc import Sequence
 
 import numpy as np
-from rclpy.node import Node
 
 from propanom_sim import catalog, interfaces, rosnode, telemetry
 
@@ -31,6 +32,7 @@ from propanom_sim import catalog, interfaces, rosnode, telemetry
 MAX_PENDING = interfaces.SAMPLE_QOS.depth
 UNKNOWN_NAME = "unknown anomaly"
 _ULLAGE = catalog.CHANNELS.index("ullage_pressure")
+_EVENT_KINDS = {int(kind) for kind in catalog.ValveEvent}
 
 
 def state_name(state: int) -> str:
@@ -38,62 +40,26 @@ def state_name(state: int) -> str:
     return UNKNOWN_NAME if state < 0 else catalog.CLASSES[state]
 
 
-class MonitorNode(Node):
+class MonitorNode(rosnode.SensorNode):
     """Thin adapter from SensorFrame + ValveStates to OperatorState around a LiveMonitor."""
 
     def __init__(self, **kwargs) -> None:
         from propanom_classify import monitor
 
-        super().__init__("propanom_monitor", **kwargs)
-        self.monitor_card = rosnode.declare(
-            self,
-            "monitor_card",
-            str(monitor.DEFAULT_CARD),
-            rosnode.str_param("monitor card (JSON: model, detector, alarm rules)", read_only=True),
-        )
+        super().__init__("propanom_monitor", "monitor", **kwargs)
         self.threads = rosnode.declare(
             self,
             "threads",
             1,
-            rosnode.int_param("torch CPU threads (1 keeps per-sample latency steady)", 1, 256),
-        )
-        self.stall_periods = rosnode.declare(
-            self,
-            "stall_periods",
-            10,
             rosnode.int_param(
-                "WARN after this many sample periods without a sensor frame", 1, 10**6
+                "torch CPU threads (1 keeps per-sample latency steady)", 1, 256, read_only=True
             ),
         )
-        self.diagnostics = rosnode.Diagnostics(self, "monitor")
         self.monitor = None
         self.live = None
-        try:
-            import torch
-
-            torch.set_num_threads(self.threads)
-            if not self.monitor_card:
-                raise ValueError("parameter monitor_card is not set")
-            self.monitor = monitor.load_monitor(
-                self.monitor_card, say=lambda text: self.get_logger().info(text)
-            )
-            self.live = self.monitor.live(catalog.N_SAMPLES)
-        except (OSError, ValueError, RuntimeError, KeyError, TypeError) as exc:
-            self.monitor = None
-            self.diagnostics.update(rosnode.ERROR, f"no monitor loaded: {exc}")
-
         topic = interfaces.STATE
         self._msg_class = topic.msg_class()
         self._pub = self.create_publisher(self._msg_class, topic.name, topic.qos.to_rclpy())
-        for source, callback in (
-            (interfaces.SENSORS, self._on_sensors),
-            (interfaces.VALVES, self._on_valves),
-            (interfaces.TRIAL, self._on_trial),
-        ):
-            self.create_subscription(
-                source.msg_class(), source.name, callback, source.qos.to_rclpy()
-            )
-        self._expected: dict[str, int] = {}
         self._sensors: dict[tuple[str, int], object] = {}
         self._valves: dict[tuple[str, int], object] = {}
         self._features = telemetry.ValveFeatureStream()
@@ -102,22 +68,35 @@ class MonitorNode(Node):
         self._first_alarm = math.nan
         self._first_class = 0
         self._first_report = math.nan
-        self._order: np.ndarray | None = None
-        self._order_for: tuple[str, ...] = ()
-        self.frames_received = 0
+        self._order = rosnode.ChannelOrder(catalog.CHANNELS)
+        self._state = 0
         self.valves_received = 0
         self.published = 0
-        self._cost_s: list[float] = []
-        self.health = None
-        if self.monitor is not None:
-            self.health = rosnode.InputMonitor(self, self.diagnostics, self.stall_periods)
-            self.diagnostics.update(
-                rosnode.OK,
-                "waiting for sensor frames and valve states",
-                monitor_card=self.monitor_card,
-                threads=self.threads,
-                inputs=len(monitor.ALL_INPUTS),
-            )
+        self.file_parameter(
+            "monitor_card",
+            "monitor card (JSON: model, detector, alarm rules)",
+            "monitor",
+            self._load_card,
+            default=str(monitor.DEFAULT_CARD),
+            ready="waiting for sensor frames and valve states",
+        )
+        # Subscribed once the card is loaded: a first-use detector refit delays the run.
+        self.subscribe_inputs((interfaces.VALVES, self._on_valves))
+
+    def _load_card(self, path: str) -> dict:
+        import torch
+
+        from propanom_classify import monitor
+
+        torch.set_num_threads(self.threads)
+        try:
+            loaded = monitor.load_monitor(path, say=lambda text: self.get_logger().info(text))
+        except (KeyError, TypeError) as exc:  # JSON, but not a card
+            raise ValueError(f"{path}: not a monitor card ({type(exc).__name__}: {exc})") from None
+        self.monitor = loaded
+        self.live = self.monitor.live(catalog.N_SAMPLES)
+        self._trial_id = None  # the next sample starts a run with this card
+        return {"threads": self.threads, "inputs": len(monitor.ALL_INPUTS)}
 
     def exit_counts(self) -> str:
         """Messages received and states published (logged when the node exits)."""
@@ -127,30 +106,22 @@ class MonitorNode(Node):
         )
 
     # -- callbacks ------------------------------------------------------------------------
-    def _on_trial(self, info) -> None:
-        self._expected[info.trial_id] = int(info.n_samples)
-        if info.sample_period > 0 and self.health is not None:
-            self.health.period = float(info.sample_period)
-
-    def _on_sensors(self, frame) -> None:
-        self.frames_received += 1
-        if self.live is None:
-            return
-        self.health.frame()
+    def on_frame(self, frame) -> None:
         self._arrive(frame, self._sensors, self._valves, sensors_first=True)
 
     def _on_valves(self, msg) -> None:
         self.valves_received += 1
-        if self.live is None:
-            return
-        self._arrive(msg, self._valves, self._sensors, sensors_first=False)
+        if self.loaded:
+            check_valves(msg)
+            self._arrive(msg, self._valves, self._sensors, sensors_first=False)
 
     def _arrive(self, msg, mine: dict, other: dict, *, sensors_first: bool) -> None:
         """Pair a message with its other half by (trial id, sample index), or keep it."""
         key = (msg.trial_id, int(msg.sample_index))
         if msg.trial_id == self._trial_id and key[1] < self._next:
-            self._error(key, "repeated or out-of-order sample; ignored")
-            return
+            raise ValueError("repeated or out-of-order sample; ignored")
+        if key in mine:
+            raise ValueError("repeated sample; ignored")
         half = other.pop(key, None)
         if half is None:
             mine[key] = msg
@@ -169,48 +140,46 @@ class MonitorNode(Node):
         trial_id, i = frame.trial_id, int(frame.sample_index)
         if trial_id != self._trial_id:
             self._start_trial(trial_id, i)
+        if i >= self.live.end:
+            raise ValueError(f"past the run's {self.live.end} samples; no state")
         if i > self._next:
             self._error(
                 (trial_id, i), f"gap: samples {self._missing(trial_id, i)}, no state for them"
             )
         self._next = i + 1
-        x, why = self._inputs(frame, valves)
-        if x is None:
-            self._error((trial_id, i), f"{why}; no state")
-            return
-        try:
-            state, proba, fraction, alarm = self.live.push(i, x)
-        except ValueError as exc:
-            self._error((trial_id, i), f"{exc}; no state")
-            return
+        x = self._inputs(frame, valves)
+        state, proba, fraction, alarm = self.live.push(i, x)
         self._publish(frame, state, proba, fraction, alarm)
-        if i == self._expected.get(trial_id, -1) - 1:
+        if i == self.expected.get(trial_id, -1) - 1:
             self.health.active = False  # the run is over: silence is not a stall
-        self._cost_s.append(time.perf_counter() - start)
-        if len(self._cost_s) >= 200:
-            cost = np.array(self._cost_s) * 1e3
-            self.diagnostics.set_values(
-                cost_p50_ms=f"{np.percentile(cost, 50):.2f}",
-                cost_p99_ms=f"{np.percentile(cost, 99):.2f}",
-                frames_received=self.frames_received,
-                valves_received=self.valves_received,
-                published=self.published,
-                trial_id=trial_id,
-                state=state_name(state),
-            )
-            self._cost_s.clear()
+        self._state = state
+        self.record_cost(time.perf_counter() - start)
+
+    def cost_values(self, cost_s: np.ndarray) -> dict:
+        return {
+            **super().cost_values(cost_s),
+            "valves_received": self.valves_received,
+            "published": self.published,
+            "trial_id": self._trial_id,
+            "state": state_name(self._state),
+        }
 
     def _start_trial(self, trial_id: str, first: int) -> None:
-        """A new run from sample ``first``: fresh streams; what was pending for others dropped.
+        """A new run from sample ``first``: fresh streams; the last run's unpaired halves dropped.
 
-        A node that joins a run late starts at its first sample (the detector sees the
-        earlier ones as unavailable), as the classifier node does.
+        Halves of other runs stay: on the other topic they may have overtaken the end of the
+        last run. A node that joins a run late starts at its first sample (the detector sees
+        the earlier ones as unavailable), as the classifier node does.
         """
+        old = self._trial_id
+        lost = sorted({k[1] for p in (self._sensors, self._valves) for k in p if k[0] == old})
         for pending in (self._sensors, self._valves):
-            for key in [k for k in pending if k[0] != trial_id]:
+            for key in [k for k in pending if k[0] == old]:
                 del pending[key]
+        if lost:
+            self._error((old, lost[0]), f"{len(lost)} sample(s) never paired; no state for them")
         self._trial_id = trial_id
-        self.live = self.monitor.live(self._expected.get(trial_id, catalog.N_SAMPLES))
+        self.live = self.monitor.live(self.expected.get(trial_id, catalog.N_SAMPLES))
         self._features.reset()
         self._next = first
         self._first_alarm = math.nan
@@ -236,41 +205,22 @@ class MonitorNode(Node):
             parts.append(f"nothing for {_span(lacks['both'])}")
         return f"{self._next}..{i - 1} missing ({', '.join(parts)})"
 
-    def _channel_order(self, names: Sequence[str]) -> np.ndarray | None:
-        """Column order that maps a frame's channels onto catalog.CHANNELS (None: mismatch)."""
-        names = tuple(names)
-        if names != self._order_for:
-            self._order_for = names
-            if sorted(names) == sorted(catalog.CHANNELS) and len(set(names)) == len(names):
-                self._order = np.array([names.index(c) for c in catalog.CHANNELS])
-            else:
-                self._order = None
-        return self._order
-
-    def _inputs(self, frame, valves) -> tuple[np.ndarray | None, str]:
-        """The (33,) monitor inputs of a sample, or None and why not."""
-        order = self._channel_order(frame.channel_names)
-        if order is None:
-            missing = sorted(set(catalog.CHANNELS) - set(frame.channel_names))
-            return None, (
-                f"channels {list(frame.channel_names)} are not {list(catalog.CHANNELS)}"
-                f" (missing {missing})"
-            )
+    def _inputs(self, frame, valves) -> np.ndarray:
+        """The (33,) monitor inputs of a sample; ValueError saying why there are none."""
+        order = self._order(frame.channel_names)
         values = np.asarray(frame.values, dtype=np.float64)
         if len(values) != len(order):
-            return None, f"{len(values)} values for {len(order)} channels"
+            raise ValueError(f"{len(values)} values for {len(order)} channels; no state")
         sensors = values[order]
-        if tuple(valves.valve_names) != catalog.VALVES:
-            return None, f"valves {list(valves.valve_names)} are not {list(catalog.VALVES)}"
         features = None
         if np.isfinite(sensors[_ULLAGE]):  # the valve history goes on past other bad channels
             features = self._features.push(valves, float(sensors[_ULLAGE]))
             if features is None:
-                return None, "valve states without limit-switch telemetry"
+                raise ValueError("valve states without limit-switch telemetry; no state")
         if not np.isfinite(sensors).all():
             bad = [c for c, v in zip(catalog.CHANNELS, sensors, strict=True) if not np.isfinite(v)]
-            return None, f"non-finite values in {bad}"
-        return np.concatenate([sensors, features]), ""
+            raise ValueError(f"non-finite values in {bad}; no state")
+        return np.concatenate([sensors, features])
 
     # -- output ---------------------------------------------------------------------------
     def _publish(self, frame, state: int, proba: np.ndarray, fraction: float, alarm: bool) -> None:
@@ -296,7 +246,27 @@ class MonitorNode(Node):
         self.published += 1
 
     def _error(self, key: tuple[str, int], text: str) -> None:
-        self.health.error(f"trial {key[0]} sample {key[1]}: {text}")
+        self.health.bad_input(f"trial {key[0]} sample {key[1]}: {text}")
+
+
+def check_valves(msg) -> None:
+    """ValueError unless a ValveStates message has the catalog's valves and sound events."""
+    n = len(catalog.VALVES)
+    if tuple(msg.valve_names) != catalog.VALVES:
+        raise ValueError(f"valves {list(msg.valve_names)} are not {list(catalog.VALVES)}")
+    if len(msg.commanded_open) != n:
+        raise ValueError(f"{len(msg.commanded_open)} commanded states for {n} valves")
+    if not math.isfinite(msg.elapsed):
+        raise ValueError(f"elapsed is {msg.elapsed}")
+    events = (len(msg.event_elapsed), len(msg.event_valve), len(msg.event_kind))
+    if len(set(events)) > 1:
+        raise ValueError(f"event fields of different lengths {events}")
+    if not np.isfinite(np.asarray(msg.event_elapsed, dtype=np.float64)).all():
+        raise ValueError("non-finite event times")
+    if any(v >= n for v in msg.event_valve):
+        raise ValueError(f"event valve index past the {n} valves: {list(msg.event_valve)}")
+    if not set(msg.event_kind) <= _EVENT_KINDS:
+        raise ValueError(f"unknown event kinds in {list(msg.event_kind)}")
 
 
 def _span(indices: list[int]) -> str:

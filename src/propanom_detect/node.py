@@ -5,90 +5,58 @@ once (backward windows only) and on /propanom/detection the final F_FB / F_ovr o
 when its forward windows are complete. A new trial id resets the stream; the last sample of a
 trial (TrialInfo gives the count) flushes the remaining finals, so every sample gets exactly
 one final message. Bad input (NaN, missing or renamed channels, gaps, repeated samples,
-samples past the fitted horizon) is reported on /diagnostics and never stops the node.
+samples past the fitted horizon, a frame of a trial that already ended) is counted and reported
+on /diagnostics (WARN, ``last_error``) and never stops the node. Without a detector that loads,
+the node stays in ERROR saying why; setting ``detector_file`` at run time loads one.
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 
 import numpy as np
-from rclpy.node import Node
 
 from propanom_detect import MDistanceDetector, errors
 from propanom_detect.stream import StreamFractions
 from propanom_sim import interfaces, rosnode
 
 
-class DetectorNode(Node):
+class DetectorNode(rosnode.SensorNode):
     """Thin adapter from SensorFrame to DetectionFractions around a DetectionStream."""
 
     def __init__(self, **kwargs) -> None:
-        super().__init__("propanom_detector", **kwargs)
-        self.detector_file = rosnode.declare(
-            self,
-            "detector_file",
-            "",
-            rosnode.str_param("detector file written by propanom-fit-detector", read_only=True),
-        )
+        super().__init__("propanom_detector", "detector", **kwargs)
         self.publish_provisional = rosnode.declare(
             self,
             "publish_provisional",
             True,
             rosnode.bool_param("publish backward-window fractions at once"),
         )
-        self.stall_periods = rosnode.declare(
-            self,
-            "stall_periods",
-            10,
-            rosnode.int_param(
-                "WARN after this many sample periods without a sensor frame", 1, 10**6
-            ),
-        )
-        self.diagnostics = rosnode.Diagnostics(self, "detector")
         self.detector: MDistanceDetector | None = None
         self.stream = None
-        try:
-            if not self.detector_file:
-                raise errors.DetectorFileError("parameter detector_file is not set")
-            self.detector = MDistanceDetector.load(self.detector_file)
-            self.stream = self.detector.stream()
-        except (OSError, ValueError) as exc:
-            self.diagnostics.update(rosnode.ERROR, f"no detector loaded: {exc}")
-
+        self._msg_class = interfaces.DETECTION.msg_class()
         self._pub_final = self._publisher(interfaces.DETECTION)
         self._pub_provisional = self._publisher(interfaces.DETECTION_PROVISIONAL)
-        self.create_subscription(
-            interfaces.SENSORS.msg_class(),
-            interfaces.SENSORS.name,
-            self._on_sensors,
-            interfaces.SENSORS.qos.to_rclpy(),
-        )
-        self.create_subscription(
-            interfaces.TRIAL.msg_class(),
-            interfaces.TRIAL.name,
-            self._on_trial,
-            interfaces.TRIAL.qos.to_rclpy(),
-        )
-        self._msg_class = interfaces.DETECTION.msg_class()
         self._trial_id: str | None = None
-        self._expected: dict[str, int] = {}
-        n = self.detector.n_samples if self.detector is not None else 0
-        self._stamp = np.zeros(n, dtype=np.int64)
-        self._elapsed = np.zeros(n)
-        self.frames_received = 0
+        self._ended: str | None = None  # the trial whose last sample flushed the stream
+        self._stamp = np.zeros(0, dtype=np.int64)
+        self._elapsed = np.zeros(0)
         self.finals_published = 0
-        self._cost_s: list[float] = []
-        self.health = rosnode.InputMonitor(self, self.diagnostics, self.stall_periods)
-        if self.detector is not None:
-            self.diagnostics.update(
-                rosnode.OK,
-                "waiting for sensor frames",
-                detector_file=self.detector_file,
-                windows=list(self.detector.windows),
-                horizon=self.detector.n_samples,
-            )
+        self.file_parameter(
+            "detector_file",
+            "detector file written by propanom-fit-detector",
+            "detector",
+            self._load_detector,
+        )
+        self.subscribe_inputs()
+
+    def _load_detector(self, path: str) -> dict:
+        detector = MDistanceDetector.load(path)
+        self._finish_trial()  # a run under way ends with the detector it started with
+        self.detector, self.stream = detector, detector.stream()
+        self._stamp = np.zeros(detector.n_samples, dtype=np.int64)
+        self._elapsed = np.zeros(detector.n_samples)
+        return {"windows": list(detector.windows), "horizon": detector.n_samples}
 
     def _publisher(self, topic: interfaces.Topic):
         return self.create_publisher(topic.msg_class(), topic.name, topic.qos.to_rclpy())
@@ -98,21 +66,13 @@ class DetectorNode(Node):
         return f"{self.frames_received} sensor frames received, {self.finals_published} finals"
 
     # -- callbacks ------------------------------------------------------------------------
-    def _on_trial(self, info) -> None:
-        self._expected[info.trial_id] = int(info.n_samples)
-        if info.sample_period > 0:
-            self.health.period = float(info.sample_period)
-
-    def _on_sensors(self, frame) -> None:
-        self.frames_received += 1
-        self.health.frame()
-        if self.stream is None:
-            return
-        start = time.perf_counter()
+    def on_frame(self, frame) -> None:
         if frame.trial_id != self._trial_id:
+            if frame.trial_id == self._ended and frame.sample_index > 0:  # 0: a run anew
+                raise ValueError("its trial ended (all finals published); sample ignored")
             self._finish_trial()
             self.stream.reset()
-            self._trial_id = frame.trial_id
+            self._trial_id, self._ended = frame.trial_id, None
             self.health.active = True
         i = int(frame.sample_index)
         if 0 <= i < len(self._stamp):
@@ -120,28 +80,25 @@ class DetectorNode(Node):
             self._elapsed[i] = frame.elapsed
         try:
             provisional, finals = self.stream.push(i, frame.values, frame.channel_names)
-        except (errors.BadSampleError, errors.SampleGapError) as exc:
-            self._report(exc, frame)
+        except (errors.BadSampleError, errors.SampleGapError) as exc:  # recorded; results
+            self.bad_input(frame, str(exc))
             provisional, finals = exc.result
-        except errors.StreamInputError as exc:  # horizon, order, closed: sample dropped
-            self._report(exc, frame)
-            return
         if self.publish_provisional:
             self._publish(self._pub_provisional, provisional, final=False)
         self._publish(self._pub_final, finals, final=True)
-        if i == self._expected.get(frame.trial_id, -1) - 1:
+        if i == self.expected.get(frame.trial_id, -1) - 1:
             self._finish_trial()
-        self._cost_s.append(time.perf_counter() - start)
-        if len(self._cost_s) >= 200:
-            cost = np.array(self._cost_s) * 1e6
-            self.diagnostics.set_values(
-                cost_mean_us=f"{cost.mean():.0f}",
-                cost_p99_us=f"{np.percentile(cost, 99):.0f}",
-                frames_received=self.frames_received,
-                finals_published=self.finals_published,
-                trial_id=self._trial_id,
-            )
-            self._cost_s.clear()
+            self._ended = frame.trial_id
+
+    def cost_values(self, cost_s: np.ndarray) -> dict:
+        cost = cost_s * 1e6
+        return {
+            "cost_mean_us": f"{cost.mean():.0f}",
+            "cost_p99_us": f"{np.percentile(cost, 99):.0f}",
+            "frames_received": self.frames_received,
+            "finals_published": self.finals_published,
+            "trial_id": self._trial_id,
+        }
 
     def _finish_trial(self) -> None:
         """Flush the finals of a trial that ended (or was replaced by a new trial id)."""
@@ -153,9 +110,6 @@ class DetectorNode(Node):
         )
         self._trial_id = None
         self.health.active = False
-
-    def _report(self, exc: Exception, frame) -> None:
-        self.health.error(f"trial {frame.trial_id} sample {frame.sample_index}: {exc}")
 
     # -- output ---------------------------------------------------------------------------
     def _publish(self, pub, fractions: StreamFractions, *, final: bool) -> None:

@@ -5,11 +5,13 @@ Imports rclpy: only nodes and ROS tools import this module, never algorithm code
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
@@ -142,6 +144,9 @@ def declare(node: Node, name: str, default: Any, descriptor: ParameterDescriptor
     except InvalidParameterValueException as exc:
         node.get_logger().error(f"parameter {name}: {exc}; using the default {default!r}")
         node._propanom_param_errors = [*getattr(node, "_propanom_param_errors", []), str(exc)]
+        diagnostics = getattr(node, "diagnostics", None)
+        if isinstance(diagnostics, Diagnostics):  # declared after the node's Diagnostics
+            diagnostics.update(ERROR, f"invalid parameter: {exc}")
         overrides = node._parameter_overrides
         overrides.pop(name, None)
         return node.declare_parameter(name, default, descriptor).value
@@ -205,12 +210,18 @@ class Diagnostics:
 
 
 class InputMonitor:
-    """Health of a node's sensor input, reported through its :class:`Diagnostics`.
+    """Health of a node's input, reported through its :class:`Diagnostics`.
 
-    ``frame()`` on every input message, ``error(text)`` on a bad one. A timer calls
-    ``check()`` once a second: no frame for ``stall_periods`` sample periods inside a run
-    raises a WARN ("input stalled"); an ERROR is held until ``hold_s`` seconds pass with no
-    new bad input, then the status returns to OK with the last fault kept in ``last_error``.
+    Two kinds of trouble, kept apart:
+
+    - ``fault(text)``: the node cannot do its job (no detector, no model). ERROR, held, saying
+      why, until ``ready(message)`` says it can;
+    - ``bad_input(text)``: one message could not be used. It is counted (``errors``) and kept
+      (``last_error``), the status is WARN until ``hold_s`` seconds pass with no new bad
+      input, then OK again; the node goes on.
+
+    ``frame()`` on every input message. A timer calls ``check()`` once a second: no frame for
+    ``stall_periods`` sample periods inside a run raises a WARN ("input stalled").
     """
 
     def __init__(
@@ -222,27 +233,309 @@ class InputMonitor:
         self.period = 1.0  # s between samples; set from TrialInfo
         self.active = False  # inside a run
         self.errors = 0
+        self.fault_text: str | None = None
         self._last_frame = time.monotonic()
         self._last_error = 0.0
+        self._input_warning = False
         node.create_timer(1.0, self.check)
 
     def frame(self) -> None:
         self._last_frame = time.monotonic()
 
-    def error(self, text: str) -> None:
+    def fault(self, text: str, **values: Any) -> None:
+        """The node cannot work: ERROR with ``text`` until :meth:`ready`."""
+        self.fault_text = text
+        self.diagnostics.update(ERROR, text, **values)
+
+    def ready(self, message: str, **values: Any) -> None:
+        """The node can work (again): OK with ``message``."""
+        self.fault_text = None
+        self._input_warning = False
+        self.diagnostics.update(OK, message, **values)
+
+    def bad_input(self, text: str) -> None:
+        """One message could not be used: count it, keep it, WARN for a while."""
         self.errors += 1
         self._last_error = time.monotonic()
-        self.diagnostics.update(ERROR, text, errors=self.errors, last_error=text)
+        if self.fault_text is not None:  # the status stays the fault, which says more
+            self.diagnostics.set_values(errors=self.errors, last_error=text)
+            return
+        self._input_warning = True
+        self.diagnostics.update(WARN, text, errors=self.errors, last_error=text)
 
     def check(self) -> None:
-        now = time.monotonic()
-        level = self.diagnostics.level
-        if level == ERROR:
-            if now - self._last_error > self.hold_s:
-                self.diagnostics.update(OK, "running; see last_error for the last fault")
+        if self.fault_text is not None:
             return
+        now = time.monotonic()
         silent = now - self._last_frame
-        if self.active and silent > self.stall_periods * self.period:
+        stalled = self.active and silent > self.stall_periods * self.period
+        if self._input_warning:
+            if now - self._last_error <= self.hold_s:
+                return
+            self._input_warning = False
+            if not stalled:
+                self.diagnostics.update(OK, "running; see last_error for the last bad input")
+                return
+        if stalled:
             self.diagnostics.update(WARN, f"input stalled: no sensor frame for {silent:.1f} s")
-        elif level == WARN and silent <= self.period:
+        elif self.diagnostics.level == WARN and silent <= self.period:
             self.diagnostics.update(OK, "input resumed")
+
+
+#: The longest run a TrialInfo may announce: nodes size their per-run state by it.
+MAX_RUN_SAMPLES = 1_000_000
+#: The longest trial id a message may carry; a longer one is not a name but garbage.
+MAX_TRIAL_ID = 256
+#: What loading a node's file (detector, model, card) raises when the file will not do.
+LOAD_ERRORS = (OSError, ValueError, RuntimeError, KeyError, TypeError)
+
+
+def describe(msg: Any) -> str:
+    """``trial ID sample I`` of a per-sample message (``trial ID`` without a sample index)."""
+    trial_id = str(getattr(msg, "trial_id", ""))
+    if len(trial_id) > 40:
+        trial_id = f"{trial_id[:32]}...({len(trial_id)} characters)"
+    text = f"trial {trial_id or repr('')}"
+    if hasattr(msg, "sample_index"):
+        text += f" sample {msg.sample_index}"
+    return text
+
+
+def report(msg: Any, text: str) -> str:
+    """``text`` about ``msg``, prefixed with :func:`describe` (and said only once)."""
+    where = describe(msg)
+    sample = f"sample {getattr(msg, 'sample_index', '')}: "
+    if text.startswith(sample):
+        text = text[len(sample) :]
+    return f"{where}: {text}"
+
+
+def check_identity(msg: Any) -> None:
+    """ValueError unless a per-sample message names its run and has a valid stamp."""
+    trial_id = msg.trial_id
+    if not trial_id:
+        raise ValueError("empty trial id; message ignored")
+    if len(trial_id) > MAX_TRIAL_ID:
+        raise ValueError(f"trial id longer than {MAX_TRIAL_ID} characters; message ignored")
+    header = getattr(msg, "header", None)
+    if header is not None and header.stamp.nanosec >= 1_000_000_000:
+        raise ValueError(f"header stamp nanosec {header.stamp.nanosec} >= 1e9; message ignored")
+
+
+def check_trial_info(info: Any) -> None:
+    """ValueError unless a TrialInfo describes a run a node can size its state by."""
+    if not info.trial_id or len(info.trial_id) > MAX_TRIAL_ID:
+        raise ValueError(f"trial id must have 1..{MAX_TRIAL_ID} characters; TrialInfo ignored")
+    if not 1 <= info.n_samples <= MAX_RUN_SAMPLES:
+        raise ValueError(
+            f"n_samples must be 1..{MAX_RUN_SAMPLES}, got {info.n_samples}; TrialInfo ignored"
+        )
+    if not (math.isfinite(info.sample_period) and info.sample_period >= 0):
+        raise ValueError(
+            f"sample_period must be finite and >= 0, got {info.sample_period}; TrialInfo ignored"
+        )
+
+
+def guarded(health: InputMonitor, callback: Callable[[Any], None], label: str = ""):
+    """``callback`` for a subscription: a ValueError it raises is a bad input, not a crash.
+
+    Every validation in the project raises ValueError (its own error types derive from it):
+    the message is reported through ``health`` (count, ``last_error``, WARN), naming its trial
+    and sample, and the node goes on with the next message.
+    """
+
+    def on_message(msg: Any) -> None:
+        try:
+            callback(msg)
+        except ValueError as exc:
+            health.bad_input(label + report(msg, str(exc)))
+
+    return on_message
+
+
+class ChannelOrder:
+    """Column order that maps a frame's channel names onto ``channels`` (cached per list)."""
+
+    def __init__(self, channels: Sequence[str]) -> None:
+        self.channels = tuple(channels)
+        self._for: tuple[str, ...] | None = None
+        self._order: np.ndarray | None = None
+
+    def __call__(self, names: Sequence[str]) -> np.ndarray:
+        """The order; ValueError naming what is missing when the names are not a permutation."""
+        names = tuple(names)
+        if names != self._for:
+            self._for = names
+            self._order = None
+            if len(set(names)) == len(names) and sorted(names) == sorted(self.channels):
+                self._order = np.array([names.index(c) for c in self.channels])
+        if self._order is None:
+            missing = sorted(set(self.channels) - set(names))
+            duplicated = sorted({n for n in names if names.count(n) > 1})
+            raise ValueError(
+                f"channels {list(names)} are not {list(self.channels)}"
+                f" (missing {missing}{f', repeated {duplicated}' if duplicated else ''})"
+            )
+        return self._order
+
+
+class SensorNode(Node):
+    """Base of the nodes that consume the telemetry (detector, classifier, monitor).
+
+    It owns the node's /diagnostics and input health, the ``stall_periods`` parameter and the
+    TrialInfo bookkeeping (:attr:`expected`: run lengths by trial id). A node loads what it
+    needs through :meth:`file_parameter`: until a load succeeds it stays in ERROR, saying why;
+    setting the parameter at run time loads the new file (or refuses it, saying why). Its
+    subscriptions go through :meth:`subscribe`: a callback raises ValueError for a message it
+    cannot use, and the guard records and reports it (see :func:`guarded`).
+    """
+
+    #: Runs whose TrialInfo is kept (the oldest is forgotten first).
+    MAX_TRIALS = 64
+
+    def __init__(self, name: str, role: str, **kwargs: Any) -> None:
+        super().__init__(name, **kwargs)
+        self.stall_periods = declare(
+            self,
+            "stall_periods",
+            10,
+            int_param("WARN after this many sample periods without a sensor frame", 1, 10**6),
+        )
+        self.diagnostics = Diagnostics(self, role)
+        self.health = InputMonitor(self, self.diagnostics, self.stall_periods)
+        self.expected: dict[str, int] = {}
+        self.frames_received = 0
+        self._files: dict[str, tuple[str, Callable[[str], dict[str, Any]]]] = {}
+        self._cost_s: list[float] = []
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    # -- what the node loads --------------------------------------------------------------
+    @property
+    def loaded(self) -> bool:
+        """Whether the node can do its job (no fault)."""
+        return self.health.fault_text is None
+
+    def file_parameter(
+        self,
+        name: str,
+        description: str,
+        what: str,
+        load: Callable[[str], dict[str, Any]],
+        default: str = "",
+        ready: str = "waiting for sensor frames",
+    ) -> None:
+        """Declare the file parameter ``name`` and load it now and whenever it is set.
+
+        ``load(path)`` builds what the node needs and returns the values to report; it raises
+        one of :data:`LOAD_ERRORS` when the file will not do. Until a load succeeds the node is
+        in ERROR ("no <what> loaded: why"); a failed set at run time is refused with the
+        reason, and what was loaded before stays in use.
+        """
+        path = declare(self, name, default, str_param(description))
+        self._files[name] = (what, load)
+        self._ready_message = ready
+        try:
+            values = self._load(name, path)
+        except LOAD_ERRORS as exc:
+            self.health.fault(f"no {what} loaded: {exc}")
+        else:
+            self.health.ready(ready, **values)
+
+    def _load(self, name: str, path: str) -> dict[str, Any]:
+        if not path:
+            raise ValueError(f"parameter {name} is not set")
+        return {name: path, **self._files[name][1](path)}
+
+    def _on_set_parameters(self, params: Sequence[Any]) -> Any:
+        from rcl_interfaces.msg import SetParametersResult
+
+        for param in params:
+            if param.name in self._files:  # declared and loaded: a new file at run time
+                what = self._files[param.name][0]
+                try:
+                    values = self._load(param.name, param.value)
+                except LOAD_ERRORS as exc:
+                    if self.loaded:  # what was loaded before stays in use
+                        self.get_logger().error(f"{param.name}: {exc}; no new {what} loaded")
+                    else:
+                        self.health.fault(f"no {what} loaded: {exc}")
+                    return SetParametersResult(successful=False, reason=str(exc))
+                self.health.ready(self._ready_message, **values)
+            elif param.name == "stall_periods":
+                self.health.stall_periods = param.value
+        return SetParametersResult(successful=True)
+
+    # -- inputs ---------------------------------------------------------------------------
+    def subscribe(self, topic: interfaces.Topic, callback: Callable[[Any], None]) -> None:
+        """Subscribe a per-sample topic; bad messages are recorded, never raised."""
+
+        def checked(msg: Any) -> None:
+            check_identity(msg)
+            callback(msg)
+
+        self.create_subscription(
+            topic.msg_class(),
+            topic.name,
+            guarded(self.health, checked),
+            topic.qos.to_rclpy(),
+        )
+
+    def subscribe_inputs(self, *others: tuple[interfaces.Topic, Callable[[Any], None]]) -> None:
+        """Subscribe TrialInfo, the sensor frames (:meth:`on_frame`), then ``others``.
+
+        TrialInfo first: the executor takes ready subscriptions in this order, so a run's
+        info that arrived with its first frame is handled before it.
+        """
+        topic = interfaces.TRIAL
+        self.create_subscription(
+            topic.msg_class(),
+            topic.name,
+            guarded(self.health, self._on_trial, "TrialInfo of "),
+            topic.qos.to_rclpy(),
+        )
+        self.subscribe(interfaces.SENSORS, self._on_sensors)
+        for other, callback in others:
+            self.subscribe(other, callback)
+
+    def _on_trial(self, info: Any) -> None:
+        check_trial_info(info)
+        self.expected.pop(info.trial_id, None)
+        self.expected[info.trial_id] = int(info.n_samples)
+        while len(self.expected) > self.MAX_TRIALS:
+            del self.expected[next(iter(self.expected))]
+        if info.sample_period > 0:
+            self.health.period = float(info.sample_period)
+
+    def _on_sensors(self, frame: Any) -> None:
+        self.frames_received += 1
+        self.health.frame()
+        if not self.loaded:
+            return
+        start = time.perf_counter()
+        self.on_frame(frame)
+        self.record_cost(time.perf_counter() - start)
+
+    def on_frame(self, frame: Any) -> None:
+        """One sensor frame (the node is loaded); ValueError for a frame it cannot use."""
+        raise NotImplementedError
+
+    def bad_input(self, msg: Any, text: str) -> None:
+        """Report a bad input the node handles itself (and goes on with this message)."""
+        self.health.bad_input(report(msg, text))
+
+    # -- costs ----------------------------------------------------------------------------
+    def record_cost(self, seconds: float) -> None:
+        """Per-sample cost; every 200 samples :meth:`cost_values` go on /diagnostics."""
+        self._cost_s.append(seconds)
+        if len(self._cost_s) >= 200:
+            self.diagnostics.set_values(**self.cost_values(np.array(self._cost_s)))
+            self._cost_s.clear()
+
+    def cost_values(self, cost_s: np.ndarray) -> dict[str, Any]:
+        """The diagnostic values of the last 200 per-sample costs (s)."""
+        ms = cost_s * 1e3
+        return {
+            "cost_p50_ms": f"{np.percentile(ms, 50):.2f}",
+            "cost_p99_ms": f"{np.percentile(ms, 99):.2f}",
+            "frames_received": self.frames_received,
+        }
