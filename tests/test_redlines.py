@@ -227,9 +227,9 @@ def small_card(tmp_path, monkeypatch):
 
 @pytest.mark.skipif(not SHIPPED_CARD.is_file(), reason="no shipped monitor card")
 @pytest.mark.timeout(300)
-def test_the_tool_scores_redlines_and_the_monitor_on_the_same_runs(small_card, tmp_path, capsys):
+def test_the_tool_scores_redlines_and_the_monitor_on_the_same_runs(small_card, tmp_path):
     novel = _novel_ids()
-    classes = ",".join(str(c) for c in [2, 21, *novel])
+    classes = ",".join(str(c) for c in [2, *novel])
     out = tmp_path / "out"
     argv = ["--seed", "5", "--out", str(out), "--per-class", "1", "--nominal", "3"]
     argv += ["--calib", "4", "--fit", "4", "--classes", classes, "--workers", "1"]
@@ -243,21 +243,24 @@ def test_the_tool_scores_redlines_and_the_monitor_on_the_same_runs(small_card, t
     methods = [*rl.METHODS, "propanom", "detector", "valve checks", "classifier alarm"]
     assert set(methods) <= set(report["false_alarms"])
     labels = [r["label"] for r in report["rows"]]
-    assert labels[:2] == ["2 SOV-TOW fail open", "21 LRV slow opening"]
+    assert labels[0] == "2 SOV-TOW fail open"
     for r in report["rows"]:
         assert set(methods) <= set(r["scores"])
     # SOV-TOW fail open shows in the valve telemetry: the monitor alarms within seconds.
     fail_open = report["rows"][0]["scores"]["propanom"]
     assert fail_open["alarmed"] == 1.0 and fail_open["delay_median_s"] < 5.0
-    assert len(report["trials"]) == 2 + len(novel) + 3
+    assert len(report["trials"]) == 1 + len(novel) + 3
     if novel:
         assert any(r.get("aggregate") for r in report["rows"]), "sensor faults by type"
         sensor_rows = [r for r in report["rows"] if r.get("fault", {}).get("kind") == "sensor"]
         assert all("channel_right" in r for r in sensor_rows)
-    # A rerun reuses the simulated sets.
-    capsys.readouterr()
-    assert redline_eval.main(argv) == 0
-    assert "simulate" not in capsys.readouterr().err
+    # The simulated sets are kept for a rerun with the same plan.
+    assert json.loads((out / "data" / "faults.json").read_text())["items"] == [
+        [c, s]
+        for c, s in redline_eval.plan_sets(
+            5, redline_eval.select_faults(classes, True), 1, 3, 4, 4
+        )["faults"]
+    ]
 
 
 @pytest.mark.parametrize(

@@ -43,7 +43,7 @@ from propanom_sim import catalog
 SET_OFFSETS = {"faults": 0, "nominal": 1, "calib": 2, "fit": 3}
 #: The monitor and its parts, as scored here.
 MONITOR = "propanom"
-PARTS = ("detector", "valve checks", "classifier alarm")
+PARTS = ("detector", "valve checks", "sensor checks", "classifier alarm")
 METHOD_LABELS = {
     "static": "static redlines",
     "phase": "phase redlines",
@@ -52,6 +52,8 @@ METHOD_LABELS = {
     MONITOR: "propanom monitor",
 }
 UNAVAILABLE = -2  # first-alarm code of a run the monitor could not assess
+#: The union of the band redlines, the valve limit checks and the sensor checks.
+ALL_CHECKS = "band + valve + sensor checks"
 
 
 @dataclass(frozen=True)
@@ -222,19 +224,24 @@ def _first(trig: np.ndarray) -> np.ndarray:
 
 
 def parts_first_alarms(monitor, x: np.ndarray, chunk: int = 64) -> dict[str, np.ndarray]:
-    """First alarm of the monitor's detector and of its valve limit checks, each alone.
+    """First alarm of the monitor's detector, valve limit checks and sensor checks, alone.
 
-    The detector's causal fraction over the alarm rule's threshold (non-finite samples:
-    unavailable, no alarm) and the valve limit fractions, each held for the rule's
-    persistence; ``x (M, T, 33)``: the monitor's inputs.
+    The detector's causal fraction over the alarm rule's threshold and the valve limit
+    fractions, each held for the rule's persistence, and the first sample failing the
+    sensor checks (if the monitor has them); ``x (M, T, 33)``: the monitor's inputs. The
+    detector sees what the monitor gives it: a dropped sensor's last good value.
     """
-    from propanom_classify.monitor import ALL_INPUTS
+    from propanom_classify.monitor import ALL_INPUTS, NO_CHANNEL, hold_last_good
 
     level = AlarmRule(1.0, monitor.rule.persistence)
     det_cols = np.array([ALL_INPUTS.index(c) for c in monitor.detector.channels])
-    out = {k: np.full(len(x), -1, dtype=np.int64) for k in ("detector", "valve checks")}
+    keys = ("detector", "valve checks", "sensor checks")
+    out = {k: np.full(len(x), -1, dtype=np.int64) for k in keys}
     for lo in range(0, len(x), chunk):
-        xc = np.asarray(x[lo : lo + chunk], dtype=np.float64)
+        raw = np.asarray(x[lo : lo + chunk], dtype=np.float64)
+        if getattr(monitor, "sensor_checks", None) is not None:
+            out["sensor checks"][lo : lo + chunk] = _first(monitor.sensor_faults(raw) != NO_CHANNEL)
+        xc = hold_last_good(raw)
         f = monitor.detector.causal_fractions(xc[..., det_cols], allow_nan=True)
         out["detector"][lo : lo + chunk] = level.first_alarm(f / monitor.rule.threshold)
         if monitor.shift_bounds is not None:
@@ -467,7 +474,12 @@ def figure(report: dict[str, Any], columns: Sequence[str], path: Path) -> None:
     a1.invert_yaxis()
     a1.set_xlabel("trials alarmed at or after the fault's start [%]")
     a1.set_xlim(0, 100)
-    a1.legend(fontsize=7, loc="lower right")
+    fig.legend(
+        *a1.get_legend_handles_labels(),
+        loc="outside lower center",
+        ncols=len(columns),
+        fontsize=8,
+    )
     a2.set_xscale("log")
     a2.set_xlabel("median detection delay [s] (alarmed trials)")
     for ax in (a1, a2):
@@ -624,6 +636,9 @@ def _main(args: argparse.Namespace) -> int:
         union = f"{method} + valve checks"
         first[union] = union_first(first[method], first["valve checks"])
         first_cal[union] = union_first(first_cal[method], first_cal["valve checks"])
+    # Every rule-based check together: the band, the valve limit and the sensor checks.
+    for f in (first, first_cal):
+        f[ALL_CHECKS] = union_first(f["band + valve checks"], f["sensor checks"])
     for k in first:
         if k not in fa:
             fa[k] = {"fresh": false_alarm_rate(first[k][n_flt:])}
@@ -688,7 +703,8 @@ def _main(args: argparse.Namespace) -> int:
         "wall_s": time.time() - t0,
     }
     main_cols = [*rl.METHODS, MONITOR]
-    part_cols = [*PARTS, *(f"{m} + valve checks" for m in ("phase", "band")), MONITOR]
+    part_cols = [*PARTS, "phase + valve checks", "band + valve checks", ALL_CHECKS, MONITOR]
+    figure_cols = ["static", "phase", "band", "band + valve checks", MONITOR]
     text = (
         f"# Redlines vs propanom (seed {args.seed})\n\n"
         f"Budget {100 * budget:.0f} % of nominal runs per method, persistence {persistence} "
@@ -710,7 +726,7 @@ def _main(args: argparse.Namespace) -> int:
     text += overlap_table(report) + "\n"
     (out / "redlines.md").write_text(text)
     (out / "redlines.json").write_text(json.dumps(report, indent=1, default=_json))
-    figure(report, main_cols, out / "redlines.png")
+    figure(report, figure_cols, out / "redlines.png")
     print(text)
     if err_f or err_n:
         print(
