@@ -68,6 +68,9 @@ def _telemetry(run, upto: int | None = None):
 def _store_msg(msgtype: str, **fields):
     store = interfaces.typestore()
     cls = store.types[msgtype]
+    for name, _ in store.fielddefs[msgtype][1]:  # fields a newer definition added
+        if name == "sensor_channel":
+            fields.setdefault(name, "")
     header = store.types["std_msgs/msg/Header"](
         stamp=store.types["builtin_interfaces/msg/Time"](sec=12, nanosec=5), frame_id="stand"
     )
@@ -553,3 +556,281 @@ def test_a_client_whose_socket_takes_nothing_is_closed(encoded_run):
 
     asyncio.run(main())
     assert ws.closed and ws.code == 1008 and server.closed_slow == 1
+
+
+# -- the node and the page in a real browser, against a running graph --------------------------
+SHIPPED_CARD = REPO / "models" / "propanom-monitor.json"
+
+
+@pytest.mark.ros
+def test_the_node_declares_its_parameters_and_reports_on_diagnostics(
+    ros_context, spin_until, executor
+):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.parameter import Parameter
+
+    from propanom_console.node import ConsoleNode
+
+    params = [Parameter("port", value=0), Parameter("foxglove", value=False)]
+    node = ConsoleNode(context=ros_context, parameter_overrides=params)
+    executor.add_node(node)
+    for name in ("host", "port", "token", "foxglove", "foxglove_port"):
+        descriptor = node.describe_parameter(name)
+        assert descriptor.description and descriptor.read_only, name
+    assert node.get_parameter("host").value == "127.0.0.1"
+    assert node.url.startswith("http://127.0.0.1:") and "token" not in node.url
+    seen = {}
+    listener = executor.get_nodes()[0].create_subscription(
+        DiagnosticArray,
+        interfaces.DIAGNOSTICS.name,
+        lambda m: seen.update({s.name: s for s in m.status}),
+        interfaces.DIAGNOSTICS.qos.to_rclpy(),
+    )
+    spin_until(lambda: "propanom_console: web console" in seen, 10, "the console's status")
+    status = seen["propanom_console: web console"]
+    assert status.level == b"\x00" and status.message.startswith("serving http://127.0.0.1:")
+    # A second console on the same port cannot serve: ERROR saying why, and it stays up.
+    port = node.server.port
+    other = ConsoleNode(
+        context=ros_context,
+        parameter_overrides=[Parameter("port", value=port), Parameter("foxglove", value=False)],
+    )
+    assert other.server is None and other.diagnostics.level == 2
+    assert f"cannot serve the page on 127.0.0.1:{port}" in other.diagnostics.message
+    node.destroy_subscription(listener)
+    other.destroy_node()
+
+
+@pytest.mark.ros
+def test_beyond_loopback_a_token_is_generated(ros_context):
+    from rclpy.parameter import Parameter
+
+    from propanom_console.node import ConsoleNode
+
+    params = [
+        Parameter("host", value="0.0.0.0"),
+        Parameter("port", value=0),
+        Parameter("foxglove", value=False),
+    ]
+    node = ConsoleNode(context=ros_context, parameter_overrides=params)
+    try:
+        assert node.token_generated and "?token=" in node.url
+        assert _request(node.server.port, "GET", "/")[0] == 401
+        token = node.url.split("token=", 1)[1]
+        assert _request(node.server.port, "GET", f"/?token={token}")[0] == 200
+    finally:
+        node.destroy_node()
+
+
+def test_the_command_line_refuses_a_bad_bag_in_one_line(tmp_path, capsys):
+    from propanom_console.node import main
+
+    (tmp_path / "bag").mkdir()
+    assert main(["propanom-console", "--bag", str(tmp_path / "bag"), "--port", "0"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("propanom-console: error: ") and len(err.strip().splitlines()) == 1
+
+
+@pytest.fixture
+def small_card(tmp_path, monkeypatch):
+    """The shipped monitor card with a 12-run detector recipe, and a private detector cache."""
+    card = json.loads(SHIPPED_CARD.read_text())
+    card["model"] = str(REPO / "models" / card["model"])
+    card["detector"]["nominal_seeds"] = list(range(900, 912))
+    path = tmp_path / "card.json"
+    path.write_text(json.dumps(card))
+    monkeypatch.setenv("PROPANOM_CACHE", str(tmp_path / "cache"))
+    return path
+
+
+@pytest.fixture
+def browser():
+    """Debian's chromium, headless, driven by selenium through Debian's chromium-driver."""
+    if CHROMIUM is None or CHROMEDRIVER is None:
+        pytest.skip("no chromium/chromedriver (make install puts them there)")
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    for arg in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-dev-shm-usage",
+        "--window-size=1600,900",
+        "--hide-scrollbars",
+    ):
+        options.add_argument(arg)
+    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
+    driver.set_page_load_timeout(30)
+    driver.set_script_timeout(10)
+    try:
+        yield driver
+    finally:
+        driver.quit()
+
+
+PROBE = """
+const p = window.__propanom || {};
+const c = document.getElementById('c-fovr');
+let h = 0;
+if (c && c.width) {
+  const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+  for (let i = 0; i < d.length; i += 61) h = (h * 31 + d[i]) | 0;
+}
+return {connected: !!p.connected, samples: p.samples || 0, renders: p.renders || 0,
+        state: document.getElementById('state').textContent,
+        counter: document.getElementById('samples').textContent, pixels: h,
+        run: p.runId || '', cursor: document.getElementById('cursor-info').textContent};
+"""
+
+
+def _page(driver) -> dict:
+    return driver.execute_script(PROBE)
+
+
+def _wait_page(driver, predicate, timeout: float, what: str, spin=None) -> dict:
+    deadline = time.monotonic() + timeout
+    while True:
+        got = _page(driver)
+        if predicate(got):
+            return got
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout:.0f} s waiting for the page: {what}; {got}")
+        if spin is not None:
+            spin()
+        else:
+            time.sleep(0.1)
+
+
+def _banner_for(state) -> str:
+    """What the page's banner says for an OperatorState (state, the catalog's names)."""
+    if state.state > 0:
+        return "ANOMALY: " + catalog.CLASSES[state.state]
+    if state.state == -2:
+        return "SENSOR FAULT: " + state.state_name
+    return "UNKNOWN ANOMALY" if state.state < 0 else "NOMINAL"
+
+
+class _Watch:
+    """A pipeline view: reads the page back about once a second while the graph runs."""
+
+    def __init__(self, driver) -> None:
+        self.driver = driver
+        self.seen: list[tuple[int, dict]] = []
+        self._next = 0.0
+
+    def update(self, collector) -> None:
+        now = time.monotonic()
+        if now >= self._next:
+            self._next = now + 0.8
+            self.seen.append((collector.counts[interfaces.SENSORS.name], _page(self.driver)))
+
+
+def _spin(pipeline, seconds: float = 0.1) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        pipeline.executor.spin_once(timeout_sec=0.02)
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.skipif(not SHIPPED_CARD.is_file(), reason="no shipped monitor card")
+@pytest.mark.timeout(420)
+def test_the_page_follows_a_live_graph_and_a_replayed_bag(
+    ros_context, small_card, small_model_file, browser, tmp_path
+):
+    """The page in headless Chromium: live (sim at rate 0, recorded), then the recording
+    replayed through the graph, then the bag opened after the fact and scrubbed."""
+    import os
+
+    from propanom_classify import pipeline as pl
+    from propanom_classify.monitor import card_detector_file
+    from propanom_console import node as console
+
+    detector = card_detector_file(small_card, say=lambda line: None)
+    bag = tmp_path / "run"
+    n = catalog.N_SAMPLES
+
+    def graph(**kwargs):
+        return pl.Pipeline(
+            ros_context,
+            detector_file=detector,
+            model_file=small_model_file,
+            monitor_card=small_card,
+            **kwargs,
+        )
+
+    # -- live: the banner, the charts and the counter move while samples arrive -------------
+    p = graph(anomaly_class=2, seed=7, real_time_factor=0.0, record=bag)
+    try:
+        node = console.attach(p, port=0, foxglove=False)
+        browser.get(node.url)
+        _wait_page(browser, lambda g: g["connected"], 20, "connected")
+        watch = _Watch(browser)
+        result = p.run(timeout_s=300, view=watch)
+        published = p.collector.counts[interfaces.SENSORS.name]
+        assert published == n
+        final = _wait_page(
+            browser, lambda g: g["samples"] >= published, 30, "every sample", lambda: _spin(p)
+        )
+        last_state = p.collector.last["state"]
+    finally:
+        p.close()
+    assert final["samples"] == published and final["counter"] == str(published)
+    moving = [g for c, g in watch.seen if 0 < g["samples"] < published]
+    assert len(moving) >= 2, f"the page was read {len(watch.seen)} times during the run"
+    counts = [g["samples"] for g in moving]
+    assert counts == sorted(counts) and counts[-1] > counts[0], "the counter advances"
+    assert len({g["pixels"] for g in moving}) >= 2, "the F_ovr chart redraws as samples arrive"
+    assert moving[-1]["renders"] > moving[0]["renders"]
+    assert final["state"] == _banner_for(last_state), (final["state"], last_state.state_name)
+    shot = tmp_path / "console.png"
+    browser.save_screenshot(str(shot))
+    assert shot.stat().st_size > 20_000
+    if os.environ.get("PROPANOM_CONSOLE_SCREENSHOT"):  # docs/figures/console.png is made so
+        shutil.copyfile(shot, os.environ["PROPANOM_CONSOLE_SCREENSHOT"])
+    assert result.state is not None
+
+    # -- the recording replayed through the graph: the banner shows the class it reports ---
+    p = graph(replay=bag, real_time_factor=0.0)
+    try:
+        node = console.attach(p, port=0, foxglove=False)
+        browser.get(node.url)
+        _wait_page(browser, lambda g: g["connected"], 20, "connected")
+        replayed = p.run(timeout_s=300)
+        final = _wait_page(browser, lambda g: g["samples"] >= n, 30, "the replay", lambda: _spin(p))
+        replay_state = p.collector.last["state"]
+    finally:
+        p.close()
+    assert final["samples"] == n == replayed.counts[interfaces.SENSORS.name]
+    assert replay_state.state > 0, f"the system reports a class ({replay_state.state_name})"
+    assert final["state"] == "ANOMALY: " + catalog.CLASSES[replay_state.state]
+    assert final["state"] == _banner_for(last_state), "the replay reports what the live run did"
+
+    # -- the bag after the fact: the whole run at once, and the timeline scrubs it ----------
+    model = ConsoleModel()
+    load_messages(model, console.bag_messages(bag, model))
+    server = ConsoleServer(model, port=0)
+    server.start()
+    try:
+        browser.get(server.url)
+        _wait_page(browser, lambda g: g["samples"] == n, 20, "the bag's run")
+        alarm = int(np.flatnonzero(result.state_alarm)[0])
+        before = max(alarm - 20, 0)
+        browser.execute_script(
+            "const t = document.getElementById('timeline'); t.value = arguments[0];"
+            "t.dispatchEvent(new Event('input'));",
+            before,
+        )
+        got = _wait_page(browser, lambda g: f"sample {before}," in g["cursor"], 10, "the cursor")
+        assert got["state"] == "NOMINAL", got
+        browser.execute_script(
+            "const t = document.getElementById('timeline'); t.value = t.max;"
+            "t.dispatchEvent(new Event('input'));"
+        )
+        got = _wait_page(browser, lambda g: g["cursor"].startswith("live"), 10, "back to live")
+        assert got["state"] == _banner_for(last_state)
+    finally:
+        server.stop()

@@ -15,7 +15,8 @@ Row layouts (JSON arrays, NaN as null; the page reads them by position):
 - detection: ``[sample, F_ovr, anomalous, per_channel_0 ..]`` (final values only)
 - classification: ``[sample, predicted, confidence, p_0 .. p_24]`` (4 decimals)
 - state: ``[sample, state, alarm, alarm_fraction, first_alarm_elapsed, first_reported_class,
-  first_report_elapsed, confidence]``
+  first_report_elapsed, confidence, state_name]`` (state -2, a sensor fault, where the
+  OperatorState definition has it: its ``state_name`` names the channel)
 - valves: ``[sample, commanded_mask, lrv_lockup, open_switch_mask, closed_switch_mask,
   [position ..], [[event_elapsed, valve, kind] ..]]`` (masks: bit k = valve k; -1 without
   limit-switch telemetry)
@@ -95,6 +96,7 @@ class Run:
     trial_id: str
     serial: int  # increases with every new run, so a client sees a change of run
     meta: dict[str, Any] = field(default_factory=dict)
+    meta_version: int = 0  # increases when meta changes: clients get it again
     chunks: dict[str, list[tuple[int, str]]] = field(
         default_factory=lambda: {name: [] for name in STREAM_NAMES}
     )
@@ -156,6 +158,7 @@ def _info_meta(info: Any) -> dict[str, Any]:
         "seed": int(info.seed),
         "start_s": int(info.start.sec) + int(info.start.nanosec) / 1e9,
         "phases": PHASES,
+        "class_names": list(catalog.CLASSES),
     }
 
 
@@ -175,6 +178,7 @@ def default_meta(trial_id: str) -> dict[str, Any]:
         "seed": 0,
         "start_s": None,
         "phases": PHASES,
+        "class_names": list(catalog.CLASSES),
     }
 
 
@@ -300,6 +304,7 @@ class ConsoleModel:
         run = self.runs.get(trial_id)
         if run is not None and not run.rows["sensors"]:
             run.meta = {**run.meta, **meta}
+            run.meta_version += 1
             return
         if run is not None:  # the same run again (a replay of it): a new run of the page
             del self.runs[trial_id]
@@ -348,8 +353,10 @@ class ConsoleModel:
         run.last_sample = int(idx[-1])
         run.last_elapsed = float(c["elapsed"][-1])
         run.recent.extend(zip(recv.tolist(), c["elapsed"].tolist(), strict=True))
-        if run.rows["sensors"] == len(rows):  # the channels of this run
-            run.meta["sensor_channels"] = [str(n) for n in batch.template.channel_names]
+        names = [str(n) for n in batch.template.channel_names]
+        if run.meta.get("sensor_channels") != names:  # the channels of this run
+            run.meta["sensor_channels"] = names
+            run.meta_version += 1
         bad = ~np.isfinite(c["values"])
         if bad.any():
             names = run.meta.get("sensor_channels") or run.meta["channel_names"]
@@ -376,7 +383,10 @@ class ConsoleModel:
         per_channel = c["per_channel"][final]
         rows = np.column_stack([idx, overall, anomalous, per_channel])
         run.add("detection", rows.tolist())
-        run.meta["detection_channels"] = [str(n) for n in batch.template.channel_names]
+        names = [str(n) for n in batch.template.channel_names]
+        if run.meta.get("detection_channels") != names:
+            run.meta["detection_channels"] = names
+            run.meta_version += 1
         if run.first_detector_alarm is None and anomalous.any():
             k = int(np.flatnonzero(anomalous)[0])
             elapsed = c["elapsed"][final][k]
@@ -404,8 +414,10 @@ class ConsoleModel:
             ]
         )
         run.add("classification", rows.tolist())
-        if "class_names" not in run.meta:
-            run.meta["class_names"] = [str(n) for n in batch.template.class_names]
+        names = [str(n) for n in batch.template.class_names]
+        if names and run.meta.get("class_names") != names:
+            run.meta["class_names"] = names
+            run.meta_version += 1
 
     def _on_state(self, run: Run, batch: Batch, recv: np.ndarray) -> None:
         c = batch.columns
@@ -421,9 +433,11 @@ class ConsoleModel:
                 c["first_report_elapsed"],
                 np.round(c["confidence"].astype(np.float64), 4),
             ]
-        )
-        run.add("state", rows.tolist())
+        ).tolist()
         name = str(batch.template.state_name)  # one state name per layout
+        for row in rows:
+            row.append(name)
+        run.add("state", rows)
         alarm = c["alarm"].astype(bool)
         previous = run.last_state
         for k in np.flatnonzero(np.diff(state, prepend=-99 if previous is None else previous)):
@@ -471,8 +485,10 @@ class ConsoleModel:
             for k in range(n)
         ]
         run.add("valves", rows)
-        if "valve_names" not in run.meta or not run.meta["valve_names"]:
-            run.meta["valve_names"] = [str(v) for v in batch.template.valve_names]
+        names = [str(v) for v in batch.template.valve_names]
+        if names and run.meta.get("valve_names") != names:
+            run.meta["valve_names"] = names
+            run.meta_version += 1
 
     # -- what clients get -----------------------------------------------------------------
     def status(self, now_s: float | None = None) -> dict[str, Any]:
@@ -503,9 +519,10 @@ class ConsoleModel:
             )
         return out
 
-    def message(self, cursor: tuple[int, dict[str, int]] | None) -> tuple[str, tuple]:
+    def message(self, cursor: tuple | None) -> tuple[str, tuple]:
         """(JSON text, new cursor): a snapshot of the current run for a new client (or one
-        whose run changed), else a delta of the rows since ``cursor``."""
+        whose run changed), else a delta of the rows since ``cursor`` (with the run's
+        description again where it changed)."""
         run = self.current
         status = json.dumps(self.status(), allow_nan=False, default=str)
         if run is None:
@@ -516,17 +533,17 @@ class ConsoleModel:
             kind, start = "delta", cursor[1]
         streams = ",".join(f'"{s}":{run.since(s, start[s])}' for s in STREAM_NAMES)
         head = f'{{"type":"{kind}","serial":{run.serial}'
-        if kind == "snapshot":
+        if kind == "snapshot" or cursor[2] != run.meta_version:
             head += ',"meta":' + json.dumps(run.meta, allow_nan=False, default=str)
         text = head + ',"streams":{' + streams + '},"status":' + status + "}"
-        return text, (run.serial, dict(run.rows))
+        return text, (run.serial, dict(run.rows), run.meta_version)
 
     def has_news(self, cursor: tuple | None) -> bool:
         """Whether :meth:`message` would give ``cursor`` a new row or another run."""
         run = self.current
         if run is None:
             return False
-        if cursor is None or cursor[0] != run.serial:
+        if cursor is None or cursor[0] != run.serial or cursor[2] != run.meta_version:
             return True
         return any(run.rows[s] != cursor[1][s] for s in STREAM_NAMES)
 

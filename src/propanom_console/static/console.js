@@ -48,7 +48,7 @@ function allocate(run, cap) {
     conf: () => nan(cap), probs: () => new Float32Array(cap * run.K).fill(NaN),
     state: () => new Int16Array(cap).fill(-99), alarm: () => new Uint8Array(cap),
     afrac: () => nan(cap), firstAlarm: () => nan(cap), firstClass: () => new Int16Array(cap),
-    firstReport: () => nan(cap), sconf: () => nan(cap),
+    firstReport: () => nan(cap), sconf: () => nan(cap), sname: () => new Array(cap).fill(""),
     vcmd: () => new Int32Array(cap).fill(-1), vlock: () => new Uint8Array(cap),
     vopen: () => new Int32Array(cap).fill(-1), vclosed: () => new Int32Array(cap).fill(-1),
     vpos: () => new Float32Array(cap * run.V).fill(NaN),
@@ -58,7 +58,10 @@ function allocate(run, cap) {
   const fresh = {};
   for (const [key, make] of Object.entries(spec)) {
     fresh[key] = make();
-    if (old[key]) fresh[key].set(old[key].subarray(0, Math.min(old[key].length, fresh[key].length)));
+    if (!old[key]) continue;
+    const keep = Math.min(old[key].length, fresh[key].length);
+    if (Array.isArray(fresh[key])) for (let q = 0; q < keep; q++) fresh[key][q] = old[key][q];
+    else fresh[key].set(old[key].subarray(0, keep));
   }
   run.arrays = fresh;
   run.cap = cap;
@@ -113,6 +116,7 @@ function takeRows(streams) {
     a.firstClass[i] = row[5] === null ? 0 : row[5];
     a.firstReport[i] = num(row[6]);
     a.sconf[i] = num(row[7]);
+    a.sname[i] = row[8] || "";
     R.hasState = true;
   }
   for (const row of streams.valves || []) {
@@ -161,6 +165,7 @@ function banner() {
     firstAlarm = a.firstAlarm[k]; firstReport = a.firstReport[k]; firstClass = a.firstClass[k];
     conf = a.sconf[k];
     if (s > 0) { kind = "class"; text = "ANOMALY: " + className(s); }
+    else if (s === -2) { kind = "fault"; text = "SENSOR FAULT: " + a.sname[k]; }
     else if (s < 0) { kind = "unknown"; text = "UNKNOWN ANOMALY"; }
   } else if (R.hasDetection) {
     const d = lastWith(a.fovr, i, NaN);
@@ -172,7 +177,7 @@ function banner() {
   }
   const faulty = [];
   for (let j = 0; j < R.nch; j++) if (Number.isNaN(a["s" + j][i]) && Number.isFinite(a.elapsed[i])) faulty.push(channelName(j));
-  if (faulty.length && kind !== "class") { kind = "fault"; text = "SENSOR FAULT: " + faulty.join(", "); }
+  if (faulty.length && !R.hasState && kind !== "class") { kind = "fault"; text = "SENSOR FAULT: " + faulty.join(", "); }
   el.className = "state-" + kind;
   stateEl.textContent = text;
   probe.stateName = text;
@@ -521,6 +526,8 @@ function onMessage(text) {
     cursor = -1;
   } else if (!R || msg.serial !== R.serial) {
     return;
+  } else if (msg.meta) {
+    R.meta = msg.meta;  // names learned from the streams (channels, classes, valves)
   }
   takeRows(msg.streams);
   const now = Date.now() / 1000;
