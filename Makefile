@@ -14,9 +14,9 @@ QUIET := 2> >(grep -v "is ignored: it is neither a file nor a directory" >&2)
 MSG_SOURCES := $(wildcard src/propanom_msgs/msg/*.msg) src/propanom_msgs/CMakeLists.txt \
 	src/propanom_msgs/package.xml src/propanom_msgs/pyproject.toml
 
-.PHONY: install demo test lint format bench constraints clean
+.PHONY: install browser demo test lint format bench constraints clean
 
-install: $(STAMPS)/msgs
+install: $(STAMPS)/msgs browser
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -30,6 +30,16 @@ $(STAMPS)/project: pyproject.toml constraints.txt | $(BIN)/python
 $(STAMPS)/msgs: $(MSG_SOURCES) $(STAMPS)/project
 	$(PIP) install -c constraints.txt ./src/propanom_msgs $(QUIET)
 	@touch $@
+
+# Debian's chromium and its driver: the web console's test drives the page in the real browser
+# (tests/test_console.py). Skipped when both are there; root or password-less sudo installs.
+browser:
+	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then :; \
+	elif [ "$$(id -u)" = 0 ] || sudo -n true 2>/dev/null; then \
+	  SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
+	    $$SUDO apt-get install -y -qq chromium chromium-driver >/dev/null; \
+	else echo "make: no root to apt-get install chromium chromium-driver: the browser test will skip" >&2; fi
 
 demo: install
 	$(BIN)/propanom-demo
