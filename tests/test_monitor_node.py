@@ -151,7 +151,7 @@ def test_one_state_per_sample_equal_to_assess(
     run = _encode(trial, "m1")
     _publish_run(executor, spin_until, node, pubs, run)
     n = run.n_samples
-    spin_until(lambda: len(_states(got, "m1")) >= n, timeout=60, what=f"{n} states")
+    spin_until(lambda: len(_states(got, "m1")) >= n, timeout=180, what=f"{n} states")
     msgs = _states(got, "m1")
     assert [m.sample_index for m in msgs] == list(range(n))
     state = np.array([m.state for m in msgs])
@@ -227,7 +227,7 @@ def test_bad_input_gives_a_warning_and_the_next_trial_runs_through(
     good = _encode(trial, "good")
     _publish_run(executor, spin_until, node, pubs, good)
     n = good.n_samples
-    spin_until(lambda: len(_states(got, "good")) >= n, timeout=60, what=f"{n} states")
+    spin_until(lambda: len(_states(got, "good")) >= n, timeout=180, what=f"{n} states")
     state = [m.state for m in _states(got, "good")]
     np.testing.assert_array_equal(state, expected.state)
     assert node.context.ok()

@@ -8,7 +8,9 @@ OperatorState per sample on /propanom/state: a thin adapter around
 A sample's inputs are its SensorFrame (channels matched by name onto ``catalog.CHANNELS``)
 and the valve features of its ValveStates (``telemetry.ValveFeatureStream``). The two are
 paired by (trial id, sample index), whichever arrives first, in a bounded buffer. A new trial
-id starts a new run. Bad input (NaN/inf, a channel list that is not the catalog's, valve
+id starts a new run. A non-finite sensor value, with a card that has sensor checks (the
+shipped one), is a transducer dropout: the state names it (SENSOR_FAULT, ``sensor_channel``).
+Bad input (NaN/inf without sensor checks, a channel list that is not the catalog's, valve
 states without limit-switch telemetry or with malformed events, a gap, a repeated sample) is
 counted and reported on /diagnostics (WARN, ``last_error``) naming the trial and sample, and
 gives no state for that sample; the node goes on (the detector sees the skipped samples as
@@ -35,8 +37,13 @@ _ULLAGE = catalog.CHANNELS.index("ullage_pressure")
 _EVENT_KINDS = {int(kind) for kind in catalog.ValveEvent}
 
 
-def state_name(state: int) -> str:
-    """The name an operator reads for ``state``: a catalog class, or "unknown anomaly"."""
+def state_name(state: int, sensor_channel: str = "") -> str:
+    """The name an operator reads for ``state``: a catalog class, "unknown anomaly", or
+    "sensor fault on CHANNEL"."""
+    from propanom_classify.monitor import SENSOR_FAULT
+
+    if state == SENSOR_FAULT:
+        return f"sensor fault on {sensor_channel or 'a channel'}"
     return UNKNOWN_NAME if state < 0 else catalog.CLASSES[state]
 
 
@@ -69,6 +76,7 @@ class MonitorNode(rosnode.SensorNode):
         self._first_class = 0
         self._first_report = math.nan
         self._order = rosnode.ChannelOrder(catalog.CHANNELS)
+        self._last_ullage = math.nan
         self._state = 0
         self.valves_received = 0
         self.published = 0
@@ -161,8 +169,12 @@ class MonitorNode(rosnode.SensorNode):
             "valves_received": self.valves_received,
             "published": self.published,
             "trial_id": self._trial_id,
-            "state": state_name(self._state),
+            "state": state_name(self._state, self._sensor_channel_name()),
         }
+
+    def _sensor_channel_name(self) -> str:
+        channel = self.live.sensor_channel if self.live is not None else -1
+        return catalog.CHANNELS[channel] if channel >= 0 else ""
 
     def _start_trial(self, trial_id: str, first: int) -> None:
         """A new run from sample ``first``: fresh streams; the last run's unpaired halves dropped.
@@ -181,6 +193,7 @@ class MonitorNode(rosnode.SensorNode):
         self._trial_id = trial_id
         self.live = self.monitor.live(self.expected.get(trial_id, catalog.N_SAMPLES))
         self._features.reset()
+        self._last_ullage = math.nan
         self._next = first
         self._first_alarm = math.nan
         self._first_class = 0
@@ -212,14 +225,22 @@ class MonitorNode(rosnode.SensorNode):
         if len(values) != len(order):
             raise ValueError(f"{len(values)} values for {len(order)} channels; no state")
         sensors = values[order]
+        finite = np.isfinite(sensors)
+        # With sensor checks a non-finite value is a dropout the monitor names (state -2);
+        # without, it is bad input.
+        dropouts = self.monitor.sensor_checks is not None
+        if not finite.all() and not dropouts:
+            bad = [c for c, ok in zip(catalog.CHANNELS, finite, strict=True) if not ok]
+            raise ValueError(f"non-finite values in {bad}; no state")
+        ullage = float(sensors[_ULLAGE]) if finite[_ULLAGE] else self._last_ullage
         features = None
-        if np.isfinite(sensors[_ULLAGE]):  # the valve history goes on past other bad channels
-            features = self._features.push(valves, float(sensors[_ULLAGE]))
+        if np.isfinite(ullage):  # the valve history goes on past other bad channels
+            features = self._features.push(valves, ullage)
             if features is None:
                 raise ValueError("valve states without limit-switch telemetry; no state")
-        if not np.isfinite(sensors).all():
-            bad = [c for c, v in zip(catalog.CHANNELS, sensors, strict=True) if not np.isfinite(v)]
-            raise ValueError(f"non-finite values in {bad}; no state")
+            self._last_ullage = ullage
+        if features is None:
+            raise ValueError("no ullage pressure yet for the LRV shifts; no state")
         return np.concatenate([sensors, features])
 
     # -- output ---------------------------------------------------------------------------
@@ -235,7 +256,9 @@ class MonitorNode(rosnode.SensorNode):
         msg.sample_index = frame.sample_index
         msg.elapsed = frame.elapsed
         msg.state = int(state)
-        msg.state_name = state_name(int(state))
+        channel = self.live.sensor_channel
+        msg.sensor_channel = catalog.CHANNELS[channel] if channel >= 0 else ""
+        msg.state_name = state_name(int(state), msg.sensor_channel)
         msg.alarm = bool(alarm)
         msg.alarm_fraction = float(fraction)
         msg.first_alarm_elapsed = self._first_alarm

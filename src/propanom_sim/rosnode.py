@@ -477,7 +477,7 @@ class SensorNode(Node):
             topic.msg_class(),
             topic.name,
             guarded(self.health, checked),
-            topic.qos.to_rclpy(),
+            topic.qos.subscription_profile(),  # keep-all: a reader behind loses nothing
         )
 
     def subscribe_inputs(self, *others: tuple[interfaces.Topic, Callable[[Any], None]]) -> None:
@@ -491,7 +491,7 @@ class SensorNode(Node):
             topic.msg_class(),
             topic.name,
             guarded(self.health, self._on_trial, "TrialInfo of "),
-            topic.qos.to_rclpy(),
+            topic.qos.subscription_profile(),
         )
         self.subscribe(interfaces.SENSORS, self._on_sensors)
         for other, callback in others:

@@ -5,13 +5,15 @@
 
 int16 NOMINAL=0                # state: no alarm
 int16 UNKNOWN_ANOMALY=-1       # state: alarmed, but no trained class reported
+int16 SENSOR_FAULT=-2          # state: a transducer fails its validation checks (sensor_channel)
 
 std_msgs/Header header         # stamp: the stamp of the sensor sample this state describes
 string trial_id                # the run this sample belongs to
 uint32 sample_index            # index of the described sample, 0-based
 float64 elapsed                # s since the start of operations of the described sample
-int16 state                    # NOMINAL, a reported anomaly class 1..24 (propanom_sim.catalog.CLASSES) or UNKNOWN_ANOMALY
-string state_name              # catalog.CLASSES[state], or "unknown anomaly" for UNKNOWN_ANOMALY
+int16 state                    # NOMINAL, a reported anomaly class 1..24 (propanom_sim.catalog.CLASSES), UNKNOWN_ANOMALY or SENSOR_FAULT
+string state_name              # catalog.CLASSES[state], "unknown anomaly", or "sensor fault on CHANNEL"
+string sensor_channel          # with SENSOR_FAULT: the faulty channel (catalog.CHANNELS); empty otherwise
 bool alarm                     # the latched alarm: true from the run's first alarmed sample on
 float64 alarm_fraction         # causal alarm fraction (detector over its threshold, valve limit checks); 1 = alarm level
 float64 first_alarm_elapsed    # elapsed of the run's first alarmed sample; NaN until the alarm is up
