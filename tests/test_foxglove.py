@@ -142,3 +142,41 @@ def test_the_bridge_serves_loopback_only():
 
     with pytest.raises(ValueError, match="loopback"):
         FoxgloveBridge([interfaces.SENSORS], host="0.0.0.0", port=0)
+
+
+def _leaves(node) -> list[str]:
+    if isinstance(node, str):
+        return [node]
+    return _leaves(node["first"]) + _leaves(node["second"])
+
+
+def test_the_shipped_layout_plots_fields_the_graph_publishes():
+    """foxglove/propanom-layout.json: every panel is placed, and every message path names a
+    topic of the graph and a field of its message (an index within the run's arrays)."""
+    import re
+    from pathlib import Path
+
+    layout = json.loads(
+        (Path(__file__).parents[1] / "foxglove" / "propanom-layout.json").read_text()
+    )
+    panels = layout["configById"]
+    assert sorted(_leaves(layout["layout"])) == sorted(panels)
+    store = interfaces.typestore()
+    lengths = {"values": 7, "per_channel": 7, "commanded_open": 5}
+    paths = []
+    for config in panels.values():
+        paths += [p["value"] for p in config.get("paths", [])]
+        if "topicPath" in config:
+            paths.append(config["topicPath"])
+        if "topicToRender" in config:
+            paths.append(config["topicToRender"])
+    assert len(paths) > 20
+    for path in paths:
+        m = re.fullmatch(r"(/[\w/]+?)(?:\.(\w+)(?:\[(\d+)\])?)?", path)
+        assert m, path
+        topic = interfaces.topic_by_name(m.group(1))
+        if m.group(2):
+            fields = dict(store.fielddefs[topic.msgtype][1])
+            assert m.group(2) in fields, path
+            if m.group(3) is not None:
+                assert int(m.group(3)) < lengths[m.group(2)], path
