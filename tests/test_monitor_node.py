@@ -310,3 +310,44 @@ def test_pipeline_summary_carries_the_operator_state(ros_context, card, tmp_path
     with AnyReader([tmp_path / "bag"]) as reader:
         topics = {c.topic: c.msgcount for c in reader.connections}
     assert topics.get(interfaces.STATE.name) == catalog.N_SAMPLES
+
+
+def test_a_sensor_dropout_is_published_as_a_sensor_fault_equal_to_assess(
+    ros_context, executor, spin_until, card, tmp_path
+):
+    """Issue 14: an out-of-catalog fault (tower temperature transducer dropping out to NaN)
+    through the node: the states equal ``assess`` and name the channel."""
+    import torch
+
+    from propanom_classify.monitor import SENSOR_FAULT, load_monitor, nominal_inputs
+    from propanom_detect.sensor_checks import SensorChecks
+
+    nominal = nominal_inputs(range(900, 906), catalog.CHANNELS)
+    c = json.loads(card.read_text())
+    c["sensor_checks"] = SensorChecks().fit(nominal).calibrate(nominal).to_dict()
+    c["model"], c["detector_file"] = str(card.parent / c["model"]), str(
+        card.parent / c["detector_file"]
+    )
+    checked = tmp_path / "checked.json"
+    checked.write_text(json.dumps(c))
+    dropout = catalog.sensor_fault_id("tower_temperature", catalog.NovelMode.DROPOUT)
+    trial = simulate(sample_settings(class_id=dropout, seed=31))
+    assert np.isnan(trial.sensors[:, 1]).any()
+    torch.set_num_threads(1)
+    expected = load_monitor(checked).assess([trial])[0]
+    assert (expected.state == SENSOR_FAULT).any()
+    node, pubs, got = _graph(ros_context, executor, checked)
+    spin_until(
+        lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()),
+        what="the monitor to subscribe",
+    )
+    run = _encode(trial, "drop")
+    _publish_run(executor, spin_until, node, pubs, run)
+    n = run.n_samples
+    spin_until(lambda: len(_states(got, "drop")) >= n, timeout=180, what=f"{n} states")
+    msgs = _states(got, "drop")
+    np.testing.assert_array_equal([m.state for m in msgs], expected.state)
+    faulty = [m for m in msgs if m.state == SENSOR_FAULT]
+    assert {m.sensor_channel for m in faulty} == {"tower_temperature"}
+    assert faulty[0].state_name == "sensor fault on tower_temperature"
+    assert all(m.sensor_channel == "" for m in msgs if m.state != SENSOR_FAULT)
