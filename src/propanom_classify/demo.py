@@ -93,6 +93,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("bags") / "demo")
     parser.add_argument("--model", type=Path, default=pipeline.DEFAULT_MODEL)
     parser.add_argument("--monitor", type=Path, default=DEFAULT_CARD, help="monitor card")
+    parser.add_argument(
+        "--console",
+        action="store_true",
+        help="serve the web console during the live run, print its URL",
+    )
     args = parser.parse_args(argv)
     try:
         catalog.class_by_id(args.class_id)
@@ -122,6 +127,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         seed=args.seed,
         record=recording,
         monitor_card=card,
+        web_console=args.console,
     )
     for line in pipeline.summary_lines(pipeline.summarize(live)):
         print("  " + line)
@@ -134,6 +140,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         live, args.out / f"demo-class{args.class_id:02d}-seed{args.seed}.png"
     )
     print(f"figure: {figure}")
+    if args.console:
+        print(f"the recording in the web console: propanom-console --bag {recording}")
     print(verdict(live, args.class_id))
     print(f"demo finished in {time.monotonic() - start:.0f} s")
     return 0

@@ -542,9 +542,11 @@ def run_once(
     view: bool = False,
     timeout_s: float = 600.0,
     ros_args: Sequence[str] | None = None,
+    web_console: bool = False,
     **kwargs,
 ) -> PipelineResult:
-    """Run one trial through the graph in a private rclpy context (``--ros-args`` applied)."""
+    """Run one trial through the graph in a private rclpy context (``--ros-args`` applied);
+    ``web_console``: with the console node (propanom_console) on the same executor."""
     import rclpy
     from rclpy.context import Context
 
@@ -553,6 +555,10 @@ def run_once(
     try:
         pipeline = Pipeline(context, detector_file=detector_file, model_file=model_file, **kwargs)
         try:
+            if web_console:  # prints the page's URL
+                from propanom_console.node import attach
+
+                attach(pipeline)
             if view:
                 with ConsoleView() as console:
                     return pipeline.run(timeout_s, view=console)
@@ -635,6 +641,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--plot", type=Path, help="write the Fig. 8-style figure here")
     parser.add_argument("--summary", type=Path, help="write the summary as JSON here")
     parser.add_argument("--no-view", action="store_true", help="no live console view")
+    parser.add_argument(
+        "--console",
+        action="store_true",
+        help="serve the web console (http://127.0.0.1:8080/) and the Foxglove bridge "
+        "(ws://127.0.0.1:8765) while it runs",
+    )
     args = parser.parse_args(remove_ros_args(argv)[1:])
     monitor_card = None if args.no_monitor else args.monitor or default_monitor_card()
     if args.map_file is not None and args.replay is None:
@@ -657,6 +669,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             map_file=args.map_file,
             record=args.record,
             ros_args=argv,
+            web_console=args.console,
         )
     except (ValueError, OSError, TimeoutError) as exc:
         print(f"propanom-pipeline: error: {exc}", file=sys.stderr)

@@ -187,19 +187,6 @@ def attach(pipeline: Any, **parameters: Any) -> ConsoleNode:
     return node
 
 
-def linger(pipeline: Any, node: ConsoleNode) -> None:
-    """After the run: keep the console serving until Ctrl-C, where someone is there to
-    press it (stdin a terminal); return at once otherwise."""
-    if node.server is None or not sys.stdin.isatty():
-        return
-    print(f"console: still serving {node.url} (Ctrl-C to exit)", file=sys.stderr, flush=True)
-    try:
-        while True:
-            pipeline.executor.spin_once(timeout_sec=0.1)
-    except KeyboardInterrupt:
-        pass
-
-
 def say(node: ConsoleNode) -> None:
     if node.url:
         print(f"console: {node.url}", file=sys.stderr, flush=True)
