@@ -363,8 +363,8 @@ def channel_right(
 
 
 # ---------------------------------------------------------------------- output
-def _pct(v: float | None) -> str:
-    return "—" if v is None else f"{100 * v:.0f} %"
+def _pct(v: float | None, digits: int = 0) -> str:
+    return "—" if v is None else f"{100 * v:.{digits}f} %"
 
 
 def _cell(s: dict[str, Any]) -> str:
@@ -406,12 +406,12 @@ def markdown(
     nn = report["sizes"]["nominal"]
     lines.append(
         f"| nominal runs alarmed (fresh) | {nn} | "
-        + " | ".join(_pct(fa[m]["fresh"]) for m in columns)
+        + " | ".join(_pct(fa[m]["fresh"], 1) for m in columns)
         + " |"
     )
     lines.append(
         f"| nominal runs alarmed (calibration) | {report['sizes']['calib']} | "
-        + " | ".join(_pct(fa[m].get("calibration")) for m in columns)
+        + " | ".join(_pct(fa[m].get("calibration"), 1) for m in columns)
         + " |"
     )
     return "\n".join(lines)
@@ -487,7 +487,8 @@ def figure(report: dict[str, Any], columns: Sequence[str], path: Path) -> None:
     fa = report["false_alarms"]
     fig.suptitle(
         f"Redlines vs propanom at a {100 * report['budget']:.0f} % per-run nominal budget; "
-        "fresh nominal runs alarmed: " + ", ".join(f"{m} {_pct(fa[m]['fresh'])}" for m in columns),
+        "fresh nominal runs alarmed: "
+        + ", ".join(f"{m} {_pct(fa[m]['fresh'], 1)}" for m in columns),
         fontsize=9,
     )
     fig.savefig(path, dpi=130)
@@ -615,8 +616,8 @@ def _main(args: argparse.Namespace) -> int:
         fitted[method] = red.to_dict()
         print(
             f"propanom-redlines: {method}: margin {red.margin:.4g}, nominal runs alarmed "
-            f"{_pct(fa[method]['calibration'])} (calibration), "
-            f"{_pct(fa[method]['fresh'])} (fresh)",
+            f"{_pct(fa[method]['calibration'], 1)} (calibration), "
+            f"{_pct(fa[method]['fresh'], 1)} (fresh)",
             file=sys.stderr,
         )
 
