@@ -33,10 +33,15 @@ def small_card(tmp_path, monkeypatch, ros_domain_id):
 @pytest.mark.skipif(not SHIPPED_CARD.is_file(), reason="no shipped monitor card")
 @pytest.mark.timeout(600)
 def test_defaults_alone_run_the_shipped_model_and_the_cards_detector(small_card, tmp_path, capsys):
-    summary = tmp_path / "s.json"
-    argv = ["propanom-pipeline", "--class", "21", "--seed", "7", "--rate", "0"]
+    """Issue 12 item 1: no argument but the run; the run is an out-of-catalog sensor fault
+    (issue 14): the stuck transducer is named live, in the summary and in the bag."""
+    from mcap.reader import make_reader
+
+    stuck = catalog.sensor_fault_id("tower_temperature", catalog.NovelMode.STUCK)
+    summary, bag = tmp_path / "s.json", tmp_path / "bag"
+    argv = ["propanom-pipeline", "--class", str(stuck), "--seed", "3", "--rate", "0"]
     argv += ["--monitor", str(small_card), "--summary", str(summary), "--no-view"]
-    assert pipeline.main(argv) == 0
+    assert pipeline.main([*argv, "--record", str(bag)]) == 0
     err = capsys.readouterr().err
     assert "fitting the monitor's detector on 12 nominal twin runs" in err
     assert "detector: " in err and str(tmp_path / "cache") in err
@@ -45,6 +50,16 @@ def test_defaults_alone_run_the_shipped_model_and_the_cards_detector(small_card,
     assert s["messages"][interfaces.CLASSIFICATION.name] == n, "the shipped model runs"
     assert s["messages"][interfaces.DETECTION.name] == n
     assert s["operator"]["samples_with_state"] == n
+    assert s["operator"]["final_state"] == "sensor fault on tower_temperature"
+    assert s["operator"]["sensor_channel"] == "tower_temperature"
+    store, named = interfaces.typestore(), set()
+    for path in bag.glob("*.mcap"):
+        with path.open("rb") as f:
+            for _schema, channel, message in make_reader(f).iter_messages():
+                if channel.topic == interfaces.STATE.name:
+                    msg = store.deserialize_cdr(message.data, interfaces.STATE.msgtype)
+                    named.add(msg.sensor_channel)
+    assert named == {"", "tower_temperature"}
     # The next run finds the detector cached and says nothing about fitting.
     assert pipeline.default_detector(small_card).is_file()
     assert "fitting" not in capsys.readouterr().err

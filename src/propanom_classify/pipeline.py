@@ -52,6 +52,7 @@ class PipelineResult:
     state: np.ndarray | None = None  # (n,) operator state; NO_STATE where none arrived
     state_alarm: np.ndarray | None = None  # (n,) bool, the operator alarm (latched)
     state_fraction: np.ndarray | None = None  # (n,) causal alarm fraction, 1 = alarm level
+    sensor_channel: str = ""  # the channel a sensor-fault state named ("" none)
 
     @property
     def n_samples(self) -> int:
@@ -74,6 +75,7 @@ class Collector(Node):
         self.state = np.full(n_samples, NO_STATE, dtype=int)
         self.state_alarm = np.zeros(n_samples, dtype=bool)
         self.state_fraction = np.full(n_samples, np.nan)
+        self.sensor_channel = ""
         self.sent_at = np.full(n_samples, np.nan)  # wall time a sensor frame was seen
         self.latency = np.full(n_samples, np.nan)
         # System time at receipt minus the sensor stamp: end-to-end latency when the source
@@ -154,6 +156,7 @@ class Collector(Node):
             self.state[i] = msg.state
             self.state_alarm[i] = msg.alarm
             self.state_fraction[i] = msg.alarm_fraction
+            self.sensor_channel = msg.sensor_channel or self.sensor_channel
             self.last["state"] = msg
 
 
@@ -337,6 +340,7 @@ class Pipeline:
             state=c.state[:n].copy() if self.monitor is not None else None,
             state_alarm=c.state_alarm[:n].copy() if self.monitor is not None else None,
             state_fraction=c.state_fraction[:n].copy() if self.monitor is not None else None,
+            sensor_channel=c.sensor_channel,
         )
 
     def close(self) -> None:
@@ -467,7 +471,10 @@ def operator_summary(result: PipelineResult, anomaly_start: float | None) -> dic
     last = np.flatnonzero(got)
     out: dict = {
         "samples_with_state": int(got.sum()),
-        "final_state": state_name(int(state[last[-1]])) if len(last) else None,
+        "final_state": state_name(int(state[last[-1]]), result.sensor_channel)
+        if len(last)
+        else None,
+        "sensor_channel": result.sensor_channel or None,
         "first_alarm_s": float(elapsed[alarmed[0]]) if len(alarmed) else None,
         "first_reported_class": catalog.CLASSES[state[reported[0]]] if len(reported) else None,
         "first_report_s": float(elapsed[reported[0]]) if len(reported) else None,
