@@ -577,7 +577,10 @@ def _main(args: argparse.Namespace) -> int:
     persistence = args.persistence if args.persistence is not None else rule.persistence
     faults = select_faults(args.classes, not args.no_novel)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"--out {out}: cannot create it ({exc.strerror})") from None
     t0 = time.time()
     sets = plan_sets(args.seed, faults, args.per_class, args.nominal, args.calib, args.fit)
     detector_seeds = {int(s) for s in card.get("detector", {}).get("nominal_seeds", [])}
