@@ -268,7 +268,8 @@ class ReplayNode(Node):
                 self._start()
             else:
                 self.done = True
-                self.diagnostics.update(rosnode.OK, f"finished: {self.published} messages")
+                if self.diagnostics.level != rosnode.ERROR:  # a stop's reason stays shown
+                    self.diagnostics.update(rosnode.OK, f"finished: {self.published} messages")
 
     def _emit(self, conn, bag_t: int, raw: bytes) -> None:
         if self.map is None:

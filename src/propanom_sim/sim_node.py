@@ -39,6 +39,15 @@ class SimNode(Node):
                 max(catalog.NOVEL_IDS),
             ),
         )
+        if not _known_class(self.anomaly_class):  # inside the range, between the catalogs
+            reason = (
+                f"anomaly_class {self.anomaly_class} is neither a catalog class (0..24) nor an "
+                "out-of-catalog fault (catalog.NOVEL_IDS)"
+            )
+            self.get_logger().error(f"parameter anomaly_class: {reason}; using the default 0")
+            self._propanom_param_errors = [*getattr(self, "_propanom_param_errors", []), reason]
+            self.set_parameters([Parameter("anomaly_class", value=0)])
+            self.anomaly_class = 0
         self.seed = p.declare(
             self,
             "seed",
@@ -182,7 +191,8 @@ class SimNode(Node):
         if self._gate.ready():
             self._gate = None
             return True
-        self.diagnostics.update(rosnode.OK, self._gate.status())
+        if self.diagnostics.level != rosnode.ERROR:  # a trial that failed stays shown
+            self.diagnostics.update(rosnode.OK, self._gate.status())
         return False
 
     def _elapsed_of(self, index: int) -> float:
