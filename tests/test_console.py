@@ -658,7 +658,7 @@ def browser():
         "--no-sandbox",
         "--disable-gpu",
         "--disable-dev-shm-usage",
-        "--window-size=1600,900",
+        "--window-size=1600,1000",
         "--hide-scrollbars",
     ):
         options.add_argument(arg)
@@ -686,14 +686,17 @@ return {connected: !!p.connected, samples: p.samples || 0, renders: p.renders ||
 """
 
 
-def _page(driver) -> dict:
-    return driver.execute_script(PROBE)
+LIGHT = PROBE.replace("if (c && c.width)", "if (false)")  # no pixel read: for waiting
+
+
+def _page(driver, light: bool = False) -> dict:
+    return driver.execute_script(LIGHT if light else PROBE)
 
 
 def _wait_page(driver, predicate, timeout: float, what: str, spin=None) -> dict:
     deadline = time.monotonic() + timeout
     while True:
-        got = _page(driver)
+        got = _page(driver, light=True)
         if predicate(got):
             return got
         if time.monotonic() > deadline:
@@ -728,10 +731,14 @@ class _Watch:
             self.seen.append((collector.counts[interfaces.SENSORS.name], _page(self.driver)))
 
 
-def _spin(pipeline, seconds: float = 0.1) -> None:
+def _spin_executor(executor, seconds: float) -> None:
     end = time.monotonic() + seconds
     while time.monotonic() < end:
-        pipeline.executor.spin_once(timeout_sec=0.02)
+        executor.spin_once(timeout_sec=0.02)
+
+
+def _spin(pipeline, seconds: float = 0.3) -> None:
+    _spin_executor(pipeline.executor, seconds)
 
 
 @pytest.mark.ros
@@ -744,6 +751,8 @@ def test_the_page_follows_a_live_graph_and_a_replayed_bag(
     """The page in headless Chromium: live (sim at rate 0, recorded), then the recording
     replayed through the graph, then the bag opened after the fact and scrubbed."""
     import os
+
+    from rclpy.parameter import Parameter
 
     from propanom_classify import pipeline as pl
     from propanom_classify.monitor import card_detector_file
@@ -764,6 +773,7 @@ def test_the_page_follows_a_live_graph_and_a_replayed_bag(
 
     # -- live: the banner, the charts and the counter move while samples arrive -------------
     p = graph(anomaly_class=2, seed=7, real_time_factor=0.0, record=bag)
+    shot = tmp_path / "console.png"
     try:
         node = console.attach(p, port=0, foxglove=False)
         browser.get(node.url)
@@ -776,6 +786,8 @@ def test_the_page_follows_a_live_graph_and_a_replayed_bag(
             browser, lambda g: g["samples"] >= published, 30, "every sample", lambda: _spin(p)
         )
         last_state = p.collector.last["state"]
+        _spin(p, 1.0)  # the last status (rates, health) reaches the page
+        browser.save_screenshot(str(shot))
     finally:
         p.close()
     assert final["samples"] == published and final["counter"] == str(published)
@@ -785,29 +797,49 @@ def test_the_page_follows_a_live_graph_and_a_replayed_bag(
     assert counts == sorted(counts) and counts[-1] > counts[0], "the counter advances"
     assert len({g["pixels"] for g in moving}) >= 2, "the F_ovr chart redraws as samples arrive"
     assert moving[-1]["renders"] > moving[0]["renders"]
+    assert last_state.state > 0, f"the system reports a class ({last_state.state_name})"
     assert final["state"] == _banner_for(last_state), (final["state"], last_state.state_name)
-    shot = tmp_path / "console.png"
-    browser.save_screenshot(str(shot))
     assert shot.stat().st_size > 20_000
     if os.environ.get("PROPANOM_CONSOLE_SCREENSHOT"):  # docs/figures/console.png is made so
         shutil.copyfile(shot, os.environ["PROPANOM_CONSOLE_SCREENSHOT"])
-    assert result.state is not None
 
-    # -- the recording replayed through the graph: the banner shows the class it reports ---
-    p = graph(replay=bag, real_time_factor=0.0)
+    # -- the recording replayed (every topic, as propanom-replay does): the banner shows the
+    # class the system reported ------------------------------------------------------------
+    from rclpy.executors import SingleThreadedExecutor
+
+    from propanom_sim.replay import ReplayNode
+
+    executor = SingleThreadedExecutor(context=ros_context)
+    web = console.ConsoleNode(
+        context=ros_context,
+        parameter_overrides=[Parameter("port", value=0), Parameter("foxglove", value=False)],
+    )
+    player = ReplayNode(
+        bag,
+        rate=0.0,
+        exclude=[interfaces.DIAGNOSTICS.name],
+        wait_for_subscribers=1,
+        settle_s=0.0,
+        context=ros_context,
+    )
     try:
-        node = console.attach(p, port=0, foxglove=False)
-        browser.get(node.url)
-        _wait_page(browser, lambda g: g["connected"], 20, "connected")
-        replayed = p.run(timeout_s=300)
-        final = _wait_page(browser, lambda g: g["samples"] >= n, 30, "the replay", lambda: _spin(p))
-        replay_state = p.collector.last["state"]
+        for nd in (web, player):
+            executor.add_node(nd)
+        browser.get(web.url)
+        replayed = _wait_page(
+            browser,
+            lambda g: player.done and g["samples"] >= n,
+            180,
+            "the replayed bag",
+            lambda: _spin_executor(executor, 0.5),
+        )
     finally:
-        p.close()
-    assert final["samples"] == n == replayed.counts[interfaces.SENSORS.name]
-    assert replay_state.state > 0, f"the system reports a class ({replay_state.state_name})"
-    assert final["state"] == "ANOMALY: " + catalog.CLASSES[replay_state.state]
-    assert final["state"] == _banner_for(last_state), "the replay reports what the live run did"
+        for nd in (web, player):
+            executor.remove_node(nd)
+            nd.destroy_node()
+        executor.shutdown(timeout_sec=1.0)
+    assert replayed["samples"] == n and replayed["run"] == result.trial_id
+    assert replayed["state"] == "ANOMALY: " + catalog.CLASSES[last_state.state]
 
     # -- the bag after the fact: the whole run at once, and the timeline scrubs it ----------
     model = ConsoleModel()
@@ -834,3 +866,26 @@ def test_the_page_follows_a_live_graph_and_a_replayed_bag(
         assert got["state"] == _banner_for(last_state)
     finally:
         server.stop()
+
+
+@pytest.mark.ros
+def test_pipeline_console_flag_serves_the_page_while_it_runs(
+    tmp_path, twin_detector_file, ros_domain_id, monkeypatch, capsys
+):
+    """propanom-pipeline --console: the console node on the graph's executor, its URL printed
+    (ports from --ros-args, as for every node of the graph)."""
+    from propanom_classify import pipeline
+    from stand_bags import STAND_MAP, write_stand_bag
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(ros_domain_id))
+    write_stand_bag(tmp_path / "stand", n=60)
+    (tmp_path / "map.yaml").write_text(STAND_MAP)
+    summary = tmp_path / "s.json"
+    argv = ["propanom-pipeline", "--replay", str(tmp_path / "stand")]
+    argv += ["--map", str(tmp_path / "map.yaml"), "--detector", str(twin_detector_file)]
+    argv += ["--no-monitor", "--no-classifier", "--summary", str(summary), "--no-view"]
+    argv += ["--console", "--ros-args", "-p", "port:=0", "-p", "foxglove_port:=0"]
+    assert pipeline.main(argv) == 0
+    err = capsys.readouterr().err
+    assert "console: http://127.0.0.1:" in err and "foxglove: ws://127.0.0.1:" in err
+    assert json.loads(summary.read_text())["samples"] == 60

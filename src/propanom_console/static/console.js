@@ -461,11 +461,16 @@ function drawValves() {
     }
     const y = (p) => bottom - p * (bottom - top);
     line(ctx, x, y, n, (k) => a.vpos[k * R.V + v], "#e6edf3", 1.2);
+    const open = a.vopen[i] >= 0 ? ((a.vopen[i] >> v) & 1 ? "open" : "") : "";
+    const closed = a.vclosed[i] >= 0 ? ((a.vclosed[i] >> v) & 1 ? "closed" : "") : "";
+    const sw = open || closed || (a.vopen[i] >= 0 ? "travel" : "");
+    const cmd = a.vcmd[i] >= 0 ? ((a.vcmd[i] >> v) & 1 ? "cmd open" : "cmd closed") : "";
+    ctx.fillStyle = "#e6edf3";
+    ctx.fillText(names[v] || String(v), 4, top + Math.min(row * 0.5, 12));
     ctx.fillStyle = "#8b98a5";
-    ctx.fillText(names[v] || String(v), 4, top + row * 0.45);
-    const open = a.vopen[i] >= 0 ? ((a.vopen[i] >> v) & 1 ? "open sw" : "") : "";
-    const closed = a.vclosed[i] >= 0 ? ((a.vclosed[i] >> v) & 1 ? "closed sw" : "") : "";
-    ctx.fillText(open || closed || (a.vopen[i] >= 0 ? "travel" : ""), 4, top + row * 0.45 + 13);
+    const detail = [cmd, sw && "sw " + sw].filter(Boolean).join(", ");
+    if (row >= 30) ctx.fillText(detail, 4, top + 25);
+    else ctx.fillText(detail, PAD.l + 4, top + Math.min(row * 0.5, 12));
   }
   for (const e of R.events) {
     const v = e[1], kind = e[2];
