@@ -848,7 +848,7 @@ def test_the_page_follows_a_live_graph_and_a_replayed_bag(
     server.start()
     try:
         browser.get(server.url)
-        _wait_page(browser, lambda g: g["samples"] == n, 20, "the bag's run")
+        _wait_page(browser, lambda g: g["samples"] == n and g["renders"], 20, "the bag's run")
         alarm = int(np.flatnonzero(result.state_alarm)[0])
         before = max(alarm - 20, 0)
         browser.execute_script(

@@ -288,7 +288,9 @@ function phases(ctx, h, x, labels) {
     ctx.fillStyle = PHASE_FILL[k % PHASE_FILL.length];
     const x0 = x(p[1]), x1 = x(p[2]);
     ctx.fillRect(x0, PAD.t, x1 - x0, h - PAD.t - PAD.b);
-    if (labels) { ctx.fillStyle = "#8b98a5"; ctx.fillText(p[0], x0 + 3, PAD.t + 11); }
+    if (labels && ctx.measureText(p[0]).width < x1 - x0 - 6) {
+      ctx.fillStyle = "#8b98a5"; ctx.fillText(p[0], x0 + 3, PAD.t + 11);
+    }
   });
   const m = R.meta;
   if (m.anomaly_start !== null && m.class_id > 0 && m.class_id !== 255) {
@@ -542,6 +544,7 @@ function onMessage(text) {
   probe.lastSample = R.last;
   probe.runId = R.meta.trial_id;
   if (follow) cursor = -1;
+  document.getElementById("timeline").max = String(Math.max(R.last, 0));
   banner();
   runbar(msg.status);
   scheduleRender();
