@@ -137,9 +137,12 @@ def _finals_per_sample(bag: Path) -> bool:
     return len(sensors) > 0 and sensors == finals
 
 
-def recorded_runs(detector: Path, runs: int, tmp: Path) -> Row:
+def recorded_runs(detector: Path, runs: int, tmp: Path, domain_id: int = 118) -> Row:
     from propanom_classify import pipeline
 
+    # A private domain: a graph of another process on the default one would count as a
+    # subscriber, and the source would start before this graph's nodes matched.
+    os.environ["ROS_DOMAIN_ID"] = str(domain_id)
     complete = 0
     for k in range(runs):
         bag = tmp / f"run-{k}"
