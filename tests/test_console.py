@@ -157,6 +157,46 @@ def test_the_decoder_reads_rclpy_bytes_as_the_typestore_does():
     assert states == {0: "nominal", -1: "unknown anomaly", 21: "x"}
 
 
+@pytest.mark.ros
+def test_the_decoder_takes_the_trailing_padding_fast_dds_adds():
+    """DetectionFractions ends with a bool. A message a Fast DDS writer delivers is padded to
+    a multiple of 4 bytes (the encapsulation options give the count), which the typestore
+    does not write: the layout still matches, and the values are the typestore's."""
+    from rclpy.serialization import serialize_message
+
+    from propanom_msgs.msg import DetectionFractions
+
+    def delivered(raw: bytes) -> bytes:  # as measured on the graph: 341 bytes came as 344
+        pad = -len(raw) % 4
+        return raw[:3] + bytes([pad]) + raw[4:] + b"\xab" * pad
+
+    raws = [
+        delivered(
+            serialize_message(
+                DetectionFractions(
+                    trial_id="run-a",
+                    sample_index=i,
+                    overall=0.1 * i,
+                    anomalous=i > 5,
+                    window_sizes=[1, 20, 100],
+                    window_strides=[1, 1, 5],
+                    forward_backward=[0.1 * i] * 3,
+                    channel_names=list(catalog.CHANNELS),
+                    per_channel=[0.01 * i] * 7,
+                    final=True,
+                )
+            )
+        )
+        for i in range(12)
+    ]
+    assert len(raws[0]) % 4 == 0 and raws[0][3] > 0
+    decoder = StreamDecoder(interfaces.DETECTION.msgtype)
+    (batch,) = decoder.decode(raws)
+    assert decoder.slow == 1
+    np.testing.assert_allclose(batch.columns["overall"], 0.1 * np.arange(12))
+    assert batch.columns["final"].all() and batch.columns["anomalous"].sum() == 6
+
+
 def test_the_decoder_refuses_bytes_that_are_no_message():
     with pytest.raises(ValueError, match="undecodable"):
         StreamDecoder(interfaces.SENSORS.msgtype).decode([b"\x00\x01\x00\x00garbage"])

@@ -92,7 +92,7 @@ class Batch:
 
 
 class _Layout:
-    def __init__(self, msgtype: str, template: Any, store: Any) -> None:
+    def __init__(self, msgtype: str, template: Any, store: Any, size: int) -> None:
         self.template = template
         fields: dict[str, tuple[str, int]] = {}
         self.empty: dict[str, str] = {}
@@ -115,7 +115,13 @@ class _Layout:
         # bytes: Fast DDS leaves alignment padding uninitialised (rclpy's serialized bytes
         # differ there from message to message), and a string's characters are never zero.
         self.constant = self.fixed._constant & (self.fixed.template != 0)
-        self.reference = self.fixed.template[self.constant]
+        # Fast DDS pads a message to a multiple of 4 bytes (the encapsulation options say by
+        # how much); the typestore does not. The padding is neither field nor constant.
+        extra = size - self.fixed.size
+        if not 0 <= extra < 4:
+            raise ValueError(f"{size} bytes, but the message re-serializes to {self.fixed.size}")
+        self.constant = np.concatenate([self.constant, np.zeros(extra, dtype=bool)])
+        self.reference = self.fixed.template[self.constant[: self.fixed.size]]
 
     def decode(self, blobs: np.ndarray) -> dict[str, np.ndarray]:
         columns = self.fixed.decode(blobs)
@@ -145,7 +151,7 @@ class StreamDecoder:
     def _learn(self, raw: bytes) -> _Layout:
         try:
             msg = self.store.deserialize_cdr(raw, self.msgtype)
-            layout = _Layout(self.msgtype, msg, self.store)
+            layout = _Layout(self.msgtype, msg, self.store, len(raw))
         except Exception as exc:  # rosbags and FixedLayout raise their own errors
             raise ValueError(f"{self.msgtype}: undecodable message ({exc})") from None
         self._layouts.setdefault(len(raw), []).append(layout)

@@ -244,7 +244,10 @@ class ConsoleModel:
             by_topic[item[0]].append(item)
         for topic, batch in by_topic.items():
             if batch:
-                self._take(topic, batch)
+                try:
+                    self._take(topic, batch)
+                except Exception as exc:  # a bug here must cost one batch, not the console
+                    self._error(f"{topic}: {type(exc).__name__}: {exc}")
         self.version += 1
         return len(items)
 

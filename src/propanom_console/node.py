@@ -181,6 +181,14 @@ def attach(pipeline: Any, **parameters: Any) -> ConsoleNode:
         context=pipeline.context,
         parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()],
     )
+    # The source starts once every sensor subscriber of the graph has matched: one more now
+    # (else a console that matched first stands in for a node that has not yet).
+    source = getattr(pipeline, "source", None)
+    gate = getattr(source, "_gate", None)
+    if gate is not None:  # a player: its start gate exists already
+        gate.min_subscribers += 1
+    elif isinstance(getattr(source, "wait_for_subscribers", None), int):  # the sim node
+        source.wait_for_subscribers += 1
     pipeline.executor.add_node(node)
     pipeline.nodes.insert(0, node)
     say(node)
