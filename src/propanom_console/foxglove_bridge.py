@@ -47,7 +47,19 @@ class FoxgloveBridge:
             self.channels[topic.name] = foxglove.Channel(
                 topic.name, schema=schema, message_encoding="cdr", context=self.context
             )
-        self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context)
+        self.wanted: dict[str, int] = {}  # topic -> subscribed clients (a Rust thread writes)
+        bridge = self
+
+        class Listener(foxglove.ServerListener):
+            def on_subscribe(self, client, channel) -> None:
+                bridge.wanted[channel.topic] = bridge.wanted.get(channel.topic, 0) + 1
+
+            def on_unsubscribe(self, client, channel) -> None:
+                bridge.wanted[channel.topic] = max(bridge.wanted.get(channel.topic, 0) - 1, 0)
+
+        self.server = foxglove.start_server(
+            name=name, host=host, port=port, context=self.context, server_listener=Listener()
+        )
         self.host = host
         self.port = int(self.server.port)
         self.forwarded = 0
@@ -55,6 +67,10 @@ class FoxgloveBridge:
     @property
     def url(self) -> str:
         return f"ws://{self.host}:{self.port}"
+
+    def subscribed(self, topic: str) -> bool:
+        """Whether a Foxglove client subscribes ``topic`` now."""
+        return self.wanted.get(topic, 0) > 0
 
     def log(self, topic: str, raw: bytes, log_time_ns: int | None = None) -> None:
         """Forward one message's CDR bytes (dropped at once when no client subscribed)."""

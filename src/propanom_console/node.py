@@ -36,6 +36,9 @@ class ConsoleNode(Node):
     """Serves the page (``host``:``port``) and the Foxglove bridge (``foxglove_port``)."""
 
     def __init__(self, **kwargs: Any) -> None:
+        # Every entity of a node is in the wait set the executor rebuilds at each turn: the
+        # console's parameters are read-only, so it serves no parameter services (6 fewer).
+        kwargs.setdefault("start_parameter_services", False)
         super().__init__("propanom_console", **kwargs)
         self.diagnostics = rosnode.Diagnostics(self, "web console")
         host = rosnode.declare(
@@ -95,26 +98,22 @@ class ConsoleNode(Node):
         except (OSError, ValueError, TimeoutError) as exc:
             self.server = None
             problems.append(f"cannot serve the page on {host}:{port}: {exc}")
-        topics = list(CONSOLE_TOPICS)
+        # Topics only Foxglove shows are subscribed while a Foxglove client subscribes them
+        # (checked twice a second): an entity less per topic in the executor's wait set.
+        self._foxglove_only = {t.name: t for t in interfaces.TOPICS if t not in CONSOLE_TOPICS}
+        self._foxglove_subs: dict[str, Any] = {}
         if use_foxglove:
             from propanom_console.foxglove_bridge import FoxgloveBridge
 
-            extra = [t for t in interfaces.TOPICS if t not in topics]
             try:
-                self.bridge = FoxgloveBridge([*topics, *extra], port=foxglove_port)
-                topics += extra
+                topics = [*CONSOLE_TOPICS, *self._foxglove_only.values()]
+                self.bridge = FoxgloveBridge(topics, port=foxglove_port)
             except Exception as exc:  # foxglove-sdk raises its own errors (port taken)
                 problems.append(f"no Foxglove bridge on port {foxglove_port}: {exc}")
-        for topic in topics:
-            self.create_subscription(
-                topic.msg_class(),
-                topic.name,
-                self._forward(topic.name, topic in CONSOLE_TOPICS),
-                topic.qos.to_rclpy(),  # keep-last: the console never holds a source back
-                raw=True,
-            )
+        for topic in CONSOLE_TOPICS:
+            self._subscribe(topic, to_page=True)
         self._started = time.monotonic()
-        self.create_timer(1.0, self._report)
+        self.create_timer(0.5, self._report)
         if problems:
             self.diagnostics.update(rosnode.ERROR, "; ".join(problems))
         else:
@@ -125,6 +124,26 @@ class ConsoleNode(Node):
     def public_url(self) -> str:
         """The page's URL without its token (for logs and /diagnostics)."""
         return (self.url or "").split("?", 1)[0]
+
+    def _subscribe(self, topic: interfaces.Topic, to_page: bool) -> Any:
+        return self.create_subscription(
+            topic.msg_class(),
+            topic.name,
+            self._forward(topic.name, to_page),
+            topic.qos.to_rclpy(),  # keep-last: the console never holds a source back
+            raw=True,
+        )
+
+    def _sync_foxglove(self) -> None:
+        """Subscribe the Foxglove-only topics that a Foxglove client wants, and only those."""
+        if self.bridge is None:
+            return
+        for name, topic in self._foxglove_only.items():
+            want, have = self.bridge.subscribed(name), name in self._foxglove_subs
+            if want and not have:
+                self._foxglove_subs[name] = self._subscribe(topic, to_page=False)
+            elif have and not want:
+                self.destroy_subscription(self._foxglove_subs.pop(name))
 
     def _forward(self, name: str, to_page: bool):
         submit = self.model.submit if to_page else None
@@ -139,6 +158,7 @@ class ConsoleNode(Node):
         return on_message
 
     def _report(self) -> None:
+        self._sync_foxglove()
         m = self.model
         values: dict[str, Any] = {
             "url": self.public_url,
@@ -164,7 +184,35 @@ class ConsoleNode(Node):
         sent = self.server.sent if self.server is not None else 0
         return f"{sum(self.model.received.values())} messages received, {sent} page updates sent"
 
+    def spin_in_thread(self) -> None:
+        """Spin this node on an executor and thread of its own (same context): the graph's
+        executor keeps its wait set, and waits on no console callback."""
+        from rclpy.executors import SingleThreadedExecutor
+
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self)
+        self._stop_spin = threading.Event()
+
+        def spin() -> None:
+            while not self._stop_spin.is_set() and self.context.ok():
+                try:
+                    self._executor.spin_once(timeout_sec=0.1)
+                except Exception:  # shut down meanwhile (the context or the executor)
+                    if not self.context.ok() or self._stop_spin.is_set():
+                        return
+                    raise
+
+        self._spin_thread = threading.Thread(target=spin, name="propanom-console-ros", daemon=True)
+        self._spin_thread.start()
+
     def destroy_node(self) -> None:
+        thread = getattr(self, "_spin_thread", None)
+        if thread is not None:
+            self._stop_spin.set()
+            thread.join(5.0)
+            self._executor.remove_node(self)
+            self._executor.shutdown(timeout_sec=1.0)
+            self._spin_thread = None
         if self.server is not None:
             self.server.stop()
         if self.bridge is not None:
@@ -172,7 +220,7 @@ class ConsoleNode(Node):
         super().destroy_node()
 
 
-def attach(pipeline: Any, **parameters: Any) -> ConsoleNode:
+def attach(pipeline: Any, *, own_thread: bool = False, **parameters: Any) -> ConsoleNode:
     """Add a console node to a :class:`propanom_classify.pipeline.Pipeline`'s executor
     (``propanom-pipeline --console``) and print where the page is."""
     from rclpy.parameter import Parameter
@@ -189,7 +237,10 @@ def attach(pipeline: Any, **parameters: Any) -> ConsoleNode:
         gate.min_subscribers += 1
     elif isinstance(getattr(source, "wait_for_subscribers", None), int):  # the sim node
         source.wait_for_subscribers += 1
-    pipeline.executor.add_node(node)
+    if own_thread:
+        node.spin_in_thread()
+    else:
+        pipeline.executor.add_node(node)
     pipeline.nodes.insert(0, node)
     say(node)
     return node

@@ -6,9 +6,12 @@ event loop, so nothing the browser does (slow, closed, gone) can hold the ROS ex
 graph's side only appends to :meth:`ConsoleModel.submit`.
 
 Every ``poll_s`` (40 ms) the server decodes what came in (:meth:`ConsoleModel.process`) and
-wakes the clients that have news. Each client has one sender task holding only its cursor: it
-sends everything since the cursor as one message, waits for the socket to take it, then sends
-what came meanwhile as the next one. A slow client gets fewer, larger messages (skip to the
+wakes the clients that have news; past ``batch_messages`` waiting (a graph faster than real
+time) it gathers them for up to ``batch_s`` (250 ms) and decodes them as one batch.
+
+Each client has one sender task holding only its cursor: it sends everything since the cursor
+as one message, waits for the socket to take it, then sends what came meanwhile as the next
+one. A slow client gets fewer, larger messages (skip to the
 latest); one that takes nothing for ``send_timeout_s`` is closed. Nothing queues up per client.
 
 Security: binds 127.0.0.1 by default and then only answers requests whose Host is a loopback
@@ -114,6 +117,8 @@ class ConsoleServer:
         port: int = 8080,
         token: str | None = None,
         poll_s: float = 0.04,
+        batch_s: float = 0.25,
+        batch_messages: int = 8,
         send_timeout_s: float = 10.0,
         max_clients: int = 16,
         title: str = "propanom console",
@@ -125,6 +130,8 @@ class ConsoleServer:
         self.port = port
         self.token = token or None
         self.poll_s = poll_s
+        self.batch_s = batch_s
+        self.batch_messages = batch_messages
         self.send_timeout_s = send_timeout_s
         self.max_clients = max_clients
         self.title = title
@@ -132,6 +139,7 @@ class ConsoleServer:
         self.sent = 0  # WebSocket messages sent, all clients
         self.closed_slow = 0  # clients closed for taking nothing within send_timeout_s
         self.process_s = 0.0  # time spent decoding (model.process), for diagnostics
+        self.thread_cpu_s = 0.0  # CPU time of the server's thread
         self._index = _static("index.html")
         self._assets = {name: _static(name) for name in ASSETS}
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -220,17 +228,24 @@ class ConsoleServer:
     async def _poll(self) -> None:
         """Decode what came in and wake the clients, every ``poll_s``; status once a second."""
         assert self._news is not None
-        last_status = 0.0
+        last_status = last_process = 0.0
+        cpu = time.thread_time()
         while True:
             await asyncio.sleep(self.poll_s)
-            start = time.perf_counter()
-            try:
-                n = self.model.process()
-            except Exception:  # a model bug must not stop the server; said once per kind
-                LOG.exception("console model: decoding failed")
-                n = 0
-            self.process_s += time.perf_counter() - start
+            self.thread_cpu_s = time.thread_time() - cpu
             now = time.monotonic()
+            n = 0
+            # A few messages (a sample or two: 1x, a replay at its rate) are decoded at once;
+            # a fast graph's are gathered for up to batch_s, so that decoding costs per
+            # batch, not per sample (the page then updates 4 times a second).
+            if self.model.pending < self.batch_messages or now - last_process >= self.batch_s:
+                last_process = now
+                start = time.perf_counter()
+                try:
+                    n = self.model.process()
+                except Exception:  # a model bug must not stop the server
+                    LOG.exception("console model: decoding failed")
+                self.process_s += time.perf_counter() - start
             if n or now - last_status >= 1.0:
                 last_status = now
                 async with self._news:
