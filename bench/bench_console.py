@@ -12,6 +12,8 @@ largest it gets):
   to the last classification of the first ``samples`` samples, the best of ``reps`` runs per
   side (the figure a quiet machine gives), and the median ratio of the pairs is said too;
   target: >= 95 % of the factor without;
+- the same with the console node alone (no browser), which tells the node's share from the
+  browser's (which shares this machine's two cores with the graph);
 - page update latency at 1x: in the page, the time a sample is drawn minus its sensor stamp
   (the sim stamps samples with the wall clock at 1x), read back from the page through
   selenium; target p99 <= 250 ms. Beside it, the graph's own sensor stamp to classification
@@ -51,9 +53,10 @@ def _browser():
     return driver
 
 
-def _run(detector: Path, model: Path, rate: float, samples: int, driver=None):
+def _run(detector: Path, model: Path, rate: float, samples: int, driver=None, console_only=False):
     """One graph run; with ``driver`` the console node is on the executor and the browser
-    shows its page. Returns (real-time factor, result, page latencies in s or None)."""
+    shows its page (``console_only``: the node, no browser). Returns (real-time factor,
+    result, page latencies in s or None)."""
     import time
 
     import rclpy
@@ -76,6 +79,8 @@ def _run(detector: Path, model: Path, rate: float, samples: int, driver=None):
         )
         latency = None
         try:
+            if console_only:
+                console.attach(p, port=0, foxglove_port=0)
             if driver is not None:
                 node = console.attach(p, port=0, foxglove_port=0)
                 driver.get(node.url)
@@ -122,10 +127,11 @@ def rows(quick: bool = True) -> list[Row]:
         driver = _browser()
         try:
             _run(detector, model, 0.0, 200)  # warm-up: imports, numba, torch
-            without, with_console = [], []
+            without, with_console, node_only = [], [], []
             for _ in range(reps):
                 without.append(_run(detector, model, 0.0, samples)[0])
                 with_console.append(_run(detector, model, 0.0, samples, driver)[0])
+                node_only.append(_run(detector, model, 0.0, samples, console_only=True)[0])
             _, paced, latency = _run(detector, model, 1.0, realtime, driver)
         finally:
             driver.quit()
@@ -137,6 +143,7 @@ def rows(quick: bool = True) -> list[Row]:
     p50, p99 = np.percentile(page_ms, 50), np.percentile(page_ms, 99)
     g50, g99 = np.percentile(graph_ms, 50), np.percentile(graph_ms, 99)
     runs = ", ".join(f"{w:.0f}/{b:.0f}" for w, b in zip(with_console, without, strict=True))
+    alone = max(node_only) / best_without
     return [
         row(
             f"pipeline max real-time factor, console (page + Foxglove bridge) and headless "
@@ -147,6 +154,16 @@ def rows(quick: bool = True) -> list[Row]:
             share,
             f">= {MIN_SHARE:.0%} of the factor without",
             share >= MIN_SHARE,
+        ),
+        row(
+            "the same, the console node alone (no browser): its share of the graph's executor",
+            f"{max(node_only):.0f}x ({alone:.1%} of the factor without; runs "
+            + ", ".join(f"{v:.0f}" for v in node_only)
+            + ")",
+            f"{best_without:.0f}x without the console",
+            alone,
+            f">= {MIN_SHARE:.0%} of the factor without",
+            alone >= MIN_SHARE,
         ),
         row(
             f"console page update latency at 1x, sample stamp to drawn in the page "

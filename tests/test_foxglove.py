@@ -180,3 +180,46 @@ def test_the_shipped_layout_plots_fields_the_graph_publishes():
             assert m.group(2) in fields, path
             if m.group(3) is not None:
                 assert int(m.group(3)) < lengths[m.group(2)], path
+
+
+def test_a_topic_only_foxglove_shows_is_subscribed_while_a_client_wants_it(
+    ros_context, executor, spin_until
+):
+    """/propanom/truth is not on the page: the console subscribes it only while a Foxglove
+    client does (no entity in the graph's wait set otherwise), and forwards it then."""
+    from rclpy.parameter import Parameter
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from propanom_console.node import ConsoleNode
+    from propanom_sim.sim_node import SimNode
+
+    console = ConsoleNode(
+        context=ros_context,
+        parameter_overrides=[Parameter("port", value=0), Parameter("foxglove_port", value=0)],
+    )
+    executor.add_node(console)
+    truth = interfaces.TRUTH.name
+    assert truth not in console._foxglove_subs
+    client = Client(console.bridge.url, truth, want=10)
+    client.start()
+    spin_until(lambda: truth in console._foxglove_subs, 20, "the truth subscription")
+    sim = SimNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("anomaly_class", value=21),
+            Parameter("seed", value=7),
+            Parameter("real_time_factor", value=0.0),
+            Parameter("wait_for_subscribers", value=1),
+            Parameter("settle_s", value=0.0),
+        ],
+    )
+    executor.add_node(sim)
+    spin_until(client.done.is_set, 60, lambda: f"{len(client.messages)} truth messages")
+    assert client.error is None, client.error
+    executor.remove_node(sim)
+    sim.destroy_node()
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg(client.channel["schema"], client.channel["schemaName"]))
+    msg = store.deserialize_cdr(client.messages[0][2], interfaces.TRUTH.msgtype)
+    assert msg.trial_id and msg.class_name
+    spin_until(lambda: truth not in console._foxglove_subs, 20, "the unsubscription")

@@ -5,7 +5,7 @@ project and is already how Python speaks asyncio HTTP; the server runs on its ow
 event loop, so nothing the browser does (slow, closed, gone) can hold the ROS executor: the
 graph's side only appends to :meth:`ConsoleModel.submit`.
 
-Every ``poll_s`` (40 ms) the server decodes what came in (:meth:`ConsoleModel.process`) and
+Every ``poll_s`` (20 ms) the server decodes what came in (:meth:`ConsoleModel.process`) and
 wakes the clients that have news; past ``batch_messages`` waiting (a graph faster than real
 time) it gathers them for up to ``batch_s`` (250 ms) and decodes them as one batch.
 
@@ -116,7 +116,7 @@ class ConsoleServer:
         host: str = "127.0.0.1",
         port: int = 8080,
         token: str | None = None,
-        poll_s: float = 0.04,
+        poll_s: float = 0.02,
         batch_s: float = 0.25,
         batch_messages: int = 8,
         send_timeout_s: float = 10.0,

@@ -12,7 +12,11 @@ const COLORS = ["#4fc3f7", "#ffb74d", "#81c784", "#f06292", "#ba68c8", "#fff176"
 const PHASE_FILL = ["rgba(79,195,247,0.07)", "rgba(255,183,77,0.12)", "rgba(240,98,146,0.12)"];
 const EVENT_COLORS = ["#7ee2a0", "#ff9a9a", "#f2c46d", "#f2c46d", "#ffffff", "#9aa9b8",
   "#ffffff", "#9aa9b8"];
-const MIN_RENDER_MS = 150;  // charts redraw at most ~7 times a second; the banner at once
+// Charts redraw at most ~7 times a second, twice a second while samples come faster than a
+// few per message (a graph running far faster than real time); the banner at once.
+const MIN_RENDER_MS = 150;
+const FAST_RENDER_MS = 500;
+let fast = false;
 
 // What tests and the bench read back (window.__propanom).
 const probe = {
@@ -309,15 +313,27 @@ function cursorLine(ctx, h, x) {
 }
 
 function line(ctx, x, y, n, value, color, width) {
+  // One vertical stroke per pixel column where samples crowd (min to max of the column),
+  // so a redraw costs the chart's width, not the run's length.
   ctx.strokeStyle = color; ctx.lineWidth = width || 1.3;
   ctx.beginPath();
-  let pen = false;
+  let pen = false, col = NaN, lo = 0, hi = 0, last = 0;
+  const flush = () => {
+    if (!Number.isFinite(col)) return;
+    if (pen) ctx.lineTo(col, lo); else { ctx.moveTo(col, lo); pen = true; }
+    if (hi !== lo) ctx.lineTo(col, hi);
+    ctx.lineTo(col, last);
+  };
   for (let i = 0; i < n; i++) {
     const v = value(i);
-    if (!Number.isFinite(v)) { pen = false; continue; }
-    const px = x(timeOf(i)), py = y(v);
-    if (pen) ctx.lineTo(px, py); else { ctx.moveTo(px, py); pen = true; }
+    if (!Number.isFinite(v)) { flush(); col = NaN; pen = false; continue; }
+    const px = Math.round(x(timeOf(i))), py = y(v);
+    if (px !== col) { flush(); col = px; lo = hi = last = py; continue; }
+    if (py < lo) lo = py;
+    if (py > hi) hi = py;
+    last = py;
   }
+  flush();
   ctx.stroke();
 }
 
@@ -515,7 +531,7 @@ function cursorInfo() {
 function scheduleRender() {
   if (renderPending) return;
   renderPending = true;
-  const wait = Math.max(0, MIN_RENDER_MS - (performance.now() - lastRender));
+  const wait = Math.max(0, (fast ? FAST_RENDER_MS : MIN_RENDER_MS) - (performance.now() - lastRender));
   setTimeout(() => requestAnimationFrame(render), wait);
 }
 
@@ -537,6 +553,7 @@ function onMessage(text) {
     R.meta = msg.meta;  // names learned from the streams (channels, classes, valves)
   }
   takeRows(msg.streams);
+  fast = msg.type === "delta" && (msg.streams.sensors || []).length > 3;
   const now = Date.now() / 1000;
   for (const row of msg.streams.sensors || []) if (row[2] !== null) probe.receiveLatency.push(now - row[2]);
   if (probe.receiveLatency.length > 20000) probe.receiveLatency.splice(0, 10000);
@@ -547,7 +564,8 @@ function onMessage(text) {
   document.getElementById("timeline").max = String(Math.max(R.last, 0));
   banner();
   runbar(msg.status);
-  scheduleRender();
+  const rows = Object.values(msg.streams).some((r) => r.length);
+  if (rows || msg.type === "snapshot" || msg.meta) scheduleRender();  // not for status alone
 }
 
 function connect() {
