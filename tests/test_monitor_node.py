@@ -325,8 +325,9 @@ def test_a_sensor_dropout_is_published_as_a_sensor_fault_equal_to_assess(
     nominal = nominal_inputs(range(900, 906), catalog.CHANNELS)
     c = json.loads(card.read_text())
     c["sensor_checks"] = SensorChecks().fit(nominal).calibrate(nominal).to_dict()
-    c["model"], c["detector_file"] = str(card.parent / c["model"]), str(
-        card.parent / c["detector_file"]
+    c["model"], c["detector_file"] = (
+        str(card.parent / c["model"]),
+        str(card.parent / c["detector_file"]),
     )
     checked = tmp_path / "checked.json"
     checked.write_text(json.dumps(c))
