@@ -65,6 +65,27 @@ def test_generate_on_the_cluster_writes_the_same_bytes(cluster, tmp_path):
     assert pool.retried == []
 
 
+def test_results_come_from_the_workers_or_through_the_scheduler_alike(cluster, tmp_path):
+    address = cluster.scheduler.address
+    assert parallel._direct(cluster)  # the default: straight from the worker that holds it
+    with distributed.Client(address, direct_to_workers=False) as relayed:
+        assert not parallel._direct(relayed)
+        pool = parallel.TaskPool(client=relayed)
+        generate.generate(tmp_path / "relayed", 6, seed=9, shard_size=2, pool=pool, progress=False)
+    pool = parallel.TaskPool(client=cluster)
+    generate.generate(tmp_path / "direct", 6, seed=9, shard_size=2, pool=pool, progress=False)
+    assert _files(tmp_path / "relayed") == _files(tmp_path / "direct")
+
+
+def test_the_dask_settings_are_valid_environment_variables():
+    import dask
+
+    read = dask.config.collect_env(parallel.dask_env())  # as dask scheduler / worker read them
+    assert read and {key: dask.config.get(key, config=read) for key in parallel.DASK_CONFIG} == (
+        parallel.DASK_CONFIG
+    )
+
+
 def test_generate_cli_takes_a_scheduler_address(cluster, tmp_path, capsys):
     address = cluster.scheduler.address
     args = ["--trials", "4", "--seed", "6", "--shard-size", "2", "--quiet"]

@@ -40,6 +40,19 @@ PRELOAD = (
 )
 #: Seconds a run waits for a cluster with no workers (at the start, or after losing them all).
 WORKER_TIMEOUT_S = 60.0
+#: Dask settings for the scheduler and workers that serve these tasks (seconds each). Dask's
+#: defaults poll for its diagnostics many times a second in every process: the 20 ms
+#: event-loop tick, the 10 ms statistical profiler, the 100 ms memory monitor and the 500 ms
+#: system monitor kept 0.15 cores busy on an idle 2-worker cluster here (docs/scale.md), 0.03
+#: with these. Give them to ``dask scheduler`` and ``dask worker`` as environment variables
+#: (:func:`dask_env`); memory limits, spilling and the profiler stay on, at a coarser pace.
+DASK_CONFIG = {
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.worker.profile.interval": "100ms",
+    "distributed.worker.profile.cycle": "10s",
+}
 #: Failures of a task's environment rather than of its inputs: reported in one line.
 _ENVIRONMENT_ERRORS = (
     ImportError,
@@ -270,7 +283,14 @@ class TaskPool:
 
     def _result(self, key: Hashable, future: Any) -> Any:
         try:
-            result = future.result()
+            if self.client is not None and future.status == "finished":
+                # From the worker that holds it, not relayed through the scheduler (Dask's
+                # default): a shard's bag crosses the network once, and the scheduler carries
+                # none of them. ``distributed.client.direct-to-workers: false`` relays them, for
+                # a caller that can reach only the scheduler.
+                result = self.client.gather(future, direct=_direct(self.client))
+            else:
+                result = future.result()
         except _ENVIRONMENT_ERRORS as exc:
             raise SchedulerError(
                 f"task {key!r} failed on {self.describe()}: {type(exc).__name__}: {exc}"
@@ -293,6 +313,21 @@ class TaskPool:
             f"{len(workers)} worker(s) lost ({', '.join(workers)}); rescheduled "
             f"{len(self.retried)} task(s) on the others: {tasks}; every result was kept once"
         )
+
+
+def _direct(client: Any) -> bool:
+    """Gather results straight from the workers, unless the client says not (its
+    ``direct_to_workers``, by default ``distributed.client.direct-to-workers``, unset: None)."""
+    return True if client.direct_to_workers is None else bool(client.direct_to_workers)
+
+
+def dask_env() -> dict[str, str]:
+    """:data:`DASK_CONFIG` as environment variables, e.g.
+    ``DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL=1s`` (for ``dask scheduler`` / ``dask worker``)."""
+    return {
+        "DASK_" + "__".join(part.upper().replace("-", "_") for part in key.split(".")): str(value)
+        for key, value in DASK_CONFIG.items()
+    }
 
 
 def _context() -> multiprocessing.context.BaseContext:
