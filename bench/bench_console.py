@@ -35,6 +35,10 @@ import numpy as np
 from _table import Row, add_arguments, emit, row
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+#: A private ROS domain: a graph another process runs on the default one would count as a
+#: subscriber and feed this graph its samples.
+DOMAIN_ID = 119
 MIN_SHARE = 0.95
 MAX_P99_MS = 250.0
 
@@ -67,7 +71,7 @@ def _run(detector: Path, model: Path, rate: float, samples: int, driver=None, co
     from propanom_sim import catalog, interfaces
 
     context = Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, domain_id=DOMAIN_ID)  # another graph on domain 0 would join
     try:
         p = Pipeline(
             context,

@@ -31,6 +31,7 @@ let cursor = -1;
 let renderPending = false;
 let lastRender = 0;
 let pendingStamps = [];
+let lastStatus = null;
 
 function newRun(meta, serial) {
   const n = Math.max(meta.n_samples || 1, 1);
@@ -220,6 +221,9 @@ function runbar(status) {
     document.getElementById("rtf").textContent =
       rtf !== null && rtf !== undefined ? rtf.toFixed(rtf >= 10 ? 0 : 2) + "x" : "—";
     const box = document.getElementById("health");
+    const key = JSON.stringify((status.health || []).map((h) => [h.name, h.level, h.age_s > 5, h.message]));
+    if (box.dataset.key === key) return;
+    box.dataset.key = key;
     box.textContent = "";
     for (const h of status.health || []) {
       const pill = document.createElement("span");
@@ -507,6 +511,7 @@ function render() {
   const timeline = document.getElementById("timeline");
   timeline.max = String(Math.max(R.last, 0));
   if (follow) timeline.value = String(R.last);
+  if (fast) { banner(); runbar(lastStatus); }
   drawSensors();
   drawFovr();
   drawChannels();
@@ -561,9 +566,12 @@ function onMessage(text) {
   probe.lastSample = R.last;
   probe.runId = R.meta.trial_id;
   if (follow) cursor = -1;
-  document.getElementById("timeline").max = String(Math.max(R.last, 0));
-  banner();
-  runbar(msg.status);
+  lastStatus = msg.status || lastStatus;
+  if (!fast) {  // at real time the banner and counters change at once; else with the charts
+    document.getElementById("timeline").max = String(Math.max(R.last, 0));
+    banner();
+    runbar(lastStatus);
+  }
   const rows = Object.values(msg.streams).some((r) => r.length);
   if (rows || msg.type === "snapshot" || msg.meta) scheduleRender();  // not for status alone
 }
