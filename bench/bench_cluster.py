@@ -151,6 +151,7 @@ def _megabytes(value) -> float:
 def rows(quick: bool = True) -> list[Row]:
     """Dask against the process pool and this process; Dask 2 workers against 1."""
     import dask
+    import distributed  # noqa: F401  (its config defaults in place before dask.config.set)
 
     from propanom_sim import parallel
 
@@ -171,6 +172,7 @@ def rows(quick: bool = True) -> list[Row]:
         here, _ = _relabel_rates(inputs)  # no cluster beside it
         cluster, client = _cluster(2)
         try:
+            client.run(_warm)
             relabel_dask, share_s = _relabel_rates(inputs, client=client)
         finally:
             client.close()
