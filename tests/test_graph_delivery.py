@@ -88,6 +88,14 @@ class Counter:
                         self.recorded = max(self.recorded, int(kv.value))
 
 
+def _readers(detector_file: Path, model_file: Path) -> dict[str, list[str]]:
+    """The detector and classifier node commands (each a separate process)."""
+    return {
+        "detector": ["propanom-detect", "--ros-args", "-p", f"detector_file:={detector_file}"],
+        "classifier": ["propanom-classify", "--ros-args", "-p", f"model_file:={model_file}"],
+    }
+
+
 def _start(commands: dict[str, list[str]], domain_id: int, log: Path) -> dict:
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
     with log.open("w") as out:  # the children keep their own copy of the descriptor
@@ -150,18 +158,7 @@ def test_a_recording_of_a_replay_holds_every_frame(
     # All four start at once; the player holds until the three sensor subscribers matched.
     procs = _start(
         {
-            "detector": [
-                "propanom-detect",
-                "--ros-args",
-                "-p",
-                f"detector_file:={twin_detector_file}",
-            ],
-            "classifier": [
-                "propanom-classify",
-                "--ros-args",
-                "-p",
-                f"model_file:={small_model_file}",
-            ],
+            **_readers(twin_detector_file, small_model_file),
             "recorder": ["propanom-record", "--out", str(recording), "--topics", *topics],
             "player": [
                 "propanom-replay",
@@ -209,18 +206,7 @@ def test_rate_zero_goes_as_fast_as_separate_readers_take_it(
     clean_shm()
     procs = _start(
         {
-            "detector": [
-                "propanom-detect",
-                "--ros-args",
-                "-p",
-                f"detector_file:={twin_detector_file}",
-            ],
-            "classifier": [
-                "propanom-classify",
-                "--ros-args",
-                "-p",
-                f"model_file:={small_model_file}",
-            ],
+            **_readers(twin_detector_file, small_model_file),
             "sim": [
                 "propanom-sim",
                 "--ros-args",

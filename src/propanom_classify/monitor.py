@@ -302,7 +302,8 @@ class LiveMonitor:
         n_sensors = len(catalog.CHANNELS)
         if x.shape != (len(ALL_INPUTS),):
             raise ValueError(f"sample {i}: inputs must be {len(ALL_INPUTS)} values, got {x.shape}")
-        dropped = ~np.isfinite(x[:n_sensors])
+        raw = x[:n_sensors]  # what the transducers read, before a dropout is held
+        dropped = ~np.isfinite(raw)
         held = m.sensor_checks is not None and self._last_good is not None
         if not np.isfinite(x[n_sensors:]).all() or (dropped.any() and not held):
             raise ValueError(f"sample {i}: inputs must be {len(ALL_INPUTS)} finite values")
@@ -325,7 +326,6 @@ class LiveMonitor:
         if m.sensor_checks is not None:
             if i != self.next_index:  # differences across a gap say nothing of a sensor
                 self._sensors = m.sensor_checks.stream()
-            raw = np.asarray(inputs, dtype=np.float64)[:n_sensors]
             flags = self._sensors.push(raw) > 0
             sensor = int(flags.argmax()) if flags.any() else NO_CHANNEL
         self.next_index = i + 1

@@ -47,15 +47,15 @@ def outcome(a: Assessment, start_s: float) -> dict:
     alarmed = bool(raised.size) and not early
     shown = a.state[a.alarm]
     classes = shown[shown > 0]
-    sensor = shown[shown == SENSOR_FAULT]
+    # The sensor-fault state is latched and the reported class stays: what the operator was
+    # told first is the first alarmed state that is not "unknown".
+    told = shown[shown != UNKNOWN]
     if not alarmed:
         first = "early" if early else "none"
-    elif classes.size and (not sensor.size or _index(shown, classes[0]) < _index(shown, -2)):
-        first = "class"
-    elif sensor.size:
-        first = "sensor fault"
-    else:
+    elif not told.size:
         first = "unknown"
+    else:
+        first = "sensor fault" if told[0] == SENSOR_FAULT else "class"
     channel = int(a.sensor_channel[-1]) if a.sensor_channel is not None else -1
     return {
         "alarmed": alarmed,
@@ -65,10 +65,6 @@ def outcome(a: Assessment, start_s: float) -> dict:
         "channel": catalog.CHANNELS[channel] if channel >= 0 else None,
         "ends_unknown": bool(alarmed and int(a.state[-1]) == UNKNOWN),
     }
-
-
-def _index(states: np.ndarray, value: int) -> int:
-    return int(np.flatnonzero(states == value)[0])
 
 
 def summarize(rows: list[dict]) -> dict:
@@ -84,7 +80,6 @@ def summarize(rows: list[dict]) -> dict:
         out["not_a_trained_class_share"] = (
             sum(r["first"] != "class" for r in alarmed) / n if n else None
         )
-        named = [r for r in alarmed if r["first"] == "sensor fault" and r.get("true_channel")]
         if any(r.get("true_channel") for r in rs):
             sensor = [r for r in alarmed if r.get("true_channel")]
             out["right_channel_share"] = (
@@ -92,17 +87,12 @@ def summarize(rows: list[dict]) -> dict:
                 if sensor
                 else None
             )
-            out["named_right_of_named"] = (
-                sum(r["channel"] == r["true_channel"] for r in named) / len(named)
-                if named
-                else None
-            )
         return out
 
     by_id: dict[str, dict] = {}
     for cid in sorted({r["class_id"] for r in rows}):
         by_id[str(cid)] = {
-            "name": rows_name(cid),
+            "name": catalog.class_name(cid),
             **stats([r for r in rows if r["class_id"] == cid]),
         }
     novel = [r for r in rows if catalog.is_novel(r["class_id"])]
@@ -116,14 +106,6 @@ def summarize(rows: list[dict]) -> dict:
     for mode in sorted({r["mode"] for r in novel}):
         groups[f"mode: {mode}"] = stats([r for r in novel if r["mode"] == mode])
     return {"per_fault": by_id, "groups": groups}
-
-
-def rows_name(class_id: int) -> str:
-    return (
-        catalog.novel_by_id(class_id).name
-        if catalog.is_novel(class_id)
-        else catalog.CLASSES[class_id]
-    )
 
 
 def table(summary: dict) -> str:

@@ -191,15 +191,11 @@ def fit_sensor_checks(ds: Dataset, calib: Dataset, n_faults: int = 720) -> Senso
     """Sensor checks fitted on the detector's nominal training runs, calibrated on the
     calibration set's nominal runs and ``n_faults`` trained-fault runs of the training split
     (the first by index), so valve faults rarely trip them."""
-    sensors = len(catalog.CHANNELS)
     train = np.sort(ds.split["train"])
     nominal = [i for i in train if ds.trials[i]["class_id"] == 0]
     faults = [i for i in train if ds.trials[i]["class_id"] != 0][:n_faults]
-    checks = SensorChecks().fit(np.asarray(ds.sensors[nominal])[..., :sensors], catalog.CHANNELS)
-    runs = np.concatenate(
-        [np.asarray(calib.sensors)[..., :sensors], np.asarray(ds.sensors[faults])[..., :sensors]]
-    )
-    return checks.calibrate(runs)
+    checks = SensorChecks().fit(np.asarray(ds.sensors[nominal]), catalog.CHANNELS)
+    return checks.calibrate(np.concatenate([np.asarray(calib.sensors), ds.sensors[faults]]))
 
 
 def add_sensor_checks(card: Path, checks: SensorChecks, made_by: str) -> Path:

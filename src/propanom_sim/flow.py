@@ -23,6 +23,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from propanom_sim import rosnode
+
 #: Default settle of the start gate, s: a few of the recorder's discovery periods (0.25 s).
 DEFAULT_SETTLE_S = 1.0
 #: Default number of samples a rate-0 source may have unacknowledged (< the 4096 history).
@@ -87,13 +89,9 @@ class AckFlow:
         window: int = DEFAULT_ACK_WINDOW,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        from rclpy.qos import ReliabilityPolicy
-
         if window < 1:
             raise ValueError(f"window must be >= 1, got {window}")
-        self.publishers = [
-            p for p in publishers if p.qos_profile.reliability == ReliabilityPolicy.RELIABLE
-        ]
+        self.publishers = rosnode.reliable(publishers)
         self.window = int(window)
         self.unacked = 0  # samples published since all were last seen acknowledged
         self.waits = 0  # times the source held back for acknowledgements
@@ -104,9 +102,7 @@ class AckFlow:
 
     def all_acked(self) -> bool:
         """Every reliable publisher has its messages acknowledged (a poll, no wait)."""
-        from rclpy.duration import Duration
-
-        return all(p.wait_for_all_acked(Duration(seconds=0)) for p in self.publishers)
+        return rosnode.all_acked(self.publishers)
 
     def may_publish(self) -> bool:
         """At rate 0: whether one more sample may go out now."""
@@ -136,8 +132,6 @@ class AckFlow:
     def report_stall(self, diagnostics: Any) -> None:
         """At a fixed rate: WARN on /diagnostics while the readers stop acknowledging (a
         reader that cannot keep up), OK again once they catch up."""
-        from propanom_sim import rosnode
-
         stalled = self.stalled_s() > STALL_WARN_S
         if stalled and not self._warned:
             diagnostics.update(

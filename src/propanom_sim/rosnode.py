@@ -85,14 +85,22 @@ def wait_for_delivery(node: Node, timeout_s: float = 10.0) -> bool:
     in its writer history with it: subscribers in other processes miss the end of the run.
     Returns False when a publisher was not acknowledged within ``timeout_s`` each.
     """
-    from rclpy.duration import Duration
+    return all_acked(reliable(node.publishers), timeout_s)
+
+
+def reliable(publishers: Sequence[Any]) -> list[Any]:
+    """The reliable ones of ``publishers`` (only they are ever acknowledged)."""
     from rclpy.qos import ReliabilityPolicy
 
-    acked = True
-    for pub in node.publishers:
-        if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
-            acked &= pub.wait_for_all_acked(Duration(seconds=timeout_s))
-    return acked
+    return [p for p in publishers if p.qos_profile.reliability == ReliabilityPolicy.RELIABLE]
+
+
+def all_acked(publishers: Sequence[Any], timeout_s: float = 0.0) -> bool:
+    """Whether every one of ``publishers`` has its messages acknowledged, waiting up to
+    ``timeout_s`` each (0: a poll)."""
+    from rclpy.duration import Duration
+
+    return all([p.wait_for_all_acked(Duration(seconds=timeout_s)) for p in publishers])
 
 
 def int_param(description: str, lo: int, hi: int, read_only: bool = False) -> ParameterDescriptor:
@@ -131,25 +139,39 @@ def bool_param(description: str, read_only: bool = False) -> ParameterDescriptor
     )
 
 
-def declare(node: Node, name: str, default: Any, descriptor: ParameterDescriptor) -> Any:
+def declare(
+    node: Node,
+    name: str,
+    default: Any,
+    descriptor: ParameterDescriptor,
+    check: Callable[[Any], str | None] | None = None,
+) -> Any:
     """Declare a parameter; an invalid override is refused, reported, and the default kept.
 
-    rclpy raises when a ``-p name:=value`` override breaks the descriptor's range; a node
-    must keep running and say why, so the default is used and the reason logged.
+    rclpy raises when a ``-p name:=value`` override breaks the descriptor's range; ``check``
+    (value -> the reason it is wrong, or None; writable parameters) refuses what a range
+    cannot say. A node must keep running and say why, so the default is used and the reason
+    logged.
     """
     from rclpy.exceptions import InvalidParameterValueException
 
     try:
-        return node.declare_parameter(name, default, descriptor).value
+        value = node.declare_parameter(name, default, descriptor).value
     except InvalidParameterValueException as exc:
-        node.get_logger().error(f"parameter {name}: {exc}; using the default {default!r}")
-        node._propanom_param_errors = [*getattr(node, "_propanom_param_errors", []), str(exc)]
-        diagnostics = getattr(node, "diagnostics", None)
-        if isinstance(diagnostics, Diagnostics):  # declared after the node's Diagnostics
-            diagnostics.update(ERROR, f"invalid parameter: {exc}")
-        overrides = node._parameter_overrides
-        overrides.pop(name, None)
-        return node.declare_parameter(name, default, descriptor).value
+        reason = str(exc)
+    else:
+        reason = check(value) if check is not None else None
+        if reason is None:
+            return value
+        node.undeclare_parameter(name)
+    node.get_logger().error(f"parameter {name}: {reason}; using the default {default!r}")
+    node._propanom_param_errors = [*getattr(node, "_propanom_param_errors", []), reason]
+    diagnostics = getattr(node, "diagnostics", None)
+    if isinstance(diagnostics, Diagnostics):  # declared after the node's Diagnostics
+        diagnostics.update(ERROR, f"invalid parameter: {reason}")
+    overrides = node._parameter_overrides
+    overrides.pop(name, None)
+    return node.declare_parameter(name, default, descriptor).value
 
 
 class Diagnostics:

@@ -38,16 +38,8 @@ class SimNode(Node):
                 0,
                 max(catalog.NOVEL_IDS),
             ),
+            check=_class_error,  # inside the range, between the catalogs
         )
-        if not _known_class(self.anomaly_class):  # inside the range, between the catalogs
-            reason = (
-                f"anomaly_class {self.anomaly_class} is neither a catalog class (0..24) nor an "
-                "out-of-catalog fault (catalog.NOVEL_IDS)"
-            )
-            self.get_logger().error(f"parameter anomaly_class: {reason}; using the default 0")
-            self._propanom_param_errors = [*getattr(self, "_propanom_param_errors", []), reason]
-            self.set_parameters([Parameter("anomaly_class", value=0)])
-            self.anomaly_class = 0
         self.seed = p.declare(
             self,
             "seed",
@@ -126,12 +118,8 @@ class SimNode(Node):
                 return SetParametersResult(
                     successful=False, reason="trial_id must not contain whitespace"
                 )
-            if param.name == "anomaly_class" and not _known_class(param.value):
-                return SetParametersResult(
-                    successful=False,
-                    reason=f"anomaly_class {param.value} is neither a catalog class (0..24) "
-                    "nor an out-of-catalog fault (catalog.NOVEL_IDS)",
-                )
+            if param.name == "anomaly_class" and (reason := _class_error(param.value)):
+                return SetParametersResult(successful=False, reason=reason)
         for param in params:
             setattr(self, param.name, param.value)
             if param.name == "real_time_factor" and self._run is not None:
@@ -245,8 +233,14 @@ class SimNode(Node):
                     self.context.try_shutdown()
 
 
-def _known_class(class_id: int) -> bool:
-    return 0 <= class_id < catalog.N_CLASSES or catalog.is_novel(class_id)
+def _class_error(class_id: int) -> str | None:
+    """Why ``class_id`` is no class the twin simulates, or None."""
+    if 0 <= class_id < catalog.N_CLASSES or catalog.is_novel(class_id):
+        return None
+    return (
+        f"anomaly_class {class_id} is neither a catalog class (0..24) nor an out-of-catalog "
+        "fault (catalog.NOVEL_IDS)"
+    )
 
 
 def main(args: Sequence[str] | None = None) -> int:
