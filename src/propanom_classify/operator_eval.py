@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from propanom_classify import study_data
-from propanom_classify._cli import Parser, run_main
+from propanom_classify._cli import Parser, json_default, run_main
 from propanom_classify.dataset import Dataset
 from propanom_classify.metrics import correct_post_failure, operator_scores, timestep_scores
 from propanom_classify.monitor import Monitor, load_monitor
@@ -133,16 +133,8 @@ def _main(args: argparse.Namespace) -> int:
         table = side_by_side(scores)
         (out / "side-by-side.md").write_text(table + "\n")
         print(table)
-    (out / "report.json").write_text(json.dumps(report, indent=1, default=_json))
+    (out / "report.json").write_text(json.dumps(report, indent=1, default=json_default))
     return 0
-
-
-def _json(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    raise TypeError(type(o).__name__)
 
 
 if __name__ == "__main__":

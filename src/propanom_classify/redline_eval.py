@@ -28,15 +28,14 @@ import json
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from propanom_classify._cli import CliError, Parser, run_main
+from propanom_classify._cli import CliError, Parser, json_default, run_main
 from propanom_detect import redlines as rl
-from propanom_detect.alarm import AlarmRule
+from propanom_detect.alarm import AlarmRule, first_true
 from propanom_sim import catalog
 
 #: Seed offsets of the four sets (trial seeds are ``generate.trial_seed(seed + offset, i)``).
@@ -56,36 +55,20 @@ UNAVAILABLE = -2  # first-alarm code of a run the monitor could not assess
 ALL_CHECKS = "band + valve + sensor checks"
 
 
-@dataclass(frozen=True)
-class Fault:
-    """One row of the table: a trained class (``kind="valve"``) or an out-of-catalog fault."""
-
-    id: int
-    name: str
-    kind: str
-    channel: str | None
-    mode: str
+#: One row of the table: a trained class (``kind="valve"``, no channel, its valve mode) or an
+#: out-of-catalog fault of ``catalog.NOVEL``.
+Fault = catalog.NovelFault
 
 
 def fault_list(novel: bool = True) -> list[Fault]:
-    """The 24 anomaly classes, then ``catalog.NOVEL`` (if the twin has it and ``novel``)."""
+    """The 24 anomaly classes, then ``catalog.NOVEL`` (if ``novel``)."""
     out = [
         Fault(c.id, c.name, "valve", None, c.mode.value)
         for c in catalog.ANOMALY_CLASSES
         if c.id != catalog.NOMINAL
     ]
     if novel:
-        for f in getattr(catalog, "NOVEL", ()):
-            channel = getattr(f, "channel", None)
-            out.append(
-                Fault(
-                    int(f.id),
-                    str(f.name),
-                    str(getattr(f, "kind", "novel")),
-                    None if channel in (None, "") else str(channel),
-                    str(getattr(f, "mode", f.name)),
-                )
-            )
+        out.extend(catalog.NOVEL)
     return out
 
 
@@ -120,16 +103,14 @@ def simulate_chunk(items: Sequence[tuple[int, int]], full: bool) -> tuple[np.nda
 
     ``full``: the monitor's 33 inputs (sensors, then valve features); else the 7 sensors.
     """
+    from propanom_classify.monitor import run_inputs
     from propanom_sim.settings import sample_settings
     from propanom_sim.simulate import simulate
-    from propanom_sim.valve_features import trial_valve_features
 
     xs, starts = [], []
     for class_id, seed in items:
         trial = simulate(sample_settings(class_id=int(class_id), seed=int(seed)))
-        x = trial.sensors
-        if full:
-            x = np.concatenate([x, trial_valve_features(trial)], axis=1)
+        x = run_inputs(trial)[1] if full else trial.sensors
         xs.append(np.asarray(x, dtype=np.float32))
         starts.append(float(trial.anomaly_start))
     return np.stack(xs), np.asarray(starts)
@@ -219,10 +200,6 @@ def false_alarm_rate(first: np.ndarray) -> float | None:
     return float(np.mean(f >= 0)) if f.size else None
 
 
-def _first(trig: np.ndarray) -> np.ndarray:
-    return np.where(trig.any(axis=1), trig.argmax(axis=1), -1)
-
-
 def parts_first_alarms(monitor, x: np.ndarray, chunk: int = 64) -> dict[str, np.ndarray]:
     """First alarm of the monitor's detector, valve limit checks and sensor checks, alone.
 
@@ -240,7 +217,9 @@ def parts_first_alarms(monitor, x: np.ndarray, chunk: int = 64) -> dict[str, np.
     for lo in range(0, len(x), chunk):
         raw = np.asarray(x[lo : lo + chunk], dtype=np.float64)
         if getattr(monitor, "sensor_checks", None) is not None:
-            out["sensor checks"][lo : lo + chunk] = _first(monitor.sensor_faults(raw) != NO_CHANNEL)
+            out["sensor checks"][lo : lo + chunk] = first_true(
+                monitor.sensor_faults(raw) != NO_CHANNEL
+            )
         xc = hold_last_good(raw)
         f = monitor.detector.causal_fractions(xc[..., det_cols], allow_nan=True)
         out["detector"][lo : lo + chunk] = level.first_alarm(f / monitor.rule.threshold)
@@ -269,7 +248,7 @@ def monitor_first_alarms(
     def one(lo: int, hi: int) -> None:
         xc = np.asarray(x[lo:hi], dtype=np.float64)
         runs = monitor.assess_inputs(list(ids[lo:hi]), xc)
-        out[MONITOR][lo:hi] = _first(np.stack([r.state != catalog.NOMINAL for r in runs]))
+        out[MONITOR][lo:hi] = first_true(np.stack([r.state != catalog.NOMINAL for r in runs]))
         if monitor.classifier_rule is not None:
             score = classifier_score(np.stack([r.proba for r in runs]))
             out["classifier alarm"][lo:hi] = monitor.classifier_rule.first_alarm(score)
@@ -653,13 +632,8 @@ def _main(args: argparse.Namespace) -> int:
     methods = list(first)
     rows = table_rows(faults, fault_ids)
     by_id = {f.id: f for f in faults}
-    channel = np.array(
-        [
-            catalog.CHANNELS.index(by_id[c].channel) if by_id[c].channel in catalog.CHANNELS else -1
-            for c in fault_ids
-        ],
-        dtype=np.int64,
-    )
+    index = [by_id[c].channel_index for c in fault_ids]
+    channel = np.array([-1 if i is None else i for i in index], dtype=np.int64)
     detected = {m: detection(first[m][:n_flt], start_flt, times)[0] for m in rl.METHODS}
     for r in rows:
         r["scores"] = {m: summarise(first[m], start, times, r["rows"]) for m in methods}
@@ -729,7 +703,7 @@ def _main(args: argparse.Namespace) -> int:
     text += "\n## Trials detected by propanom and not by the redlines, and the reverse\n\n"
     text += overlap_table(report) + "\n"
     (out / "redlines.md").write_text(text)
-    (out / "redlines.json").write_text(json.dumps(report, indent=1, default=_json))
+    (out / "redlines.json").write_text(json.dumps(report, indent=1, default=json_default))
     figure(report, figure_cols, out / "redlines.png")
     print(text)
     if err_f or err_n:
@@ -743,14 +717,6 @@ def _main(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     return 0
-
-
-def _json(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    raise TypeError(type(o).__name__)
 
 
 if __name__ == "__main__":

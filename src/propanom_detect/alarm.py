@@ -84,8 +84,7 @@ class AlarmRule:
 
         For one run ``(n,)`` a 0-d array.
         """
-        trig = _as_runs(self.triggered(fractions))
-        first = np.where(trig.any(axis=1), trig.argmax(axis=1), -1)
+        first = first_true(_as_runs(self.triggered(fractions)))
         return first.reshape(np.shape(fractions)[:-1])
 
     # ---------------------------------------------------------------- live
@@ -219,6 +218,15 @@ def sample_alarm_rate(rule: AlarmRule, fractions: np.ndarray, latched: bool = Fa
     """Share of samples at which the persistence is met (``latched``: samples in alarm)."""
     flags = rule.alarms(fractions) if latched else rule.triggered(fractions)
     return float(np.mean(flags))
+
+
+def first_true(flags: np.ndarray) -> np.ndarray:
+    """Index of the first True along the last axis (the samples), or -1 where none is.
+
+    ``(M, n)`` bool -> ``(M,)`` int (a run's first alarm from its alarm flags).
+    """
+    f = np.asarray(flags)
+    return np.where(f.any(axis=-1), f.argmax(axis=-1), -1)
 
 
 def _as_runs(fractions: np.ndarray) -> np.ndarray:

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from propanom_detect.alarm import AlarmRule, calibrate
+from propanom_detect.alarm import AlarmRule, calibrate, first_true
 from propanom_detect.errors import NonFiniteError, NotFittedError, ShapeError
 from propanom_sim import catalog
 
@@ -200,11 +200,9 @@ class Redlines:
         for lo in range(0, x.shape[0], chunk_size):
             hi = min(lo + chunk_size, x.shape[0])
             o = self.out_of_limits(x[lo:hi])
-            trig = o.any(axis=2)
-            hit = trig.any(axis=1)
-            f = np.where(hit, trig.argmax(axis=1), -1)
+            f = first_true(o.any(axis=2))
             first[lo:hi] = f
-            rows = np.flatnonzero(hit)
+            rows = np.flatnonzero(f >= 0)
             out[lo + rows] = o[rows, f[rows]]
         return RedlineAlarms(first, out, self.channels_)
 
@@ -302,14 +300,9 @@ class PhaseRedlines(Redlines):
     method = "phase"
 
     def __init__(
-        self,
-        margin: float = 0.0,
-        persistence: int = 1,
-        invalid: str = "alarm",
-        floor: float = 1e-3,
-        phases: Sequence[tuple[str, float, float]] = catalog.PHASES,
+        self, *args, phases: Sequence[tuple[str, float, float]] = catalog.PHASES, **kwargs
     ) -> None:
-        super().__init__(margin, persistence, invalid, floor)
+        super().__init__(*args, **kwargs)
         self.phases = phases
 
     def _limits(self, x: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -330,12 +323,12 @@ class PhaseRedlines(Redlines):
     def phase_limits(self) -> dict[str, dict[str, list[float]]]:
         """Widened limits per phase and channel: ``{phase: {channel: [lower, upper]}}``."""
         self._fitted()
+        lo, hi = self.limits()
         out = {}
         for k, (name, _, _) in enumerate(self.phases):
             sel = np.flatnonzero(self.phase_of_sample_ == k)
             if not sel.size:
                 continue
-            lo, hi = self.limits()
             out[name] = {
                 c: [float(lo[sel[0], j]), float(hi[sel[0], j])]
                 for j, c in enumerate(self.channels_)
@@ -355,15 +348,8 @@ class BandRedlines(Redlines):
     ``band="sd"``: per-sample mean +- margin standard deviations (ddof 1; one run: 0, floored).
     """
 
-    def __init__(
-        self,
-        margin: float = 0.0,
-        persistence: int = 1,
-        invalid: str = "alarm",
-        floor: float = 1e-3,
-        band: str = "minmax",
-    ) -> None:
-        super().__init__(margin, persistence, invalid, floor)
+    def __init__(self, *args, band: str = "minmax", **kwargs) -> None:
+        super().__init__(*args, **kwargs)
         if band not in ("minmax", "sd"):
             raise ValueError(f"band must be 'minmax' or 'sd', got {band!r}")
         self.band = band
