@@ -50,6 +50,9 @@ def state_name(state: int, sensor_channel: str = "") -> str:
 class MonitorNode(rosnode.SensorNode):
     """Thin adapter from SensorFrame + ValveStates to OperatorState around a LiveMonitor."""
 
+    #: A sample's cost is that of ``_process``, whichever of its two messages completes it.
+    time_frames = False
+
     def __init__(self, **kwargs) -> None:
         from propanom_classify import monitor
 
@@ -232,15 +235,15 @@ class MonitorNode(rosnode.SensorNode):
         if not finite.all() and not dropouts:
             bad = [c for c, ok in zip(catalog.CHANNELS, finite, strict=True) if not ok]
             raise ValueError(f"non-finite values in {bad}; no state")
+        # The valve history goes on past other bad channels, and past an ullage dropout
+        # with the last good ullage pressure.
         ullage = float(sensors[_ULLAGE]) if finite[_ULLAGE] else self._last_ullage
-        features = None
-        if np.isfinite(ullage):  # the valve history goes on past other bad channels
-            features = self._features.push(valves, ullage)
-            if features is None:
-                raise ValueError("valve states without limit-switch telemetry; no state")
-            self._last_ullage = ullage
-        if features is None:
+        if not np.isfinite(ullage):
             raise ValueError("no ullage pressure yet for the LRV shifts; no state")
+        features = self._features.push(valves, ullage)
+        if features is None:
+            raise ValueError("valve states without limit-switch telemetry; no state")
+        self._last_ullage = ullage
         return np.concatenate([sensors, features])
 
     # -- output ---------------------------------------------------------------------------
@@ -256,8 +259,7 @@ class MonitorNode(rosnode.SensorNode):
         msg.sample_index = frame.sample_index
         msg.elapsed = frame.elapsed
         msg.state = int(state)
-        channel = self.live.sensor_channel
-        msg.sensor_channel = catalog.CHANNELS[channel] if channel >= 0 else ""
+        msg.sensor_channel = self._sensor_channel_name()
         msg.state_name = state_name(int(state), msg.sensor_channel)
         msg.alarm = bool(alarm)
         msg.alarm_fraction = float(fraction)

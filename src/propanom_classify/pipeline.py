@@ -99,7 +99,6 @@ class Collector(Node):
             interfaces.STATE: self._on_state,
             interfaces.VALVES: lambda msg: None,  # counted, so the recording can be checked
         }
-        self.subscribed = {topic.name for topic in topics}
         for topic, callback in topics.items():
             self.create_subscription(
                 topic.msg_class(),
@@ -278,6 +277,11 @@ class Pipeline:
         for node in self.nodes:
             self.executor.add_node(node)
 
+    def expect_subscriber(self) -> None:
+        """One more sensor subscriber in this process (a console) the source must wait for:
+        else one that matched first would stand in for a node that has not yet."""
+        self.source.expect_subscribers(1)
+
     @property
     def n_expected(self) -> int:
         info = self.collector.info
@@ -292,11 +296,11 @@ class Pipeline:
         if self.monitor is not None:
             done = done and c.counts[interfaces.STATE.name] >= n
         if self.recorder is not None:
-            # The recorder holds every message the collector saw on the topics both take
-            # (the detector's last finals are flushed at the trial's end, after the sensors).
+            # The recorder holds every message the collector saw (only the topics it
+            # subscribes count up; the detector's last finals come after the sensors).
             for name, seen in c.counts.items():
                 topic = self.writer.topics.get(name)
-                if seen and name in self.collector.subscribed:
+                if seen:
                     done = done and topic is not None and topic.count >= seen
         return done
 

@@ -213,6 +213,7 @@ PLANT_FAULT_MODES: tuple[NovelMode, ...] = (
 )
 NOVEL_SENSOR_BASE: int = 100
 NOVEL_PLANT_BASE: int = 140
+_N_SENSOR_FAULTS = len(CHANNELS) * len(SENSOR_FAULT_MODES)
 
 _SENSOR_SHORT = {
     NovelMode.BIAS: "bias",
@@ -276,7 +277,7 @@ def _build_novel() -> tuple[NovelFault, ...]:
         for m, mode in enumerate(SENSOR_FAULT_MODES):
             out.append(
                 NovelFault(
-                    NOVEL_SENSOR_BASE + 5 * c + m,
+                    NOVEL_SENSOR_BASE + len(SENSOR_FAULT_MODES) * c + m,
                     f"{channel} sensor {mode.value}",
                     NovelKind.SENSOR.value,
                     channel,
@@ -311,7 +312,7 @@ def novel_by_id(class_id: int) -> NovelFault:
     if not is_novel(class_id):
         raise ValueError(
             f"class_id {class_id!r} is not an out-of-catalog fault "
-            f"(ids {NOVEL_SENSOR_BASE}-{NOVEL_SENSOR_BASE + 34} sensor, "
+            f"(ids {NOVEL_SENSOR_BASE}-{NOVEL_SENSOR_BASE + _N_SENSOR_FAULTS - 1} sensor, "
             f"{NOVEL_PLANT_BASE}-{NOVEL_PLANT_BASE + len(PLANT_FAULT_MODES) - 1} plant)"
         )
     return _NOVEL_BY_ID[int(class_id)]
@@ -320,7 +321,9 @@ def novel_by_id(class_id: int) -> NovelFault:
 def sensor_fault_id(channel: str, mode: str) -> int:
     """Id of the sensor fault ``mode`` (a :class:`NovelMode` value) on ``channel``."""
     return (
-        NOVEL_SENSOR_BASE + 5 * CHANNELS.index(channel) + SENSOR_FAULT_MODES.index(NovelMode(mode))
+        NOVEL_SENSOR_BASE
+        + len(SENSOR_FAULT_MODES) * CHANNELS.index(channel)
+        + SENSOR_FAULT_MODES.index(NovelMode(mode))
     )
 
 

@@ -227,6 +227,11 @@ class ReplayNode(Node):
             self._assembler = channel_map.FrameAssembler(self.map)
             self._publish_map_info()
 
+    def expect_subscribers(self, n: int) -> None:
+        """Wait for ``n`` more sensor subscribers before playing (no effect once playing)."""
+        if self._gate is not None:
+            self._gate.min_subscribers += int(n)
+
     def _due(self, bag_t: int) -> bool:
         if self.rate == 0:
             return True

@@ -414,6 +414,9 @@ class SensorNode(Node):
 
     #: Runs whose TrialInfo is kept (the oldest is forgotten first).
     MAX_TRIALS = 64
+    #: Whether a sensor frame's handling is its sample's cost (a node that pairs a frame
+    #: with another message records the cost where the pair is processed).
+    time_frames = True
 
     def __init__(self, name: str, role: str, **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
@@ -532,6 +535,9 @@ class SensorNode(Node):
         self.frames_received += 1
         self.health.frame()
         if not self.loaded:
+            return
+        if not self.time_frames:
+            self.on_frame(frame)
             return
         start = time.perf_counter()
         self.on_frame(frame)

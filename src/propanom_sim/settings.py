@@ -348,9 +348,7 @@ class TrialSettings:
     @property
     def anomaly(self) -> catalog.AnomalyClass | catalog.NovelFault:
         """The trained class (0..24), or the out-of-catalog fault for a novel id (100 up)."""
-        if catalog.is_novel(self.class_id):
-            return catalog.novel_by_id(self.class_id)
-        return catalog.class_by_id(self.class_id)
+        return self.novel or catalog.class_by_id(self.class_id)
 
     @property
     def novel(self) -> catalog.NovelFault | None:
@@ -457,7 +455,7 @@ def _validate(s: TrialSettings) -> None:
     _check_int("noise_seed", s.noise_seed)
     if isinstance(s.class_id, bool) or not isinstance(s.class_id, int | np.integer):
         raise ValueError(f"class_id must be an integer, got {s.class_id!r}")
-    novel = catalog.novel_by_id(s.class_id) if catalog.is_novel(s.class_id) else None
+    novel = s.novel
     cls = catalog.class_by_id(s.class_id) if novel is None else None
     for name, (lo, hi) in RANGES.items():
         _check_float(name, getattr(s, name), lo, hi)
@@ -838,7 +836,7 @@ def _sample_novel(f: catalog.NovelFault, seed: int) -> TrialSettings:
     end = catalog.DURATION
     extra: dict[str, float] = {}
     if f.channel is not None:
-        sigma = SENSOR_NOISE_SIGMA[CHANNELS_INDEX[f.channel]]
+        sigma = SENSOR_NOISE_SIGMA[f.channel_index]
         if mode in NOVEL_WINDOWED:
             bounds = (
                 NOVEL_NOISE_DURATION_S
@@ -906,12 +904,8 @@ def _sample_novel(f: catalog.NovelFault, seed: int) -> TrialSettings:
     )
 
 
-CHANNELS_INDEX: dict[str, int] = {c: i for i, c in enumerate(catalog.CHANNELS)}
-
-
 def _sample_settings(class_id: int, seed: int, leak_bounds: str) -> TrialSettings:
-    if catalog.is_novel(class_id):
-        _check_int("seed", seed)
+    if catalog.is_novel(class_id):  # (nominal_settings checks the seed)
         return _sample_novel(catalog.novel_by_id(class_id), seed)
     cls = catalog.class_by_id(class_id)
     base = nominal_settings(seed)

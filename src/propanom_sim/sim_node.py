@@ -166,6 +166,10 @@ class SimNode(Node):
             seed=seed,
         )
 
+    def expect_subscribers(self, n: int) -> None:
+        """Wait for ``n`` more sensor subscribers before the next trial starts."""
+        self.wait_for_subscribers += int(n)
+
     def _graph_ready(self) -> bool:
         """The start gate of the next trial (:class:`flow.StartGate`), reported while closed."""
         if self._gate is None:
