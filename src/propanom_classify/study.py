@@ -331,7 +331,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--sensor-checks",
         metavar="CARD",
-        help="fit the sensor validation checks and write them into the monitor card CARD",
+        help="fit the sensor validation checks on the built study's datasets and write them "
+        "into the monitor card CARD",
     )
     p.add_argument(
         "--paper-card",
@@ -347,16 +348,17 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(args: argparse.Namespace) -> int:
-    log = run(args)
     out = Path(args.out)
-    ds, calib = Dataset.open(out / "train"), Dataset.open(out / "calib")
-    if args.paper_card:
-        print(f"wrote {paper_card(Path(args.paper_card), ds, calib, Path(args.model))}")
-        return 0
-    if args.sensor_checks:
+    if args.sensor_checks:  # from the study's datasets alone (built by a run without it)
+        ds, calib = Dataset.open(out / "train"), Dataset.open(out / "calib")
         made_by = f"propanom-study --out {args.out} --sensor-checks {args.sensor_checks}"
         card = add_sensor_checks(Path(args.sensor_checks), fit_sensor_checks(ds, calib), made_by)
         print(f"wrote the sensor checks into {card}")
+        return 0
+    log = run(args)
+    ds, calib = Dataset.open(out / "train"), Dataset.open(out / "calib")
+    if args.paper_card:
+        print(f"wrote {paper_card(Path(args.paper_card), ds, calib, Path(args.model))}")
         return 0
     if args.ship and args.model:
         import shutil
