@@ -83,10 +83,9 @@ def _run(detector: Path, model: Path, rate: float, samples: int, driver=None, co
         )
         latency = None
         try:
-            if console_only:
-                console.attach(p, port=0, foxglove_port=0)
-            if driver is not None:
+            if console_only or driver is not None:
                 node = console.attach(p, port=0, foxglove_port=0)
+            if driver is not None:
                 driver.get(node.url)
                 deadline = time.monotonic() + 30
                 while not driver.execute_script("return window.__propanom.connected"):

@@ -8,14 +8,19 @@ fails the test with a readable message instead of hanging.
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 
 # Discovery stays on this host: tests never talk to another machine's participants.
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED_CARD = REPO / "models" / "propanom-monitor.json"
 
 
 def clean_fastdds_shm() -> None:
@@ -139,4 +144,17 @@ def small_model_file(tmp_path_factory):
     net.set_normalization(sensors.mean(axis=0), sensors.std(axis=0))
     path = tmp_path_factory.mktemp("small-model") / "model.pt"
     save_model(path, net, build_header(net, WindowScheme(length=20, stride=10)))
+    return path
+
+
+@pytest.fixture
+def small_card(tmp_path, monkeypatch):
+    """The shipped monitor card with a 12-run detector recipe, and a private detector cache
+    (tests/test_pipeline_cli.py has its own, which also sets ROS_DOMAIN_ID)."""
+    card = json.loads(SHIPPED_CARD.read_text())
+    card["model"] = str(REPO / "models" / card["model"])
+    card["detector"]["nominal_seeds"] = list(range(900, 912))
+    path = tmp_path / "card.json"
+    path.write_text(json.dumps(card))
+    monkeypatch.setenv("PROPANOM_CACHE", str(tmp_path / "cache"))
     return path

@@ -672,18 +672,6 @@ def test_the_command_line_refuses_a_bad_bag_in_one_line(tmp_path, capsys):
 
 
 @pytest.fixture
-def small_card(tmp_path, monkeypatch):
-    """The shipped monitor card with a 12-run detector recipe, and a private detector cache."""
-    card = json.loads(SHIPPED_CARD.read_text())
-    card["model"] = str(REPO / "models" / card["model"])
-    card["detector"]["nominal_seeds"] = list(range(900, 912))
-    path = tmp_path / "card.json"
-    path.write_text(json.dumps(card))
-    monkeypatch.setenv("PROPANOM_CACHE", str(tmp_path / "cache"))
-    return path
-
-
-@pytest.fixture
 def browser():
     """Debian's chromium, headless, driven by selenium through Debian's chromium-driver."""
     if CHROMIUM is None or CHROMEDRIVER is None:

@@ -77,6 +77,24 @@ class Client(threading.Thread):
                         raise AssertionError(f"unexpected {msg.type}")
 
 
+def _sim(ros_context):
+    """The sim (class 21, seed 7, as fast as it goes), started by the first subscriber."""
+    from rclpy.parameter import Parameter
+
+    from propanom_sim.sim_node import SimNode
+
+    return SimNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("anomaly_class", value=21),
+            Parameter("seed", value=7),
+            Parameter("real_time_factor", value=0.0),
+            Parameter("wait_for_subscribers", value=1),
+            Parameter("settle_s", value=0.0),
+        ],
+    )
+
+
 def test_a_foxglove_client_decodes_sensor_frames_with_the_advertised_schema(
     ros_context, executor, spin_until
 ):
@@ -84,7 +102,6 @@ def test_a_foxglove_client_decodes_sensor_frames_with_the_advertised_schema(
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     from propanom_console.node import ConsoleNode
-    from propanom_sim.sim_node import SimNode
 
     console = ConsoleNode(
         context=ros_context,
@@ -105,16 +122,7 @@ def test_a_foxglove_client_decodes_sensor_frames_with_the_advertised_schema(
     assert channel["schemaName"] == interfaces.SENSORS.msgtype
     time.sleep(0.3)  # the server takes the subscription on its own thread
 
-    sim = SimNode(
-        context=ros_context,
-        parameter_overrides=[
-            Parameter("anomaly_class", value=21),
-            Parameter("seed", value=7),
-            Parameter("real_time_factor", value=0.0),
-            Parameter("wait_for_subscribers", value=1),
-            Parameter("settle_s", value=0.0),
-        ],
-    )
+    sim = _sim(ros_context)
     executor.add_node(sim)
     spin_until(client.done.is_set, 60, lambda: f"{len(client.messages)} frames via Foxglove")
     assert client.error is None, client.error
@@ -191,7 +199,6 @@ def test_a_topic_only_foxglove_shows_is_subscribed_while_a_client_wants_it(
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     from propanom_console.node import ConsoleNode
-    from propanom_sim.sim_node import SimNode
 
     console = ConsoleNode(
         context=ros_context,
@@ -203,16 +210,7 @@ def test_a_topic_only_foxglove_shows_is_subscribed_while_a_client_wants_it(
     client = Client(console.bridge.url, truth, want=10)
     client.start()
     spin_until(lambda: truth in console._foxglove_subs, 20, "the truth subscription")
-    sim = SimNode(
-        context=ros_context,
-        parameter_overrides=[
-            Parameter("anomaly_class", value=21),
-            Parameter("seed", value=7),
-            Parameter("real_time_factor", value=0.0),
-            Parameter("wait_for_subscribers", value=1),
-            Parameter("settle_s", value=0.0),
-        ],
-    )
+    sim = _sim(ros_context)
     executor.add_node(sim)
     spin_until(client.done.is_set, 60, lambda: f"{len(client.messages)} truth messages")
     assert client.error is None, client.error

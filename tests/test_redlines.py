@@ -213,18 +213,6 @@ def _novel_ids() -> list[int]:
     return [f.id for f in sensor + plant]
 
 
-@pytest.fixture
-def small_card(tmp_path, monkeypatch):
-    """The shipped monitor card with a 12-run detector recipe, and a private detector cache."""
-    card = json.loads(SHIPPED_CARD.read_text())
-    card["model"] = str(REPO / "models" / card["model"])
-    card["detector"]["nominal_seeds"] = list(range(900, 912))
-    path = tmp_path / "card.json"
-    path.write_text(json.dumps(card))
-    monkeypatch.setenv("PROPANOM_CACHE", str(tmp_path / "cache"))
-    return path
-
-
 @pytest.mark.skipif(not SHIPPED_CARD.is_file(), reason="no shipped monitor card")
 @pytest.mark.timeout(300)
 def test_the_tool_scores_redlines_and_the_monitor_on_the_same_runs(small_card, tmp_path):

@@ -148,22 +148,21 @@ class StreamDecoder:
         self._count = 0
         self.slow = 0  # messages that took the slow path (learned a layout)
 
-    def _learn(self, raw: bytes) -> _Layout:
+    def _build(self, raw: bytes) -> _Layout:
+        """The layout of one message, not yet kept (see :meth:`_keep`)."""
         try:
             msg = self.store.deserialize_cdr(raw, self.msgtype)
-            layout = _Layout(self.msgtype, msg, self.store, len(raw))
+            return _Layout(self.msgtype, msg, self.store, len(raw))
         except Exception as exc:  # rosbags and FixedLayout raise their own errors
             raise ValueError(f"{self.msgtype}: undecodable message ({exc})") from None
-        self._layouts.setdefault(len(raw), []).append(layout)
+
+    def _keep(self, size: int, layout: _Layout) -> None:
+        """Keep ``layout`` for messages of ``size`` bytes, dropping the oldest past the limit."""
+        self._layouts.setdefault(size, []).append(layout)
         self._count += 1
         while self._count > self.max_layouts:
-            size = next(iter(self._layouts))
-            self._layouts[size].pop(0)
-            if not self._layouts[size]:
-                del self._layouts[size]
-            self._count -= 1
-        self.slow += 1
-        return layout
+            oldest = next(iter(self._layouts))
+            self._forget(oldest, self._layouts[oldest][0])
 
     def _forget(self, size: int, layout: _Layout) -> None:
         self._layouts[size].remove(layout)
@@ -197,22 +196,25 @@ class StreamDecoder:
             todo = np.arange(len(where))
             while len(todo):
                 hit = None
+                pending = rows[todo]
                 for layout in self._layouts.get(size, ()):
-                    match = np.all(rows[todo][:, layout.constant] == layout.reference, axis=1)
+                    match = np.all(pending[:, layout.constant] == layout.reference, axis=1)
                     if match.any():
                         hit = layout, match
                         break
                 if hit is None:
                     first = where[todo[0]]
-                    layout = self._learn(bytes(raws[first]))
-                    own = rows[todo[0]][layout.constant]
-                    if not np.array_equal(own, layout.reference):
+                    layout = self._build(bytes(raws[first]))
+                    self.slow += 1
+                    if not np.array_equal(pending[0][layout.constant], layout.reference):
                         # Bytes the typestore writes otherwise (padding): this message alone.
                         msg = layout.template
                         out.append(Batch(msg, np.array([first]), self._columns_of(msg)))
-                        self._forget(size, layout)
                         todo = todo[1:]
-                    continue
+                        continue
+                    self._keep(size, layout)
+                    match = np.all(pending[:, layout.constant] == layout.reference, axis=1)
+                    hit = layout, match
                 layout, match = hit
                 take = todo[match]
                 out.append(

@@ -28,7 +28,6 @@ from __future__ import annotations
 import collections
 import json
 import math
-import threading
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -192,9 +191,7 @@ class ConsoleModel:
     def __init__(self, store: Any = None) -> None:
         self.store = interfaces.typestore() if store is None else store
         self._pending: collections.deque = collections.deque()
-        self._lock = threading.Lock()
         self.received = {t.name: 0 for t in TOPICS}  # messages submitted, per topic
-        self.decoded = dict.fromkeys(self.received, 0)
         self.dropped = 0
         self.errors = 0
         self.last_error = ""
@@ -205,7 +202,6 @@ class ConsoleModel:
         self.runs: dict[str, Run] = {}
         self.current: Run | None = None
         self.health: dict[str, dict[str, Any]] = {}
-        self.version = 0  # increases whenever something a client sees changed
         self._serial = 0
         self._info: dict[str, dict[str, Any]] = {}  # TrialInfo by trial id, before its run
 
@@ -248,7 +244,6 @@ class ConsoleModel:
                     self._take(topic, batch)
                 except Exception as exc:  # a bug here must cost one batch, not the console
                     self._error(f"{topic}: {type(exc).__name__}: {exc}")
-        self.version += 1
         return len(items)
 
     def _error(self, text: str) -> None:
@@ -271,7 +266,6 @@ class ConsoleModel:
         except ValueError as exc:
             self._error(f"{topic}: {exc}")
             return
-        self.decoded[topic] += len(raws)
         stream = STREAMS[topic]
         for batch in sorted(batches, key=lambda b: int(b.index[0])):
             trial_id = str(batch.template.trial_id)

@@ -184,35 +184,7 @@ class ConsoleNode(Node):
         sent = self.server.sent if self.server is not None else 0
         return f"{sum(self.model.received.values())} messages received, {sent} page updates sent"
 
-    def spin_in_thread(self) -> None:
-        """Spin this node on an executor and thread of its own (same context): the graph's
-        executor keeps its wait set, and waits on no console callback."""
-        from rclpy.executors import SingleThreadedExecutor
-
-        self._executor = SingleThreadedExecutor(context=self.context)
-        self._executor.add_node(self)
-        self._stop_spin = threading.Event()
-
-        def spin() -> None:
-            while not self._stop_spin.is_set() and self.context.ok():
-                try:
-                    self._executor.spin_once(timeout_sec=0.1)
-                except Exception:  # shut down meanwhile (the context or the executor)
-                    if not self.context.ok() or self._stop_spin.is_set():
-                        return
-                    raise
-
-        self._spin_thread = threading.Thread(target=spin, name="propanom-console-ros", daemon=True)
-        self._spin_thread.start()
-
     def destroy_node(self) -> None:
-        thread = getattr(self, "_spin_thread", None)
-        if thread is not None:
-            self._stop_spin.set()
-            thread.join(5.0)
-            self._executor.remove_node(self)
-            self._executor.shutdown(timeout_sec=1.0)
-            self._spin_thread = None
         if self.server is not None:
             self.server.stop()
         if self.bridge is not None:
@@ -220,7 +192,7 @@ class ConsoleNode(Node):
         super().destroy_node()
 
 
-def attach(pipeline: Any, *, own_thread: bool = False, **parameters: Any) -> ConsoleNode:
+def attach(pipeline: Any, **parameters: Any) -> ConsoleNode:
     """Add a console node to a :class:`propanom_classify.pipeline.Pipeline`'s executor
     (``propanom-pipeline --console``) and print where the page is."""
     from rclpy.parameter import Parameter
@@ -229,18 +201,8 @@ def attach(pipeline: Any, *, own_thread: bool = False, **parameters: Any) -> Con
         context=pipeline.context,
         parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()],
     )
-    # The source starts once every sensor subscriber of the graph has matched: one more now
-    # (else a console that matched first stands in for a node that has not yet).
-    source = getattr(pipeline, "source", None)
-    gate = getattr(source, "_gate", None)
-    if gate is not None:  # a player: its start gate exists already
-        gate.min_subscribers += 1
-    elif isinstance(getattr(source, "wait_for_subscribers", None), int):  # the sim node
-        source.wait_for_subscribers += 1
-    if own_thread:
-        node.spin_in_thread()
-    else:
-        pipeline.executor.add_node(node)
+    pipeline.expect_subscriber()
+    pipeline.executor.add_node(node)
     pipeline.nodes.insert(0, node)
     say(node)
     return node
@@ -259,56 +221,58 @@ def say(node: ConsoleNode) -> None:
 
 def bag_messages(path: Path, model: ConsoleModel):
     """(topic, CDR bytes, bag time ns) of the console's topics in a bag, in time order; a
-    topic recorded with an older definition than the installed one decodes with the bag's."""
-    from rosbags.highlevel import AnyReader
+    topic recorded with an older definition than the installed one decodes with the bag's.
 
+    Raises :class:`propanom_sim.bags.BagError` (a ValueError naming the bag) for a bag that
+    cannot be opened or read.
+    """
     from propanom_console.codec import StreamDecoder
     from propanom_console.model import STREAMS
     from propanom_sim import bags
 
+    path = Path(path)
     wanted = {t.name for t in CONSOLE_TOPICS}
-    try:
-        reader = AnyReader([Path(path)], default_typestore=interfaces.typestore())
-        reader.open()
-    except Exception as exc:  # rosbags raises its own errors
-        raise bags.unreadable(Path(path), exc) from None
+    reader = bags.open_reader(path)
     try:
         connections = [c for c in reader.connections if c.topic in wanted]
         for conn in connections:
             if conn.topic in STREAMS:
                 definition = getattr(conn.msgdef, "data", "") or ""
-                store = interfaces.decoding_typestore(conn.msgtype, definition)
+                try:
+                    store = interfaces.decoding_typestore(conn.msgtype, definition)
+                except ValueError as exc:
+                    raise bags.BagError(f"{path}: {conn.topic}: {exc}") from None
                 if store is not interfaces.typestore():
                     model.decoders[conn.topic] = StreamDecoder(conn.msgtype, store)
-        for conn, timestamp, raw in reader.messages(connections=connections):
-            yield conn.topic, bytes(raw), int(timestamp)
+        try:
+            for conn, timestamp, raw in reader.messages(connections=connections):
+                yield conn.topic, bytes(raw), int(timestamp)
+        except Exception as exc:  # rosbags raises its own errors for a damaged bag
+            raise bags.unreadable(path, exc, "corrupt or truncated bag") from exc
     finally:
         reader.close()
 
 
 def serve_bag(path: Path, host: str, port: int, token: str | None, trial: str | None) -> int:
-    """``propanom-console --bag BAG``: the bag's run on the page until Ctrl-C or SIGTERM."""
+    """``propanom-console --bag BAG``: the bag's run on the page until Ctrl-C or SIGTERM.
+
+    Raises ValueError (a bag it cannot read or show, no such run) or OSError (the page
+    cannot be served); :func:`main` prints it.
+    """
     model = ConsoleModel()
-    try:
-        n = load_messages(model, bag_messages(path, model))
-    except ValueError as exc:
-        print(f"propanom-console: error: {exc}", file=sys.stderr)
-        return 1
+    n = load_messages(model, bag_messages(path, model))
     if trial is not None:
         if trial not in model.runs:
             known = ", ".join(model.runs) or "none"
-            print(f"propanom-console: error: no run {trial!r} (runs: {known})", file=sys.stderr)
-            return 1
+            raise ValueError(f"no run {trial!r} (runs: {known})")
         model.current = model.runs[trial]
     if model.current is None:
-        print(f"propanom-console: error: {path}: no propanom telemetry", file=sys.stderr)
-        return 1
+        raise ValueError(f"{path}: no propanom telemetry")
     server = ConsoleServer(model, host=host, port=port, token=token, title=f"bag {path}")
     try:
         url = server.start()
     except (OSError, ValueError) as exc:
-        print(f"propanom-console: error: cannot serve on {host}:{port}: {exc}", file=sys.stderr)
-        return 1
+        raise OSError(f"cannot serve on {host}:{port}: {exc}") from exc
     run = model.current
     print(f"{path}: {n} messages, run {run.trial_id} ({run.rows['sensors']} samples)")
     print(f"console: {url}", flush=True)
@@ -348,9 +312,13 @@ def main(args: Sequence[str] | None = None) -> int:
     if opts.bag is not None:
         host = opts.host or "127.0.0.1"
         token = opts.token or (new_token() if needs_token(host) else None)
-        return serve_bag(
-            opts.bag, host, 8080 if opts.port is None else opts.port, token, opts.trial
-        )
+        try:
+            return serve_bag(
+                opts.bag, host, 8080 if opts.port is None else opts.port, token, opts.trial
+            )
+        except (OSError, ValueError) as exc:
+            print(f"propanom-console: error: {exc}", file=sys.stderr)
+            return 1
     given = {
         "host": opts.host,
         "port": opts.port,

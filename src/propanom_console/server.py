@@ -139,7 +139,6 @@ class ConsoleServer:
         self.sent = 0  # WebSocket messages sent, all clients
         self.closed_slow = 0  # clients closed for taking nothing within send_timeout_s
         self.process_s = 0.0  # time spent decoding (model.process), for diagnostics
-        self.thread_cpu_s = 0.0  # CPU time of the server's thread
         self._index = _static("index.html")
         self._assets = {name: _static(name) for name in ASSETS}
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -229,10 +228,8 @@ class ConsoleServer:
         """Decode what came in and wake the clients, every ``poll_s``; status once a second."""
         assert self._news is not None
         last_status = last_process = 0.0
-        cpu = time.thread_time()
         while True:
             await asyncio.sleep(self.poll_s)
-            self.thread_cpu_s = time.thread_time() - cpu
             now = time.monotonic()
             n = 0
             # A few messages (a sample or two: 1x, a replay at its rate) are decoded at once;
