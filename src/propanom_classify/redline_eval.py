@@ -104,7 +104,7 @@ def simulate_chunk(items: Sequence[tuple[int, int]], full: bool) -> tuple[np.nda
     ``full``: the monitor's 33 inputs (sensors, then valve features); else the 7 sensors.
     """
     from propanom_classify.monitor import run_inputs
-    from propanom_sim.settings import sample_settings
+    from propanom_sim.sampling import sample_settings
     from propanom_sim.simulate import simulate
 
     xs, starts = [], []

@@ -25,7 +25,8 @@ from numpy.lib.format import open_memmap
 from propanom_classify.dataset import Dataset, DatasetWriter
 from propanom_sim import catalog
 from propanom_sim.generate import plan_trials
-from propanom_sim.settings import nominal_settings, sample_settings
+from propanom_sim.sampling import sample_settings
+from propanom_sim.settings import nominal_settings
 from propanom_sim.simulate import simulate
 from propanom_sim.valve_features import trial_valve_features
 

@@ -14,6 +14,7 @@ from scipy.integrate import solve_ivp
 from propanom_sim import catalog, integrator
 from propanom_sim import plant as pl
 from propanom_sim import valves as vl
+from propanom_sim.kernel import allocate_raw
 
 RTOL = 1.0e-9
 #: Absolute tolerance floor per state: kg, J, K, m^3 (and their running integrals).
@@ -26,8 +27,6 @@ _ATOL_FLOOR = np.concatenate([_ATOL_FLOOR, [1e-9, 1e-3, 1e-3]])
 
 def run_reference(p: np.ndarray, rtol: float = RTOL):
     """Integrate one trial with solve_ivp; returns (RawRun, n_events, n_strokes)."""
-    from propanom_sim.simulate import allocate_raw
-
     raw = allocate_raw(max_events=integrator.MAX_EVENTS)
     pl.initial_state(p, raw.y0)
     grid = catalog.sample_times()

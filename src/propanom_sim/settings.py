@@ -1,15 +1,17 @@
 """Trial settings: Monte Carlo dispersions and anomaly draws (paper Table A.1), validated.
 
-``sample_settings(class_id, seed)`` draws one trial. Every random setting is a bounded normal
+``propanom_sim.sampling.sample_settings(class_id, seed)`` draws one trial (that module: it
+runs the fault-free plant, so it sits above the kernel, and this module, the value type the
+kernel reads, below it). Every random setting is a bounded normal
 at 3 sigma (mean = mid-range, sigma = half-range / 3, truncated to the range by rejection).
 The dispersions come from the stream ``SeedSequence([seed, 0])`` and do not depend on the
 class, so the nominal trial of a seed is the anomalous trial with the fault removed; anomaly
 draws come from ``[seed, 1, class_id]`` and the sensor-noise seed from ``[seed, 2]``.
 Nothing depends on how many workers draw trials.
 
-Start times are drawn where the fault is exercised (see docs/plant.md): the dispersed plant is
-first run without a fault, and the draw uses that run's valve events (e.g. a fail closed starts
-while its valve opens; a slow closing starts before a close command).
+Start times are drawn where the fault is exercised (see docs/plant.md and ``sampling``): the
+dispersed plant is first run without a fault, and the draw uses that run's valve events (e.g. a
+fail closed starts while its valve opens; a slow closing starts before a close command).
 
 Internal-leak fractions are drawn from Table A.1 raised to the twin's measured minimum
 detectable leak (``leak_bounds="detectable"``, the default; ``"table-a1"`` draws the paper's
@@ -26,7 +28,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -34,7 +35,7 @@ import numpy as np
 
 from propanom_sim import catalog
 from propanom_sim.catalog import Component, Duration, FailureMode, NovelMode
-from propanom_sim.plant_design import SENSOR_NOISE_SIGMA, T_UNLOCK_S, TANK_VOLUME_M3
+from propanom_sim.plant_design import SENSOR_NOISE_SIGMA, TANK_VOLUME_M3
 
 # --- Dispersion ranges: (low, high) of each bounded normal; also the validation range. -------
 DISPERSIONS: dict[str, tuple[float, float]] = {
@@ -664,145 +665,6 @@ def nominal_settings(seed: int) -> TrialSettings:
     )
 
 
-def _valve_of(component: Component) -> str:
-    return {
-        Component.SOV_TOW: "SOV-TOW",
-        Component.SOV_HB: "SOV-HB",
-        Component.SOV_PT: "SOV-PT1",
-        Component.LRV: "LRV",
-    }[component]
-
-
-def _open_intervals(events, valve: str) -> list[tuple[float, float]]:
-    """Commanded-open intervals of ``valve`` from an event list."""
-    out = []
-    t_open = None
-    for t, v, kind in events:
-        if v != valve:
-            continue
-        if kind in ("open", "crack") and t_open is None:
-            t_open = t
-        elif kind in ("close", "reseat", "lockup") and t_open is not None:
-            out.append((t_open, t))
-            t_open = None
-    if t_open is not None:
-        out.append((t_open, catalog.DURATION))
-    return out
-
-
-def _draw_start(rng, cls: catalog.AnomalyClass, events, duration: float) -> float:
-    """Start time where the fault is exercised, from the fault-free run's ``events``."""
-    comp = cls.component
-    assert comp is not None
-    valve = _valve_of(comp)
-    mode = cls.mode
-    t_max = catalog.DURATION - START_MARGIN_S
-    intervals = _open_intervals(events, valve)
-    if mode is FailureMode.FAIL_CLOSED and intervals:
-        # The window covers an open command: the valve fails to open when commanded.
-        t_open, _ = intervals[int(rng.integers(len(intervals)))]
-        start = t_open - rng.uniform(0.05, 0.35 * duration)
-        return float(min(max(start, 1.0), catalog.DURATION - duration - 1.0))
-    if mode is FailureMode.FAIL_OPEN:
-        start = 0.0
-        for _ in range(200):
-            start = float(rng.uniform(START_MARGIN_S, catalog.DURATION - duration - 1.0))
-            end = start + duration
-            if not any(a < end + 0.5 and b > start - 0.5 for a, b in intervals):
-                break
-        return start
-    if mode is FailureMode.INTERNAL_LEAKAGE:
-        return float(rng.uniform(START_MARGIN_S, catalog.DURATION - duration - 1.0))
-    if mode is FailureMode.LOCKUP_FAILURE:
-        return float(rng.uniform(START_MARGIN_S, 1195.0))
-    kinds = {
-        FailureMode.SLOW_OPENING: ("open", "crack"),
-        FailureMode.SLOW_CLOSING: ("close", "reseat"),
-        FailureMode.HIGH_CRACK: ("crack",),
-        FailureMode.LOW_CRACK: ("crack",),
-        FailureMode.HIGH_RESEAT: ("reseat",),
-        FailureMode.LOW_RESEAT: ("reseat",),
-        FailureMode.FAIL_CLOSED: ("open", "crack"),
-    }[mode]
-    times = [t for t, v, k in events if v == valve and k in kinds]
-    if mode in (FailureMode.HIGH_CRACK, FailureMode.LOW_CRACK):
-        # The crack at unlock starts far above any crack pressure: it exercises no threshold.
-        times = [t for t in times if t != T_UNLOCK_S]
-    if not times:
-        return float(rng.uniform(START_MARGIN_S, t_max))
-    # Start before the last time the fault is exercised (so it shows at least once).
-    hi = max(times) - min(0.5, 0.5 * max(times))
-    lo = min(START_MARGIN_S, 0.5 * hi)
-    return float(rng.uniform(lo, hi))
-
-
-def sample_settings(
-    class_id: int,
-    seed: int,
-    *,
-    leak_bounds: str = DEFAULT_LEAK_BOUNDS,
-    overrides: Mapping[str, float] | None = None,
-) -> TrialSettings:
-    """Draw the settings of one trial of ``class_id`` for ``seed`` (>= 0).
-
-    ``class_id``: a trained class (0..24) or an out-of-catalog fault (``catalog.NOVEL``,
-    100 up; evaluation only), drawn from ``SeedSequence([seed, 1, class_id])`` on the same
-    dispersions as the nominal trial of the seed.
-
-    ``leak_bounds`` picks the internal-leak bounds (:data:`LEAK_BOUND_VERSIONS`); it changes
-    only the leak fraction, never the random stream, so both versions share start times.
-    ``overrides`` replaces anomaly fields after the draw (a study, not the generator): any of
-    ``anomaly_start_s``, ``anomaly_end_s`` and the class's parameter field (e.g.
-    ``leak_area_fraction``). Moving ``anomaly_start_s`` alone keeps the drawn duration.
-    The result is validated as usual (leaks: :data:`LEAK_LOG10_LIMITS`).
-    """
-    if leak_bounds not in LEAK_BOUND_VERSIONS:
-        raise ValueError(f"leak_bounds must be one of {LEAK_BOUND_VERSIONS}, got {leak_bounds!r}")
-    drawn = _sample_settings(class_id, seed, leak_bounds)
-    if not overrides:
-        return drawn
-    return _apply_overrides(drawn, overrides)
-
-
-def _apply_overrides(s: TrialSettings, overrides: Mapping[str, float]) -> TrialSettings:
-    novel = s.novel
-    if novel is not None:
-        mode = NovelMode(novel.mode)
-        allowed = {"anomaly_start_s", *NOVEL_MODE_PARAMETERS[mode]}
-        if mode in NOVEL_WINDOWED:
-            allowed.add("anomaly_end_s")
-        bad = sorted(set(overrides) - allowed)
-        if bad:
-            raise ValueError(
-                f"cannot override {', '.join(bad)} for class {novel.id} ({novel.name}); "
-                f"allowed: {', '.join(sorted(allowed))}"
-            )
-        kw = {k: float(v) for k, v in overrides.items()}
-        if "anomaly_start_s" in kw and "anomaly_end_s" not in kw and mode in NOVEL_WINDOWED:
-            kw["anomaly_end_s"] = kw["anomaly_start_s"] + (s.anomaly_end_s - s.anomaly_start_s)
-        return dataclasses.replace(s, **kw)
-    cls = s.trained_class
-    allowed = {"anomaly_start_s", "anomaly_end_s"}
-    if MODE_PARAMETER[cls.mode] is not None:
-        allowed.add(str(MODE_PARAMETER[cls.mode]))
-    if cls.mode is FailureMode.NOMINAL:
-        allowed = set()
-    bad = sorted(set(overrides) - allowed)
-    if bad:
-        raise ValueError(
-            f"cannot override {', '.join(bad)} for class {cls.id} ({cls.name}); "
-            f"allowed: {', '.join(sorted(allowed)) or 'nothing'}"
-        )
-    kw = {k: float(v) for k, v in overrides.items()}
-    if (
-        "anomaly_start_s" in kw
-        and "anomaly_end_s" not in kw
-        and cls.duration is not Duration.TO_END
-    ):
-        kw["anomaly_end_s"] = kw["anomaly_start_s"] + (s.anomaly_end_s - s.anomaly_start_s)
-    return dataclasses.replace(s, **kw)
-
-
 def generator_leak_log10_bounds(
     component: Component, start_s: float, version: str = DEFAULT_LEAK_BOUNDS
 ) -> tuple[float, float]:
@@ -826,135 +688,3 @@ def generator_leak_log10_bounds(
     if raised <= lo:
         return lo, hi
     return raised, min(max(hi, raised + MIN_LEAK_LOG10_WIDTH), cap)
-
-
-def _sample_novel(f: catalog.NovelFault, seed: int) -> TrialSettings:
-    """Draw an out-of-catalog fault trial on the dispersions of the nominal trial of ``seed``."""
-    base = nominal_settings(seed)
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1, int(f.id)]))
-    mode = NovelMode(f.mode)
-    end = catalog.DURATION
-    extra: dict[str, float] = {}
-    if f.channel is not None:
-        sigma = SENSOR_NOISE_SIGMA[f.channel_index]
-        if mode in NOVEL_WINDOWED:
-            bounds = (
-                NOVEL_NOISE_DURATION_S
-                if mode is NovelMode.NOISE_BURST
-                else NOVEL_DROPOUT_DURATION_S
-            )
-            duration = bounded_normal(rng, *bounds)
-            start = float(rng.uniform(START_MARGIN_S, catalog.DURATION - START_MARGIN_S - duration))
-            end = start + duration
-        else:
-            lo, hi = NOVEL_DRIFT_START_S if mode is NovelMode.DRIFT else NOVEL_STEP_START_S
-            start = float(rng.uniform(lo, hi))
-        sign = 1.0 if rng.uniform() < 0.5 else -1.0
-        if mode is NovelMode.BIAS:
-            extra["sensor_bias"] = sign * bounded_normal(rng, *NOVEL_BIAS_SIGMAS) * sigma
-        elif mode is NovelMode.DRIFT:
-            size = bounded_normal(rng, *NOVEL_DRIFT_SIGMAS) * sigma
-            extra["sensor_drift_rate_per_s"] = (
-                sign * size / bounded_normal(rng, *NOVEL_DRIFT_TIME_S)
-            )
-        elif mode is NovelMode.NOISE_BURST:
-            extra["sensor_noise_sigma"] = bounded_normal(rng, *NOVEL_NOISE_FACTOR) * sigma
-    elif mode in (NovelMode.BOTTLE_LEAK, NovelMode.ULLAGE_LEAK):
-        start = float(rng.uniform(*NOVEL_LEAK_START_S))
-        bounds = (
-            NOVEL_BOTTLE_LEAK_LOG10_CDA
-            if mode is NovelMode.BOTTLE_LEAK
-            else NOVEL_ULLAGE_LEAK_LOG10_CDA
-        )
-        extra["external_leak_cda_m2"] = 10.0 ** bounded_normal(rng, *bounds)
-    elif mode is NovelMode.SOURCE_SAG:
-        from propanom_sim.simulate import fault_free_events
-
-        depth = bounded_normal(rng, *NOVEL_SAG_PA)
-        ramp = bounded_normal(rng, *NOVEL_SAG_RAMP_S)
-        # The sag shows when SOV-TOW refills the Tower: the ramp is half to fully developed
-        # at a refill of the fault-free run (a random one after the first seconds).
-        opens = [
-            t for t, v, k in fault_free_events(base) if v == "SOV-TOW" and k == "open" and t > 30.0
-        ]
-        if opens:
-            t_open = opens[int(rng.integers(len(opens)))]
-            start = max(t_open - float(rng.uniform(0.5, 1.0)) * ramp, START_MARGIN_S)
-        else:
-            start = float(rng.uniform(START_MARGIN_S, 1100.0))
-        extra["source_sag_pa"] = depth
-        extra["source_sag_ramp_s"] = ramp
-    elif mode is NovelMode.PT1_FAIL_CLOSED:
-        from propanom_sim.simulate import fault_free_events
-
-        # Just before an open command of SOV-PT1 (the valve test and pre-launch cycles).
-        opens = [t for t, v, k in fault_free_events(base) if v == "SOV-PT1" and k == "open"]
-        if opens:
-            t_open = opens[int(rng.integers(len(opens)))]
-            start = max(t_open - float(rng.uniform(0.05, 2.0)), START_MARGIN_S)
-        else:
-            start = float(rng.uniform(1095.0, 1245.0))
-    else:  # LO2 loading rate, from a start inside the first half of the fast fill
-        bounds = NOVEL_LOX_SLOW_FACTOR if mode is NovelMode.LOX_SLOW else NOVEL_LOX_FAST_FACTOR
-        extra["lox_rate_factor"] = bounded_normal(rng, *bounds)
-        t0 = base.lox_slow_fill_end_s + START_MARGIN_S
-        start = float(rng.uniform(t0, t0 + 0.5 * (base.lox_fill_end_s - t0)))
-    return dataclasses.replace(
-        base, class_id=int(f.id), anomaly_start_s=start, anomaly_end_s=end, **extra
-    )
-
-
-def _sample_settings(class_id: int, seed: int, leak_bounds: str) -> TrialSettings:
-    if catalog.is_novel(class_id):  # (nominal_settings checks the seed)
-        return _sample_novel(catalog.novel_by_id(class_id), seed)
-    cls = catalog.class_by_id(class_id)
-    base = nominal_settings(seed)
-    if cls.mode is FailureMode.NOMINAL:
-        return base
-    from propanom_sim.simulate import fault_free_events
-
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1, int(class_id)]))
-    comp = cls.component
-    assert comp is not None
-    if cls.duration is Duration.SHORT:
-        duration = bounded_normal(rng, *SHORT_DURATION_S)
-    elif cls.duration is Duration.MEDIUM:
-        duration = bounded_normal(rng, *MEDIUM_DURATION_S)
-    else:
-        duration = math.nan
-    # Leak and lockup-failure starts do not depend on the valve events: skip that run.
-    uses_events = cls.mode not in (FailureMode.INTERNAL_LEAKAGE, FailureMode.LOCKUP_FAILURE)
-    events = fault_free_events(base) if uses_events else []
-    start = _draw_start(rng, cls, events, 0.0 if math.isnan(duration) else duration)
-    end = catalog.DURATION if cls.duration is Duration.TO_END else start + duration
-    extra: dict[str, float] = {}
-    width = base.lrv_crack_pa - base.lrv_reseat_pa
-    mode = cls.mode
-    if mode is FailureMode.FAIL_OPEN:
-        extra["fail_open_fraction"] = bounded_normal(rng, *FAIL_OPEN_FRACTION[comp])
-    elif mode is FailureMode.SLOW_OPENING:
-        extra["slow_opening_delay_s"] = bounded_normal(rng, *SLOW_OPENING_DELAY_S[comp])
-    elif mode is FailureMode.SLOW_CLOSING:
-        extra["slow_closing_delay_s"] = bounded_normal(rng, *SLOW_CLOSING_DELAY_S[comp])
-    elif mode is FailureMode.INTERNAL_LEAKAGE:
-        bounds = generator_leak_log10_bounds(comp, start, leak_bounds)
-        extra["leak_area_fraction"] = 10.0 ** bounded_normal(rng, *bounds)
-    elif mode is FailureMode.HIGH_CRACK:
-        extra["lrv_anomalous_crack_pa"] = base.lrv_crack_pa + width * bounded_normal(
-            rng, *HIGH_CRACK_SHIFT
-        )
-    elif mode is FailureMode.LOW_CRACK:
-        extra["lrv_anomalous_crack_pa"] = base.lrv_crack_pa - width * bounded_normal(
-            rng, *LOW_CRACK_SHIFT
-        )
-    elif mode is FailureMode.HIGH_RESEAT:
-        extra["lrv_anomalous_reseat_pa"] = base.lrv_reseat_pa + width * bounded_normal(
-            rng, *HIGH_RESEAT_SHIFT
-        )
-    elif mode is FailureMode.LOW_RESEAT:
-        extra["lrv_anomalous_reseat_pa"] = base.lrv_reseat_pa - width * bounded_normal(
-            rng, *LOW_RESEAT_SHIFT
-        )
-    return dataclasses.replace(
-        base, class_id=int(class_id), anomaly_start_s=start, anomaly_end_s=end, **extra
-    )
