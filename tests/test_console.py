@@ -810,8 +810,12 @@ def test_the_page_follows_a_live_graph_and_a_replayed_bag(
         result = p.run(timeout_s=300, view=watch)
         published = p.collector.counts[interfaces.SENSORS.name]
         assert published == n
-        final = _wait_page(
-            browser, lambda g: g["samples"] >= published, 30, "every sample", lambda: _spin(p)
+        final = _wait_page(  # the counter is drawn on the next frame after the last sample
+            browser,
+            lambda g: g["samples"] >= published and g["counter"] == str(g["samples"]),
+            30,
+            "every sample, drawn",
+            lambda: _spin(p),
         )
         last_state = p.collector.last["state"]
         _spin(p, 1.0)  # the last status (rates, health) reaches the page

@@ -59,6 +59,21 @@ def test_per_trial_alarm_class_and_delay():
     assert pc[20]["delay_s"] == {"median": None, "p90": None}
 
 
+def test_sensor_fault_states_alarm_without_a_class():
+    """-2 (a sensor fault) is an alarm that names no class, as -1 is; a class after it counts."""
+    rows = [
+        [0, 0, -2, -2, 0, 0, 0, 0, 0, 0],
+        [0, -2, 0, 0, 7, 7, 0, 0, 0, 0],
+        [0, 0, 0, -2] + [0] * 6,
+    ]
+    s = _scores(rows, [101, 7, 0], [2.0, 1.0, np.nan])
+    assert s.per_trial["alarmed"] == [True, True, True]
+    assert s.per_trial["reported_class"] == [-1, 7, -1]
+    assert s.per_trial["right"] == [False, True, False]
+    assert s.per_trial["delay_s"][:2] == [0.0, 0.0]
+    assert s.nominal["false_alarm_rate"] == 1.0
+
+
 def test_custom_confusable_and_no_nominal_trials():
     s = _scores([[0, 0, 0, 0, 9, 9, 0, 0, 0, 0]], [2], [1.0], confusable=lambda c: {c, 9})
     assert s.overall["first_class_confusable"] == 1.0 and s.overall["first_class_right"] == 0
@@ -81,7 +96,8 @@ def test_table_has_one_row_per_class():
     "states, match",
     [
         (np.zeros((2, 10, 1), int), r"\(M, T\)"),
-        (np.full((1, 10), 25), "-1..24"),
+        (np.full((1, 10), 25), "-2..24"),
+        (np.full((1, 10), -3), "-2..24"),
         (np.zeros((1, 10)), "integers"),
     ],
 )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -146,6 +147,13 @@ ANOMALY_FIELDS = {
 }
 
 
+def _same(a, b) -> bool:
+    """Equal, counting two NaNs (an unset out-of-catalog parameter) as the same."""
+    return a == b or (
+        isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b)
+    )
+
+
 @pytest.mark.parametrize("seed", [5, 1234])
 def test_nominal_settings_is_the_fault_free_twin(seed) -> None:
     """nominal_settings(seed) = sample_settings(c, seed) without its fault, for every class:
@@ -161,7 +169,7 @@ def test_nominal_settings_is_the_fault_free_twin(seed) -> None:
         differ = [
             f.name
             for f in dataclasses.fields(s)
-            if f.name not in ANOMALY_FIELDS and getattr(s, f.name) != getattr(base, f.name)
+            if f.name not in ANOMALY_FIELDS and not _same(getattr(s, f.name), getattr(base, f.name))
         ]
         assert differ == [], f"class {c}: {differ}"
         trial = simulate(s)

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from propanom_classify.metrics import SENSOR_FAULT, UNKNOWN
 from propanom_detect.alarm import AlarmRule, AlarmTracker
 from propanom_detect.detector import MDistanceDetector
 from propanom_detect.sensor_checks import SensorChecks
@@ -41,8 +42,6 @@ from propanom_sim.valve_features import limit_fractions, trial_valve_features
 
 #: Every input a monitor may use, in column order: the sensors, then the valve features.
 ALL_INPUTS: tuple[str, ...] = catalog.INPUT_SETS["sensors+valves"]
-UNKNOWN = -1
-SENSOR_FAULT = -2
 #: Channel value of a sample with no sensor fault.
 NO_CHANNEL = -1
 
