@@ -28,42 +28,28 @@ from propanom_detect import windows as _win
 from propanom_detect.errors import (
     ChannelMismatchError,
     NonFiniteError,
-    NotFittedError,
     ShapeError,
 )
+from propanom_detect.fileformat import load_state, save_detector
 from propanom_detect.fitting import NominalSet, fit_window, score_block
+from propanom_detect.state import CUTOFF_MODES as CUTOFF_MODES
+from propanom_detect.state import DetectorState, WindowFit
+from propanom_detect.stream import DetectionStream
 from propanom_detect.windows import (
     WindowSpec,
-    make_windows,
     overall_fraction,
     window_exists,
 )
 
 if TYPE_CHECKING:
-    from propanom_detect.stream import DetectionStream
     from propanom_sim.parallel import TaskPool
 
 #: Smallest cutoff: where all nominal distances of a window are 0 (a sample that has no
 #: dispersion on every channel), F = d / 1e-12 flags any deviation.
 CUTOFF_FLOOR = 1e-12
 
-#: Cutoff modes: "max" (the paper, Eq. 2: one cutoff on the channel maximum) and
-#: "per-channel" (each channel divided by its own cutoff, then the maximum).
-CUTOFF_MODES = ("max", "per-channel")
-
 #: Progress callback: called with the number of trials just finished.
 Progress = Callable[[int], object]
-
-
-@dataclass
-class WindowFit:
-    """Fitted state of one window size."""
-
-    spec: WindowSpec
-    mu: np.ndarray  # (S, P, m) window means (normalized units)
-    chol: np.ndarray  # (S, P, m, m) upper Cholesky factors of Sigma + theta^2 I
-    cutoff: np.ndarray  # (S,) P* quantile of nominal d = max_p d^p
-    cutoff_channel: np.ndarray  # (P, S) P* quantile of nominal d^p
 
 
 @dataclass
@@ -102,7 +88,7 @@ class DetectionResult:
         return self.overall > 1.0
 
 
-class MDistanceDetector:
+class MDistanceDetector(DetectorState):
     """Mahalanobis-distance detector over time windows with forward-backward fractions.
 
     Parameters
@@ -123,76 +109,6 @@ class MDistanceDetector:
         channel p's own nominal ``d^p``, so a heavy-tailed channel does not blind the others.
         Both are applied per window, before the forward-backward minimum.
     """
-
-    def __init__(
-        self,
-        windows: Sequence[int] = (1, 20, 100),
-        strides: Sequence[int] = (1, 1, 5),
-        theta: float = 1e-4,
-        p_star: float = 0.99,
-        cutoff_folds: int = 5,
-        cutoff: str = "max",
-    ) -> None:
-        self.specs = make_windows(tuple(windows), tuple(strides))
-        if len({s.size for s in self.specs}) != len(self.specs):
-            raise ValueError(f"window sizes must be distinct, got {tuple(windows)}")
-        if not theta > 0:
-            raise ValueError(f"theta must be > 0, got {theta}")
-        if not 0 < p_star < 1:
-            raise ValueError(f"p_star must be in (0, 1), got {p_star}")
-        if cutoff_folds == 1 or cutoff_folds < 0:
-            raise ValueError(f"cutoff_folds must be 0 (in-sample) or >= 2, got {cutoff_folds}")
-        if cutoff not in CUTOFF_MODES:
-            raise ValueError(f"cutoff must be one of {CUTOFF_MODES}, got {cutoff!r}")
-        self.cutoff = str(cutoff)
-        self.theta = float(theta)
-        self.p_star = float(p_star)
-        self.cutoff_folds = int(cutoff_folds)
-        self.channels: tuple[str, ...] | None = None
-        self.n_samples: int | None = None
-        self.n_nominal: int | None = None
-        self.norm_mean: np.ndarray | None = None
-        self.norm_std: np.ndarray | None = None
-        self.fits: list[WindowFit] = []
-        self.fingerprint: str | None = None
-
-    # ------------------------------------------------------------------ properties
-    @property
-    def windows(self) -> tuple[int, ...]:
-        return tuple(s.size for s in self.specs)
-
-    @property
-    def strides(self) -> tuple[int, ...]:
-        return tuple(s.stride for s in self.specs)
-
-    @property
-    def is_fitted(self) -> bool:
-        return bool(self.fits)
-
-    @property
-    def n_channels(self) -> int:
-        self._require_fitted()
-        assert self.channels is not None
-        return len(self.channels)
-
-    def settings(self) -> dict:
-        """The constructor arguments, JSON-serializable."""
-        return {
-            "windows": list(self.windows),
-            "strides": list(self.strides),
-            "theta": self.theta,
-            "p_star": self.p_star,
-            "cutoff_folds": self.cutoff_folds,
-            "cutoff": self.cutoff,
-        }
-
-    def identity_settings(self) -> dict:
-        """The settings that enter the fingerprint: ``cutoff`` only in per-channel mode, so
-        the paper's mode keeps the fingerprints of detectors fitted before the option."""
-        out = self.settings()
-        if out["cutoff"] == "max":
-            del out["cutoff"]
-        return out
 
     # ------------------------------------------------------------------ fitting
     def fit(
@@ -246,18 +162,14 @@ class MDistanceDetector:
             fits.append(WindowFit(spec, mu, chol, cutoff, cutoff_channel))
             if progress is not None:
                 progress(1)
-        self.channels = channels
-        self.n_samples = n
-        self.n_nominal = n_trials
-        self.norm_mean, self.norm_std = mean, std
-        self.fits = fits
-        self.fingerprint = _fingerprint(nominal, channels, self.identity_settings())
+        fingerprint = _fingerprint(nominal, channels, self.identity_settings())
+        self.set_fitted(channels, n, n_trials, mean, std, fits, fingerprint)
         return self
 
     # ------------------------------------------------------------------ scoring
     def normalize(self, x: np.ndarray) -> np.ndarray:
         """Normalized block ``(P, n, M)`` of trials ``x (M, n, P)`` (the kernels' layout)."""
-        self._require_fitted()
+        self.require_fitted()
         xb = (np.asarray(x, dtype=np.float64) - self.norm_mean) / self.norm_std
         return np.ascontiguousarray(xb.transpose(2, 1, 0))
 
@@ -394,34 +306,24 @@ class MDistanceDetector:
 
     def stream(self) -> DetectionStream:
         """A live stream for one trial (see :class:`~propanom_detect.stream.DetectionStream`)."""
-        from propanom_detect.stream import DetectionStream
-
-        self._require_fitted()
+        self.require_fitted()
         return DetectionStream(self)
 
     # ------------------------------------------------------------------ files
     def save(self, path: str | Path) -> None:
         """Write the fitted detector to ``path`` (format: ``docs/detector.md``, no pickle)."""
-        from propanom_detect.fileformat import save_detector
-
-        self._require_fitted()
+        self.require_fitted()
         save_detector(self, path)
 
     @classmethod
     def load(cls, path: str | Path) -> MDistanceDetector:
         """Read a detector written by :meth:`save`."""
-        from propanom_detect.fileformat import load_detector
-
-        return load_detector(path)
+        return cls.from_state(load_state(path))
 
     # ------------------------------------------------------------------ checks
-    def _require_fitted(self) -> None:
-        if not self.fits:
-            raise NotFittedError("the detector is not fitted: call fit() or load()")
-
     def _check_input(self, x: np.ndarray, channels: Sequence[str] | None) -> np.ndarray:
         """Check channels and shape; ``x`` stays as given (a memmap is not read here)."""
-        self._require_fitted()
+        self.require_fitted()
         assert self.channels is not None
         if channels is not None and tuple(channels) != self.channels:
             raise ChannelMismatchError(self.channels, tuple(channels))

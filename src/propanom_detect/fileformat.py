@@ -22,15 +22,12 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from propanom_detect.errors import DetectorFileError
+from propanom_detect.state import DetectorState, WindowFit
 from propanom_detect.windows import WindowSpec
-
-if TYPE_CHECKING:
-    from propanom_detect.detector import MDistanceDetector
 
 FORMAT = "propanom-mdistance-detector"
 FORMAT_VERSION = 1
@@ -40,8 +37,8 @@ FORMAT_VERSION_PER_CHANNEL = 2
 READ_VERSIONS = (FORMAT_VERSION, FORMAT_VERSION_PER_CHANNEL)
 
 
-def save_detector(det: MDistanceDetector, path: str | Path) -> None:
-    """Write a fitted detector (see the module docstring for the layout)."""
+def save_detector(det: DetectorState, path: str | Path) -> None:
+    """Write a fitted detector's state (see the module docstring for the layout)."""
     from importlib.metadata import PackageNotFoundError, version
 
     try:
@@ -80,10 +77,11 @@ def read_header(path: str | Path) -> dict:
         return _header(z, path)
 
 
-def load_detector(path: str | Path) -> MDistanceDetector:
-    """Read a detector file; raises :class:`DetectorFileError` if it is not one."""
-    from propanom_detect.detector import MDistanceDetector, WindowFit
+def load_state(path: str | Path) -> DetectorState:
+    """Read a detector file; raises :class:`DetectorFileError` if it is not one.
 
+    ``MDistanceDetector.load`` makes a detector of it (``MDistanceDetector.from_state``).
+    """
     try:
         z = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:
@@ -98,24 +96,29 @@ def load_detector(path: str | Path) -> MDistanceDetector:
                 f"expected version {expected_version}"
             )
         try:
-            det = MDistanceDetector(
+            det = DetectorState(
                 h["windows"], h["strides"], h["theta"], h["p_star"], h["cutoff_folds"], cutoff
             )
         except ValueError as exc:
             raise DetectorFileError(f"{path}: bad settings in the header ({exc})") from exc
         try:
-            det.channels = tuple(h["channels"])
-            det.n_samples = int(h["n_samples"])
-            det.n_nominal = int(h["n_nominal"])
-            det.fingerprint = h["fingerprint"]
-            det.norm_mean = z["norm_mean"]
-            det.norm_std = z["norm_std"]
-            fits = []
-            for k, spec in enumerate(det.specs):
-                fits.append(_window_fit(z, k, spec, det, WindowFit))
+            channels = tuple(h["channels"])
+            n_samples = int(h["n_samples"])
+            fits = [
+                _window_fit(z, k, spec, n_samples, len(channels))
+                for k, spec in enumerate(det.specs)
+            ]
+            det.set_fitted(
+                channels,
+                n_samples,
+                int(h["n_nominal"]),
+                z["norm_mean"],
+                z["norm_std"],
+                fits,
+                h["fingerprint"],
+            )
         except KeyError as exc:
             raise DetectorFileError(f"{path}: missing entry {exc}") from exc
-    det.fits = fits
     return det
 
 
@@ -136,10 +139,9 @@ def _header(z: np.lib.npyio.NpzFile, path: str | Path) -> dict:
     return h
 
 
-def _window_fit(z, k: int, spec: WindowSpec, det: MDistanceDetector, window_fit_cls):
+def _window_fit(z, k: int, spec: WindowSpec, n_samples: int, n_channels: int) -> WindowFit:
     m = spec.points
-    n_starts = spec.n_starts(det.n_samples)
-    n_channels = len(det.channels)
+    n_starts = spec.n_starts(n_samples)
     packed = z[f"w{k}_chol"]
     mu = z[f"w{k}_mu"]
     if mu.shape != (n_starts, n_channels, m) or packed.shape != (
@@ -151,6 +153,6 @@ def _window_fit(z, k: int, spec: WindowSpec, det: MDistanceDetector, window_fit_
     chol = np.zeros((n_starts, n_channels, m, m))
     iu = np.triu_indices(m)
     chol[..., iu[0], iu[1]] = packed
-    return window_fit_cls(
+    return WindowFit(
         spec, np.ascontiguousarray(mu), chol, z[f"w{k}_cutoff"], z[f"w{k}_cutoff_channel"]
     )

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -34,9 +33,7 @@ from propanom_detect.errors import (
     StreamInputError,
 )
 from propanom_detect.kernels import stream_window
-
-if TYPE_CHECKING:
-    from propanom_detect.detector import MDistanceDetector
+from propanom_detect.state import DetectorState
 
 
 @dataclass
@@ -77,8 +74,8 @@ class StreamClosedError(StreamInputError):
 class DetectionStream:
     """Streaming detection fractions of one trial (see the module docstring)."""
 
-    def __init__(self, detector: MDistanceDetector) -> None:
-        detector._require_fitted()
+    def __init__(self, detector: DetectorState) -> None:
+        detector.require_fitted()
         assert detector.channels is not None and detector.n_samples is not None
         self.detector = detector
         self.channels = detector.channels
