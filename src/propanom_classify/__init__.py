@@ -24,8 +24,8 @@ __all__ = [
 ]
 
 _LAZY = {
-    "Dataset": "propanom_classify.dataset",
-    "DatasetWriter": "propanom_classify.dataset",
+    "Dataset": "propanom_sim.dataset",
+    "DatasetWriter": "propanom_sim.dataset",
     "WindowScheme": "propanom_classify.windows",
     "Classifier": "propanom_classify.model",
     "LiveClassifier": "propanom_classify.model",

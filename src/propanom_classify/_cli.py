@@ -33,8 +33,8 @@ def json_default(o: Any) -> Any:
 
 def run_main(prog: str, body: Callable[[], int]) -> int:
     """Run a CLI body; known errors become one readable line and exit status 2."""
-    from propanom_classify.dataset import DatasetError
     from propanom_classify.modelfile import ModelFileError
+    from propanom_sim.dataset import DatasetError
 
     try:
         return body()

@@ -29,7 +29,6 @@ from typing import Any
 import numpy as np
 
 from propanom_classify._cli import CliError, Parser, run_main, setup_torch
-from propanom_classify.dataset import LABEL_SETS, SPLITS, Dataset
 from propanom_classify.metrics import (
     confusion_counts,
     correct_post_failure,
@@ -41,6 +40,7 @@ from propanom_classify.metrics import (
 )
 from propanom_classify.model import Classifier
 from propanom_sim.catalog import N_CLASSES
+from propanom_sim.dataset import LABEL_SETS, SPLITS, Dataset
 
 
 def predict_split(

@@ -28,8 +28,8 @@ import numpy as np
 from propanom_sim import catalog, parallel
 
 if TYPE_CHECKING:
-    from propanom_classify.dataset import Dataset
     from propanom_detect import MDistanceDetector
+    from propanom_sim.dataset import Dataset
 
 #: Defaults sized for the 90-minute budget on 2 CPU cores (docs/experiment.md).
 DEFAULT_TRIALS = 1000
@@ -74,11 +74,11 @@ def _per_trial_steps(
     """Generate, convert, fit the detector and relabel (each skipped where already done);
     returns the dataset, its path and the detector. ``cluster``: a connected TaskPool or None.
     """
-    from propanom_classify import bag2data
-    from propanom_classify.dataset import Dataset
     from propanom_detect import MDistanceDetector
-    from propanom_detect.cli import nominal_sensors, relabel_dataset
-    from propanom_sim import generate
+    from propanom_detect.nominal import nominal_sensors
+    from propanom_detect.relabel import relabel_dataset
+    from propanom_sim import bag2data, generate
+    from propanom_sim.dataset import Dataset
 
     # Nominal runs weighted up: the detector is fitted on the training split's nominal runs.
     classes = [0] * args.nominal_weight + list(range(1, catalog.N_CLASSES))
@@ -238,7 +238,7 @@ def ship(out: Path, models_dir: Path, log: dict) -> Path:
     """Copy the relabeled model into ``models_dir`` with its metrics card (markdown)."""
     import shutil
 
-    from propanom_classify.dataset import Dataset
+    from propanom_sim.dataset import Dataset
 
     models_dir.mkdir(parents=True, exist_ok=True)
     target = models_dir / "propanom-lstm.pt"

@@ -27,12 +27,12 @@ import numpy as np
 
 from propanom_classify import study_data
 from propanom_classify._cli import Parser, run_main
-from propanom_classify.dataset import Dataset
 from propanom_classify.monitor import ALL_INPUTS, Monitor, fitted_detector
 from propanom_detect.alarm import calibrate
 from propanom_detect.relabel import relabel, relabel_paired
 from propanom_detect.sensor_checks import SensorChecks
 from propanom_sim import catalog
+from propanom_sim.dataset import Dataset
 from propanom_sim.valve_features import fit_shift_bounds
 
 DETECTOR_CHANNELS: tuple[str, ...] = catalog.CHANNELS

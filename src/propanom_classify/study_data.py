@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 from numpy.lib.format import open_memmap
 
-from propanom_classify.dataset import Dataset, DatasetWriter
 from propanom_sim import catalog
+from propanom_sim.dataset import Dataset, DatasetWriter
 from propanom_sim.generate import plan_trials
 from propanom_sim.sampling import sample_settings
 from propanom_sim.settings import nominal_settings

@@ -5,7 +5,9 @@ dataset (its training split by default) or from bags (every nominal run in them)
 ``propanom-relabel DATASET --detector FILE`` scores every anomalous trial of a dataset,
 stores the detector-corrected labels as the dataset's ``relabeled`` label set and reports,
 per class, how much of the injected window the detector did not see and how far it extended
-it. Both exit non-zero with one readable line on bad input.
+it. Both exit non-zero with one readable line on bad input. What they run is library code:
+:func:`propanom_detect.nominal.nominal_sensors` and :func:`propanom_detect.relabel.relabel_dataset`
+(re-exported here under their old names).
 """
 
 from __future__ import annotations
@@ -17,44 +19,12 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
 from propanom_detect.detector import MDistanceDetector
-from propanom_detect.relabel import detect_and_relabel, relabel_report
+from propanom_detect.nominal import nominal_sensors
+from propanom_detect.relabel import relabel_dataset
 from propanom_sim import catalog, parallel
 
-
-def _is_dataset(path: Path) -> bool:
-    return (Path(path) / "dataset.json").is_file()
-
-
-def nominal_sensors(sources: Sequence[Path], split: str = "train", max_trials: int = 0):
-    """(N, n, P) float64 sensors of the nominal runs in datasets or bags, and where from."""
-    arrays, origin = [], []
-    for source in map(Path, sources):
-        if _is_dataset(source):
-            from propanom_classify.dataset import Dataset
-
-            ds = Dataset.open(source)
-            idx = np.asarray(ds.split[split]) if split != "all" else np.arange(ds.n_trials)
-            idx = idx[ds.class_ids[idx] == catalog.NOMINAL]
-            arrays.append(np.asarray(ds.sensors[np.sort(idx)], dtype=np.float64))
-            origin.append(f"{source} ({split} split, {len(idx)} nominal trials)")
-        else:
-            from propanom_classify.bag2data import expand_bag_paths
-            from propanom_sim import bags
-
-            for path in expand_bag_paths([source]):
-                runs = [r for r in bags.read_runs(path) if r.class_id in (0, None)]
-                if runs:
-                    arrays.append(np.stack([r.sensors for r in runs]))
-                    origin.append(f"{path} ({len(runs)} nominal runs)")
-    if not arrays:
-        raise ValueError("no nominal trials in " + ", ".join(map(str, sources)))
-    sensors = np.concatenate(arrays)
-    if max_trials:
-        sensors = sensors[:max_trials]
-    return sensors, origin
+__all__ = ["fit_main", "nominal_sensors", "relabel_dataset", "relabel_main"]
 
 
 def _progress_bar(total: int, desc: str):
@@ -112,38 +82,6 @@ def fit_main(argv: Sequence[str] | None = None) -> int:
         f"from {'; '.join(origin)} -> {args.out}"
     )
     return 0
-
-
-def relabel_dataset(
-    dataset_path: Path,
-    detector: MDistanceDetector,
-    progress: bool = True,
-    pool: parallel.TaskPool | None = None,
-):
-    """Relabel a dataset in place; returns the report and the seconds it took.
-
-    The trials are scored on ``pool`` (default: this process).
-    """
-    from propanom_classify.dataset import Dataset
-
-    ds = Dataset.open(dataset_path)
-    start_s, _end_s = ds.anomaly_window()
-    times = np.asarray(ds.times)
-    start_index = np.where(
-        np.isfinite(start_s), np.searchsorted(times, np.nan_to_num(start_s, nan=0.0)), 0
-    )
-    class_id = ds.class_ids
-    t0 = time.perf_counter()
-    from tqdm import tqdm
-
-    with tqdm(total=ds.n_trials, desc="relabel", unit="trial", disable=not progress) as bar:
-        labels = detect_and_relabel(
-            detector, ds.sensors, class_id, start_index, progress=bar.update, pool=pool
-        )
-    seconds = time.perf_counter() - t0
-    ds.set_labels("relabeled", labels)
-    dt = float(times[1] - times[0]) if len(times) > 1 else None
-    return relabel_report(ds.labels("truth"), labels, class_id, dt=dt), seconds
 
 
 def relabel_main(argv: Sequence[str] | None = None) -> int:

@@ -14,13 +14,16 @@ the seed's own nominal outliers, not the fault's.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from propanom_sim.catalog import CLASSES, NOMINAL, SAMPLE_PERIOD
+from propanom_sim.dataset import Dataset
 
 if TYPE_CHECKING:
     from propanom_detect.detector import MDistanceDetector
@@ -306,3 +309,33 @@ def detect_and_relabel(
             if progress is not None:
                 progress(len(sel))
     return labels
+
+
+def relabel_dataset(
+    dataset_path: Path,
+    detector: MDistanceDetector,
+    progress: bool = True,
+    pool: TaskPool | None = None,
+):
+    """Relabel a dataset in place; returns the report and the seconds it took.
+
+    The trials are scored on ``pool`` (default: this process).
+    """
+    ds = Dataset.open(dataset_path)
+    start_s, _end_s = ds.anomaly_window()
+    times = np.asarray(ds.times)
+    start_index = np.where(
+        np.isfinite(start_s), np.searchsorted(times, np.nan_to_num(start_s, nan=0.0)), 0
+    )
+    class_id = ds.class_ids
+    t0 = time.perf_counter()
+    from tqdm import tqdm
+
+    with tqdm(total=ds.n_trials, desc="relabel", unit="trial", disable=not progress) as bar:
+        labels = detect_and_relabel(
+            detector, ds.sensors, class_id, start_index, progress=bar.update, pool=pool
+        )
+    seconds = time.perf_counter() - t0
+    ds.set_labels("relabeled", labels)
+    dt = float(times[1] - times[0]) if len(times) > 1 else None
+    return relabel_report(ds.labels("truth"), labels, class_id, dt=dt), seconds

@@ -34,7 +34,7 @@ PINNED = ("propanom", "numpy", "numba", "scipy", "rosbags", "backports.zstd", "m
 #: Modules the local pool's fork server imports once (the tasks' own, and what they import).
 PRELOAD = (
     "propanom_sim.generate",
-    "propanom_classify.bag2data",
+    "propanom_sim.bag2data",
     "propanom_detect.relabel",
     "propanom_detect.fitting",
 )
