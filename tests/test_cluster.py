@@ -314,6 +314,16 @@ def test_local_pool_forks_unless_numba_threads_run_here():
     assert out.stdout.split() == ["fork", "forkserver"]
 
 
+def test_task_modules_of_the_upper_packages_add_themselves_to_the_fork_server_preload():
+    # parallel (ground floor) names only its own package's task modules; those above add
+    # themselves on import, so a forkserver pool still starts with every task module loaded
+    import propanom_detect.fitting
+    import propanom_detect.relabel  # noqa: F401
+
+    assert parallel.PRELOAD[:2] == ["propanom_sim.generate", "propanom_sim.bag2data"]
+    assert {"propanom_detect.fitting", "propanom_detect.relabel"} <= set(parallel.PRELOAD)
+
+
 def test_bag2data_is_the_same_dataset_on_any_pool(cluster, tmp_path):
     from propanom_classify import bag2data
 

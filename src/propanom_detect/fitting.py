@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from propanom_detect.kernels import lagged_sums, window_distances, window_moments_kernel
 from propanom_detect.windows import WindowSpec
+from propanom_sim.parallel import TaskPool, preload
 
-if TYPE_CHECKING:
-    from propanom_sim.parallel import TaskPool
+preload(__name__)  # fold_sums and score_fold run as tasks
 
 
 def fold_assignment(n_trials: int, n_folds: int) -> np.ndarray:
@@ -184,8 +183,6 @@ def fit_window(
     downdating, not refitting). The per-fold sums and scores are tasks of ``pool`` (default:
     this process), combined here in fold order: the result does not depend on the pool.
     """
-    from propanom_sim.parallel import TaskPool
-
     pool = TaskPool() if pool is None else pool
     with pool:
         return _fit_window(nominal, spec, theta, pool)

@@ -24,10 +24,12 @@ import numpy as np
 
 from propanom_sim.catalog import CLASSES, NOMINAL, SAMPLE_PERIOD
 from propanom_sim.dataset import Dataset
+from propanom_sim.parallel import TaskPool, preload
 
 if TYPE_CHECKING:
     from propanom_detect.detector import MDistanceDetector
-    from propanom_sim.parallel import TaskPool
+
+preload(__name__)  # relabel_chunk runs as a task
 
 
 def relabel(
@@ -284,8 +286,6 @@ def detect_and_relabel(
     to ``pool`` (default: this process). Each trial's labels depend on that trial alone, so
     they are the same bytes for any pool and chunk size.
     """
-    from propanom_sim.parallel import TaskPool
-
     pool = TaskPool() if pool is None else pool
     class_id = np.asarray(class_id)
     start = np.asarray(anomaly_start_index)

@@ -32,12 +32,9 @@ from typing import Any
 #: Distributions whose versions decide the bytes of a result: workers must match the caller.
 PINNED = ("propanom", "numpy", "numba", "scipy", "rosbags", "backports.zstd", "mcap")
 #: Modules the local pool's fork server imports once (the tasks' own, and what they import).
-PRELOAD = (
-    "propanom_sim.generate",
-    "propanom_sim.bag2data",
-    "propanom_detect.relabel",
-    "propanom_detect.fitting",
-)
+#: A module of a package above this one whose functions run as tasks adds itself with
+#: :func:`preload` when it is imported, so this ground-floor module names none of them.
+PRELOAD: list[str] = ["propanom_sim.generate", "propanom_sim.bag2data"]
 #: Seconds a run waits for a cluster with no workers (at the start, or after losing them all).
 WORKER_TIMEOUT_S = 60.0
 #: Dask settings for the scheduler and workers that serve these tasks (seconds each). Dask's
@@ -61,6 +58,16 @@ _ENVIRONMENT_ERRORS = (
     BrokenProcessPool,
     CancelledError,
 )
+
+
+def preload(module: str) -> None:
+    """Have the local pool's fork server import ``module`` (a task module: ``__name__``).
+
+    Takes effect for a fork server started afterwards (see :func:`_context`); the modules a
+    caller submits tasks of are imported by then, so theirs are listed.
+    """
+    if module not in PRELOAD:
+        PRELOAD.append(module)
 
 
 class SchedulerError(RuntimeError):
