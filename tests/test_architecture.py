@@ -16,6 +16,9 @@ Rules:
   a lazy import table), a module of a higher floor;
 - ``propanom_console`` (the live view) may import every floor, and nothing imports it but
   :data:`CONSOLE_IMPORTERS` (``propanom-pipeline --console`` serves the console with the graph).
+
+And ``pyproject.toml``'s dependencies are exactly the distributions of the third-party modules
+``src/`` imports (:data:`SHIPPED_BY`).
 """
 
 from __future__ import annotations
@@ -316,3 +319,74 @@ def test_the_checker_finds_upward_imports_strings_and_console_imports(tmp_path):
         "low.x names high.y (line 1)",
         "mid.z imports high.y (line 6)",
     ]
+
+
+# ---------------------------------------------------------------------------- dependencies
+
+#: Third-party top-level module src/ imports -> the requirement in pyproject.toml that ships it.
+SHIPPED_BY = {
+    "aiohttp": "aiohttp",
+    "builtin_interfaces": "ros-jazzy-builtin-interfaces",
+    "dask": "dask",
+    "diagnostic_msgs": "ros-jazzy-common-interfaces",
+    "distributed": "dask",  # dask[distributed]
+    "foxglove": "foxglove-sdk",
+    "matplotlib": "matplotlib",
+    "mcap": "mcap",
+    "numba": "numba",
+    "numpy": "numpy",
+    "rcl_interfaces": "ros-rcl-interfaces",
+    "rclpy": "ros-jazzy-rclpy",
+    "rich": "rich",
+    "rosbags": "rosbags",
+    "rosgraph_msgs": "ros-rosgraph-msgs",
+    "ruamel": "ruamel.yaml",
+    "scipy": "scipy",
+    "sklearn": "scikit-learn",
+    "torch": "torch",
+    "tqdm": "tqdm",
+}
+#: Imported, but not a dependency: the interface package built from src/propanom_msgs.
+BUILT_HERE = {"propanom_msgs"}
+
+
+def third_party_imports(root: Path) -> dict[str, str]:
+    """Top-level module -> a file importing it, for every import outside the stdlib and src."""
+    import sys
+
+    own = {name.split(".")[0] for name in find_modules(root)}
+    out: dict[str, str] = {}
+    for path in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+                names = [node.module]
+            else:
+                continue
+            for top in (name.split(".")[0] for name in names):
+                if top not in sys.stdlib_module_names and top not in own:
+                    out.setdefault(top, str(path.relative_to(root)))
+    return out
+
+
+def declared_requirements() -> set[str]:
+    import re
+    import tomllib
+
+    project = tomllib.loads((SRC.parent / "pyproject.toml").read_text())["project"]
+    return {re.split(r"[\s\[<>=~!;]", req, maxsplit=1)[0] for req in project["dependencies"]}
+
+
+def test_pyproject_declares_exactly_what_src_imports():
+    imported = third_party_imports(SRC)
+    undeclared = {m: f for m, f in imported.items() if m not in SHIPPED_BY and m not in BUILT_HERE}
+    assert not undeclared, f"imported, with no requirement in SHIPPED_BY: {undeclared}"
+    unused = set(SHIPPED_BY) - set(imported)
+    assert not unused, f"in SHIPPED_BY but imported by nothing in src/: {sorted(unused)}"
+    needed = {SHIPPED_BY[m] for m in imported if m in SHIPPED_BY}
+    declared = declared_requirements()
+    assert declared == needed, (
+        f"pyproject.toml declares {sorted(declared - needed)} that src/ does not import and "
+        f"misses {sorted(needed - declared)}"
+    )
