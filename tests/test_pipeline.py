@@ -66,6 +66,15 @@ def test_graph_outputs_equal_batch_apis_and_replay_reproduces_them(
     np.testing.assert_array_equal(replayed.truth, result.truth)
 
 
+def _first_report(pred: np.ndarray, debounce: int = 3) -> int | None:
+    """The first sample ending ``debounce`` equal non-nominal predictions (a plain loop)."""
+    for t in range(debounce - 1, len(pred)):
+        run = pred[t - debounce + 1 : t + 1]
+        if run[0] != catalog.NOMINAL and (run == run[0]).all():
+            return t
+    return None
+
+
 def test_summary_reports_alarm_report_and_scores(ros_context, twin_detector_file, small_model_file):
     from propanom_classify.pipeline import summarize, summary_lines
 
@@ -73,11 +82,31 @@ def test_summary_reports_alarm_report_and_scores(ros_context, twin_detector_file
     summary = summarize(result)
     assert summary["class_id"] == 20 and summary["samples"] == catalog.N_SAMPLES
     assert summary["anomaly_start_s"] == pytest.approx(result.info.anomaly_start)
-    assert 0.0 <= summary["detector_vs_truth"]["f1"] <= 1.0
-    assert "latency_ms" in summary and summary["latency_ms"]["p99"] > 0
-    assert any(line.startswith("first alarm") for line in summary_lines(summary))
+    # every figure equals the one computed here from the run's arrays (test 1 checks those
+    # against the batch APIs), and none of them is a trivial 0 or "none"
+    alarm, truth = result.overall > 1.0, result.truth > 0
+    hits = int((alarm & truth).sum())
+    assert hits > 0 and truth.sum() > 0
+    precision, recall = hits / alarm.sum(), hits / truth.sum()
+    assert summary["detector_vs_truth"] == pytest.approx(
+        {
+            "precision": precision,
+            "recall": recall,
+            "f1": 2 * precision * recall / (precision + recall),
+        }
+    )
+    assert summary["first_alarm_s"] == result.elapsed[np.flatnonzero(alarm)[0]]
+    pred = np.argmax(result.probabilities, axis=1)
+    plain = _first_report(pred)
+    gated = _first_report(np.where(alarm, pred, catalog.NOMINAL))
+    assert plain is not None and gated is not None
+    assert summary["first_report_s"] == result.elapsed[plain]
+    assert summary["first_reported_class"] == catalog.CLASSES[pred[plain]]
+    assert summary["first_gated_report_s"] == result.elapsed[gated]
+    assert summary["first_gated_class"] == catalog.CLASSES[pred[gated]]
     # a gated report needs the classifier and the detector at once: never before either
-    gated, plain = summary["first_gated_report_s"], summary["first_report_s"]
-    if gated is not None:
-        assert plain is not None and gated >= plain and gated >= summary["first_alarm_s"]
-    assert any("gated by the detector" in line for line in summary_lines(summary))
+    assert gated >= plain and summary["first_gated_report_s"] >= summary["first_alarm_s"]
+    assert summary["latency_ms"]["p99"] >= summary["latency_ms"]["p50"] > 0
+    lines = summary_lines(summary)
+    assert any(line.startswith("first alarm") for line in lines)
+    assert any("gated by the detector" in line for line in lines)

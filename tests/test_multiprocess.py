@@ -1,13 +1,13 @@
 """The graph as separate processes (console scripts), as an operator would start it.
 
-Named to run first. The intermittent loss of the end of a run between the processes (sessions
-1 and 2: the last 100-150 outputs of the detector or classifier never reached the collector,
+One attempt, in any order of the suite. The intermittent loss of the end of a run between the
+processes (the last 100-150 outputs of the detector or classifier never reached the collector,
 although the node's own exit line says it published them all) came with zombie Fast DDS
 shared-memory files in /dev/shm, left by killed processes: with those, it failed on every
 attempt; after ``fastdds shm clean``, it passed on every attempt (2026-12-15). With Fast DDS
-on UDPv4 only, it fails too (the loss is on the UDP path the zombie ports push data to).
-So the graph starts after ``fastdds shm clean``. An incomplete delivery is still tried once
-more, with the first attempt's log printed; every value check runs on a complete attempt.
+on UDPv4 only, it fails too (the loss is on the UDP path the zombie ports push data to). So
+the graph starts after ``fastdds shm clean``, and an incomplete delivery fails the test with
+the graph log (the nodes' own counts), instead of being tried again.
 """
 
 from __future__ import annotations
@@ -91,7 +91,7 @@ def _run_graph(context, domain_id, executor, spin_until, detector_file, model_fi
                         proc.kill()
                         proc.wait()
     executor.remove_node(collector)
-    collector.destroy_node()  # gone from the graph: a retry's sim must not count it
+    collector.destroy_node()
     if incomplete is not None:  # with the nodes' own counts, logged as they exited
         incomplete += "\ngraph log:\n" + Path(log_path).read_text()[-4000:]
     return Attempt(collector, {k: p.returncode for k, p in procs.items()}, incomplete)
@@ -112,11 +112,7 @@ def test_separate_processes_give_one_final_per_sample_equal_to_batch(
 
     args = (ros_context, ros_domain_id, executor, spin_until, twin_detector_file)
     clean_shm()
-    attempt = _run_graph(*args, small_model_file, tmp_path / "graph-1.log")
-    if attempt.incomplete is not None:
-        print(f"first attempt incomplete, trying once more:\n{attempt.incomplete}")
-        clean_shm()
-        attempt = _run_graph(*args, small_model_file, tmp_path / "graph-2.log")
+    attempt = _run_graph(*args, small_model_file, tmp_path / "graph.log")
     if attempt.incomplete is not None:
         pytest.fail(attempt.incomplete)
     collector, n = attempt.collector, catalog.N_SAMPLES
