@@ -20,7 +20,7 @@ from propanom_sim import plant as pl
 from propanom_sim import plant_design as pd
 from propanom_sim import valves as vl
 from propanom_sim.catalog import Component, FailureMode, NovelMode
-from propanom_sim.settings import TrialSettings
+from propanom_sim.settings import MODE_PARAMETER, TrialSettings
 
 _COMPONENT_CODE = {Component.SOV_TOW: 0, Component.SOV_HB: 1, Component.SOV_PT: 2, Component.LRV: 3}
 _MODE_CODE = {
@@ -34,16 +34,6 @@ _MODE_CODE = {
     FailureMode.LOCKUP_FAILURE: vl.MODE_LOCKUP_FAILURE,
     FailureMode.HIGH_RESEAT: vl.MODE_RESEAT,
     FailureMode.LOW_RESEAT: vl.MODE_RESEAT,
-}
-_MODE_VALUE = {
-    FailureMode.FAIL_OPEN: "fail_open_fraction",
-    FailureMode.INTERNAL_LEAKAGE: "leak_area_fraction",
-    FailureMode.SLOW_OPENING: "slow_opening_delay_s",
-    FailureMode.SLOW_CLOSING: "slow_closing_delay_s",
-    FailureMode.HIGH_CRACK: "lrv_anomalous_crack_pa",
-    FailureMode.LOW_CRACK: "lrv_anomalous_crack_pa",
-    FailureMode.HIGH_RESEAT: "lrv_anomalous_reseat_pa",
-    FailureMode.LOW_RESEAT: "lrv_anomalous_reseat_pa",
 }
 
 
@@ -132,7 +122,7 @@ def build_params(settings: TrialSettings, fault: bool = True) -> np.ndarray:
         vals["anomaly_start_s"] = s.anomaly_start_s
         # A fault lasting to the end of the run stays on through the last sample.
         vals["anomaly_end_s"] = s.anomaly_end_s if s.anomaly_end_s < catalog.DURATION else math.inf
-        name = _MODE_VALUE.get(cls.mode)
+        name = MODE_PARAMETER[cls.mode]
         vals["anomaly_value"] = getattr(s, name) if name else 0.0
     for i, valve in enumerate(catalog.VALVES):
         key = valve.lower().replace("-", "_")
