@@ -9,6 +9,7 @@ import pytest
 
 from propanom_detect import MDistanceDetector
 from propanom_detect import detectability as dt
+from propanom_detect.nominal import twin_nominal_sensors
 from propanom_sim import catalog, sample_settings
 from propanom_sim import settings as st
 from propanom_sim.catalog import Component
@@ -65,7 +66,7 @@ def test_score_windows_counts_only_new_flags_against_the_reference():
 # --- the twin ----------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def small_detector() -> MDistanceDetector:
-    nominal = dt.nominal_sensors(30, 910_000)
+    nominal = twin_nominal_sensors(30, 910_000)
     # 5-fold cutoffs: with 30 trials in-sample cutoffs flag almost every held-out sample.
     return MDistanceDetector(cutoff_folds=5).fit(nominal)
 

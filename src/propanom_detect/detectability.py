@@ -20,17 +20,16 @@ import argparse
 import dataclasses
 import json
 import math
-import multiprocessing
 import sys
 import time
 from collections.abc import Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from propanom_detect.detector import MDistanceDetector
+from propanom_detect.nominal import simulate_sensors, twin_nominal_sensors
 
 #: Leak classes and their component (catalog ids 3, 8, 13).
 LEAK_CLASSES = (3, 8, 13)
@@ -50,43 +49,6 @@ SCORE_SEED0 = 500_000
 
 
 # ---------------------------------------------------------------------------- simulation
-def _sensors(settings_dict: dict) -> np.ndarray:
-    from propanom_sim import simulate
-    from propanom_sim.settings import TrialSettings
-
-    return simulate(TrialSettings.from_dict(settings_dict)).sensors
-
-
-_POOL: tuple[int, ProcessPoolExecutor] | None = None
-
-
-def _pool(workers: int) -> ProcessPoolExecutor:
-    """One persistent process pool (workers import numba once, not once per batch)."""
-    global _POOL
-    if _POOL is None or _POOL[0] != workers:
-        if _POOL is not None:
-            _POOL[1].shutdown()
-        ctx = multiprocessing.get_context("forkserver")
-        _POOL = (workers, ProcessPoolExecutor(workers, mp_context=ctx))
-    return _POOL[1]
-
-
-def simulate_sensors(settings: Sequence, workers: int = 1) -> np.ndarray:
-    """``(len(settings), 2721, 7)`` sensors of ``TrialSettings``, on ``workers`` processes."""
-    dicts = [s.to_dict() for s in settings]
-    if workers <= 1 or len(dicts) < 4:
-        return np.stack([_sensors(d) for d in dicts])
-    chunk = max(1, len(dicts) // (4 * workers))
-    return np.stack(list(_pool(workers).map(_sensors, dicts, chunksize=chunk)))
-
-
-def nominal_sensors(n: int, seed0: int, workers: int = 1) -> np.ndarray:
-    """Nominal twin runs of seeds ``seed0 .. seed0 + n - 1``."""
-    from propanom_sim import sample_settings
-
-    return simulate_sensors([sample_settings(0, seed0 + i) for i in range(n)], workers)
-
-
 def fit_or_load(
     path: str | Path | None,
     n_nominal: int = 300,
@@ -97,7 +59,7 @@ def fit_or_load(
     """Load the detector at ``path`` if it exists, else fit one and save it there."""
     if path is not None and Path(path).exists():
         return MDistanceDetector.load(path)
-    nominal = nominal_sensors(n_nominal, seed0, workers)
+    nominal = twin_nominal_sensors(n_nominal, seed0, workers)
     det = MDistanceDetector(cutoff_folds=cutoff_folds).fit(nominal)
     if path is not None:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -616,8 +578,8 @@ def _run(args: argparse.Namespace) -> None:
         return
     t0 = time.perf_counter()
     if args.cmd == "false-alarm":
-        fit = nominal_sensors(args.n_fit, args.fit_seed0, args.workers)
-        held = nominal_sensors(args.n_held, args.held_seed0, args.workers)
+        fit = twin_nominal_sensors(args.n_fit, args.fit_seed0, args.workers)
+        held = twin_nominal_sensors(args.n_held, args.held_seed0, args.workers)
         print(
             f"fitted on {args.n_fit} nominal runs (seeds {args.fit_seed0}+), scored "
             f"{args.n_held} held-out nominal runs (seeds {args.held_seed0}+)"

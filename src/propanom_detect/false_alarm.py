@@ -14,7 +14,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from propanom_detect.detectability import nominal_false_alarms
 from propanom_detect.detector import MDistanceDetector
+from propanom_detect.nominal import twin_nominal_sensors
 
 
 def false_alarm_rates(
@@ -24,16 +26,19 @@ def false_alarm_rates(
     folds: Sequence[int] = (5, 0),
     **detector_args,
 ) -> dict[int, dict[str, object]]:
-    """Rates per ``cutoff_folds`` value: ``overall``, ``fb`` (per window), ``window``."""
+    """Rates per ``cutoff_folds`` value: ``overall``, ``fb`` (per window), ``window``.
+
+    Each is :func:`~propanom_detect.detectability.nominal_false_alarms` of the detector
+    fitted with those folds (the one computation of the held-out false alarms).
+    """
     out = {}
     for k in folds:
         det = MDistanceDetector(cutoff_folds=k, **detector_args).fit(fit_nominal, channels)
-        res = det.fractions(held_nominal, per_channel=False)
-        wf = det.window_fractions(held_nominal, per_channel=False)
+        r = nominal_false_alarms(det, held_nominal)
         out[k] = {
-            "overall": float(np.mean(res.overall > 1)),
-            "fb": [float(np.nanmean(res.forward_backward[:, w] > 1)) for w in range(len(wf))],
-            "window": [float(np.mean(w.fraction > 1)) for w in wf],
+            "overall": r["per_sample"],
+            "fb": r["fb_per_window"],
+            "window": r["window_per_window"],
             "windows": det.windows,
         }
     return out
@@ -58,14 +63,6 @@ def gp_nominal(n_trials: int, seed: int, n_points: int = 200) -> np.ndarray:
     return gp.nominal_trials(n_trials, gp.grid(n_points), rng)[:, :, None]
 
 
-def twin_nominal(n_trials: int, seed: int) -> np.ndarray:
-    """``(n_trials, 2721, 7)`` nominal twin runs (seeds ``seed .. seed + n_trials - 1``)."""
-    from propanom_sim import sample_settings, simulate
-    from propanom_sim.catalog import NOMINAL
-
-    return np.stack([simulate(sample_settings(NOMINAL, seed + i)).sensors for i in range(n_trials)])
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--gp-fit", type=int, default=200)
@@ -82,8 +79,8 @@ def main(argv: list[str] | None = None) -> None:
     )
     if args.twin_fit:
         t0 = time.perf_counter()
-        fit = twin_nominal(args.twin_fit, 100_000)
-        held = twin_nominal(args.twin_held, 200_000)
+        fit = twin_nominal_sensors(args.twin_fit, 100_000)
+        held = twin_nominal_sensors(args.twin_held, 200_000)
         print(
             f"(simulated {args.twin_fit + args.twin_held} twin trials in "
             f"{time.perf_counter() - t0:.0f} s)"

@@ -1,7 +1,10 @@
-"""The nominal runs a detector is fitted to: :func:`nominal_sensors` of datasets or bags.
+"""The runs a detector is fitted to and tested on: recorded, or simulated by seed.
 
-``propanom-fit-detector`` and the experiment read them here; a dataset gives the nominal
-trials of one split, a bag (or a folder of bags) every nominal run in it.
+:func:`nominal_sensors`: the nominal runs of datasets or bags (``propanom-fit-detector``, the
+experiment); a dataset gives the nominal trials of one split, a bag (or a folder of bags)
+every nominal run in it. :func:`twin_nominal_sensors`: the nominal twin runs of a range of
+seeds (the detector's studies), simulated by :func:`simulate_sensors` on a
+:class:`~propanom_sim.parallel.TaskPool`.
 """
 
 from __future__ import annotations
@@ -14,6 +17,12 @@ import numpy as np
 from propanom_sim import bags, catalog
 from propanom_sim.bag2data import expand_bag_paths
 from propanom_sim.dataset import Dataset
+from propanom_sim.parallel import TaskPool, preload
+from propanom_sim.sampling import sample_settings
+from propanom_sim.settings import TrialSettings
+from propanom_sim.simulate import simulate
+
+preload(__name__)  # _sensors runs as a task
 
 
 def _is_dataset(path: Path) -> bool:
@@ -42,3 +51,25 @@ def nominal_sensors(sources: Sequence[Path], split: str = "train", max_trials: i
     if max_trials:
         sensors = sensors[:max_trials]
     return sensors, origin
+
+
+def _sensors(settings: TrialSettings) -> np.ndarray:
+    return simulate(settings).sensors
+
+
+def simulate_sensors(settings: Sequence[TrialSettings], workers: int = 1) -> np.ndarray:
+    """``(len(settings), 2721, 7)`` sensors of the trials, in order, on ``workers`` local
+    processes (a :class:`TaskPool` per call: it forks, or uses a fork server once numba's
+    threads run here). Fewer than 4 trials run in this process."""
+    if workers <= 1 or len(settings) < 4:
+        return np.stack([_sensors(s) for s in settings])
+    tasks = {i: (s,) for i, s in enumerate(settings)}
+    with TaskPool(workers=workers) as pool:
+        return np.stack([sensors for _, sensors in pool.map_ordered(_sensors, tasks)])
+
+
+def twin_nominal_sensors(n: int, seed0: int, workers: int = 1) -> np.ndarray:
+    """``(n, 2721, 7)`` sensors of the nominal twin runs of seeds ``seed0 .. seed0 + n - 1``."""
+    return simulate_sensors(
+        [sample_settings(catalog.NOMINAL, seed0 + i) for i in range(n)], workers
+    )
