@@ -1,9 +1,10 @@
-"""propanom_classify: dataset format, LSTM classifier, training, evaluation.
+"""propanom_classify: LSTM classifier, training, evaluation, the operator monitor.
 
 ``from propanom_classify import load_model; model = load_model(path);
 model.predict_proba(sensors)``; ``from propanom_classify import assess; assess(trials)``: the
 operator state of each run by the shipped monitor (docs/monitor.md). Torch is imported only
-when a model-side name is used, so the dataset tools stay light.
+when a model-side name is used, so the dataset tools stay light. ``Dataset`` and
+``DatasetWriter`` are :mod:`propanom_sim.dataset`'s (the format sits below detect and classify).
 """
 
 from __future__ import annotations

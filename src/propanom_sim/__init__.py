@@ -1,4 +1,6 @@
-"""propanom_sim: the digital twin, anomaly catalog, Monte Carlo generator and sim node."""
+"""propanom_sim: the ground floor: the anomaly catalog, the digital twin, telemetry and bags,
+the dataset, the node base, the task pool, the Monte Carlo generator and the sim node
+(docs/architecture.md)."""
 
 from propanom_sim import catalog
 from propanom_sim.sampling import sample_settings
