@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from propanom_detect.detector import MDistanceDetector
+from propanom_detect.false_alarm import nominal_false_alarms
 from propanom_detect.nominal import simulate_sensors, twin_nominal_sensors
 
 #: Leak classes and their component (catalog ids 3, 8, 13).
@@ -342,28 +343,6 @@ def score_generated(
     return out
 
 
-# ---------------------------------------------------------------------------- false alarms
-def nominal_false_alarms(det: MDistanceDetector, held: np.ndarray) -> dict[str, object]:
-    """False alarms of ``det`` on held-out nominal runs: per sample and per trial."""
-    res = det.fractions(held, per_channel=False)
-    wf = det.window_fractions(held, per_channel=False)
-    alarm = res.overall > 1.0
-    n = alarm.sum(axis=1)
-    worst = np.sort(n)[::-1][: max(1, round(0.05 * n.size))]
-    return {
-        "cutoff_folds": det.cutoff_folds,
-        "per_sample": float(alarm.mean()),
-        "fb_per_window": [
-            float(np.nanmean(res.forward_backward[:, w] > 1)) for w in range(len(wf))
-        ],
-        "window_per_window": [float(np.mean(w.fraction > 1)) for w in wf],
-        "trials_any": float(np.mean(n > 0)),
-        "trials_ge_min_flagged": float(np.mean(n >= MIN_FLAGGED)),
-        "worst_5pct_share_of_flags": float(worst.sum() / max(1, n.sum())),
-        "max_flagged_in_a_trial": int(n.max()),
-    }
-
-
 # ---------------------------------------------------------------------------- figure
 def plot_sweeps(sweeps: Sequence[LeakSweep], path: str | Path, level: float = LEVEL) -> None:
     """Paper Fig. 4 analog: detection share heat map per leak class, the minimum detectable
@@ -591,7 +570,8 @@ def _run(args: argparse.Namespace) -> None:
         )
         print("|---|---|---|---|---|---|---|---|")
         for k in (5, 0):
-            r = nominal_false_alarms(MDistanceDetector(cutoff_folds=k).fit(fit), held)
+            det = MDistanceDetector(cutoff_folds=k).fit(fit)
+            r = nominal_false_alarms(det, held, MIN_FLAGGED)
             label = f"cross-fitted ({k} folds)" if k else "in-sample (paper)"
             fb = ", ".join(f"{v:.2%}" for v in r["fb_per_window"])
             win = ", ".join(f"{v:.2%}" for v in r["window_per_window"])

@@ -14,9 +14,38 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from propanom_detect.detectability import nominal_false_alarms
 from propanom_detect.detector import MDistanceDetector
 from propanom_detect.nominal import twin_nominal_sensors
+
+
+def nominal_false_alarms(
+    det: MDistanceDetector, held: np.ndarray, min_flagged: int | None = None
+) -> dict[str, object]:
+    """False alarms of ``det`` on held-out nominal runs ``(M, n, P)``: per sample and per trial.
+
+    The one computation of them (``propanom-false-alarm`` and ``propanom-detectability
+    false-alarm``). ``min_flagged``: also the share of trials with at least that many flagged
+    samples (``trials_ge_min_flagged``; the detectability study's detection criterion).
+    """
+    res = det.fractions(held, per_channel=False)
+    wf = det.window_fractions(held, per_channel=False)
+    alarm = res.overall > 1.0
+    n = alarm.sum(axis=1)
+    worst = np.sort(n)[::-1][: max(1, round(0.05 * n.size))]
+    out = {
+        "cutoff_folds": det.cutoff_folds,
+        "per_sample": float(alarm.mean()),
+        "fb_per_window": [
+            float(np.nanmean(res.forward_backward[:, w] > 1)) for w in range(len(wf))
+        ],
+        "window_per_window": [float(np.mean(w.fraction > 1)) for w in wf],
+        "trials_any": float(np.mean(n > 0)),
+        "worst_5pct_share_of_flags": float(worst.sum() / max(1, n.sum())),
+        "max_flagged_in_a_trial": int(n.max()),
+    }
+    if min_flagged is not None:
+        out["trials_ge_min_flagged"] = float(np.mean(n >= min_flagged))
+    return out
 
 
 def false_alarm_rates(
@@ -28,8 +57,7 @@ def false_alarm_rates(
 ) -> dict[int, dict[str, object]]:
     """Rates per ``cutoff_folds`` value: ``overall``, ``fb`` (per window), ``window``.
 
-    Each is :func:`~propanom_detect.detectability.nominal_false_alarms` of the detector
-    fitted with those folds (the one computation of the held-out false alarms).
+    Each is :func:`nominal_false_alarms` of the detector fitted with those folds.
     """
     out = {}
     for k in folds:
