@@ -73,16 +73,14 @@ class MonitorNode(rosnode.SensorNode):
         self._sensors: dict[tuple[str, int], object] = {}
         self._valves: dict[tuple[str, int], object] = {}
         self._features = telemetry.ValveFeatureStream()
-        self._trial_id: str | None = None
         self._next = 0
         self._first_alarm = math.nan
         self._first_class = 0
         self._first_report = math.nan
-        self._order = rosnode.ChannelOrder(catalog.CHANNELS)
+        self._order = telemetry.ChannelOrder(catalog.CHANNELS)
         self._last_ullage = math.nan
         self._state = 0
         self.valves_received = 0
-        self.published = 0
         self.file_parameter(
             "monitor_card",
             "monitor card (JSON: model, detector, alarm rules)",
@@ -106,7 +104,7 @@ class MonitorNode(rosnode.SensorNode):
             raise ValueError(f"{path}: not a monitor card ({type(exc).__name__}: {exc})") from None
         self.monitor = loaded
         self.live = self.monitor.live(catalog.N_SAMPLES)
-        self._trial_id = None  # the next sample starts a run with this card
+        self.trial_id = None  # the next sample starts a run with this card
         return {"threads": self.threads, "inputs": len(monitor.ALL_INPUTS)}
 
     def exit_counts(self) -> str:
@@ -129,7 +127,7 @@ class MonitorNode(rosnode.SensorNode):
     def _arrive(self, msg, mine: dict, other: dict, *, sensors_first: bool) -> None:
         """Pair a message with its other half by (trial id, sample index), or keep it."""
         key = (msg.trial_id, int(msg.sample_index))
-        if msg.trial_id == self._trial_id and key[1] < self._next:
+        if msg.trial_id == self.trial_id and key[1] < self._next:
             raise ValueError("repeated or out-of-order sample; ignored")
         if key in mine:
             raise ValueError("repeated sample; ignored")
@@ -149,7 +147,7 @@ class MonitorNode(rosnode.SensorNode):
     def _process(self, frame, valves) -> None:
         start = time.perf_counter()
         trial_id, i = frame.trial_id, int(frame.sample_index)
-        if trial_id != self._trial_id:
+        if trial_id != self.trial_id:
             self._start_trial(trial_id, i)
         if i >= self.live.end:
             raise ValueError(f"past the run's {self.live.end} samples; no state")
@@ -161,17 +159,15 @@ class MonitorNode(rosnode.SensorNode):
         x = self._inputs(frame, valves)
         state, proba, fraction, alarm = self.live.push(i, x)
         self._publish(frame, state, proba, fraction, alarm)
-        if i == self.expected.get(trial_id, -1) - 1:
-            self.health.active = False  # the run is over: silence is not a stall
+        if self.is_last(trial_id, i):
+            self.end_run()
         self._state = state
         self.record_cost(time.perf_counter() - start)
 
-    def cost_values(self, cost_s: np.ndarray) -> dict:
+    def count_values(self) -> dict:
         return {
-            **super().cost_values(cost_s),
             "valves_received": self.valves_received,
-            "published": self.published,
-            "trial_id": self._trial_id,
+            **super().count_values(),
             "state": state_name(self._state, self._sensor_channel_name()),
         }
 
@@ -186,14 +182,14 @@ class MonitorNode(rosnode.SensorNode):
         last run. A node that joins a run late starts at its first sample (the detector sees
         the earlier ones as unavailable), as the classifier node does.
         """
-        old = self._trial_id
+        old = self.trial_id
         lost = sorted({k[1] for p in (self._sensors, self._valves) for k in p if k[0] == old})
         for pending in (self._sensors, self._valves):
             for key in [k for k in pending if k[0] == old]:
                 del pending[key]
         if lost:
             self._error((old, lost[0]), f"{len(lost)} sample(s) never paired; no state for them")
-        self._trial_id = trial_id
+        self.start_run(trial_id)
         self.live = self.monitor.live(self.expected.get(trial_id, catalog.N_SAMPLES))
         self._features.reset()
         self._last_ullage = math.nan
@@ -201,7 +197,6 @@ class MonitorNode(rosnode.SensorNode):
         self._first_alarm = math.nan
         self._first_class = 0
         self._first_report = math.nan
-        self.health.active = True
 
     def _missing(self, trial_id: str, i: int) -> str:
         """Describe samples self._next..i-1 (never paired) and drop their pending halves."""

@@ -24,6 +24,11 @@ from propanom_sim import interfaces, rosnode
 class DetectorNode(rosnode.SensorNode):
     """Thin adapter from SensorFrame to DetectionFractions around a DetectionStream."""
 
+    cost_unit = "us"
+    cost_statistics = ("mean", "p99")
+    published_name = "finals"
+    published_key = "finals_published"
+
     def __init__(self, **kwargs) -> None:
         super().__init__("propanom_detector", "detector", **kwargs)
         self.publish_provisional = rosnode.declare(
@@ -37,11 +42,9 @@ class DetectorNode(rosnode.SensorNode):
         self._msg_class = interfaces.DETECTION.msg_class()
         self._pub_final = self._publisher(interfaces.DETECTION)
         self._pub_provisional = self._publisher(interfaces.DETECTION_PROVISIONAL)
-        self._trial_id: str | None = None
         self._ended: str | None = None  # the trial whose last sample flushed the stream
         self._stamp = np.zeros(0, dtype=np.int64)
         self._elapsed = np.zeros(0)
-        self.finals_published = 0
         self.file_parameter(
             "detector_file",
             "detector file written by propanom-fit-detector",
@@ -61,19 +64,15 @@ class DetectorNode(rosnode.SensorNode):
     def _publisher(self, topic: interfaces.Topic):
         return self.create_publisher(topic.msg_class(), topic.name, topic.qos.to_rclpy())
 
-    def exit_counts(self) -> str:
-        """Frames received and finals published (logged when the node exits)."""
-        return f"{self.frames_received} sensor frames received, {self.finals_published} finals"
-
     # -- callbacks ------------------------------------------------------------------------
     def on_frame(self, frame) -> None:
-        if frame.trial_id != self._trial_id:
+        if frame.trial_id != self.trial_id:
             if frame.trial_id == self._ended and frame.sample_index > 0:  # 0: a run anew
                 raise ValueError("its trial ended (all finals published); sample ignored")
             self._finish_trial()
             self.stream.reset()
-            self._trial_id, self._ended = frame.trial_id, None
-            self.health.active = True
+            self.start_run(frame.trial_id)
+            self._ended = None
         i = int(frame.sample_index)
         if 0 <= i < len(self._stamp):
             self._stamp[i] = frame.header.stamp.sec * 1_000_000_000 + frame.header.stamp.nanosec
@@ -86,30 +85,18 @@ class DetectorNode(rosnode.SensorNode):
         if self.publish_provisional:
             self._publish(self._pub_provisional, provisional, final=False)
         self._publish(self._pub_final, finals, final=True)
-        if i == self.expected.get(frame.trial_id, -1) - 1:
+        if self.is_last(frame.trial_id, i):
             self._finish_trial()
             self._ended = frame.trial_id
 
-    def cost_values(self, cost_s: np.ndarray) -> dict:
-        cost = cost_s * 1e6
-        return {
-            "cost_mean_us": f"{cost.mean():.0f}",
-            "cost_p99_us": f"{np.percentile(cost, 99):.0f}",
-            "frames_received": self.frames_received,
-            "finals_published": self.finals_published,
-            "trial_id": self._trial_id,
-        }
-
     def _finish_trial(self) -> None:
         """Flush the finals of a trial that ended (or was replaced by a new trial id)."""
-        if self._trial_id is None or self.stream is None:
+        if self.trial_id is None or self.stream is None:
             return
         self._publish(self._pub_final, self.stream.flush(), final=True)
-        self.diagnostics.set_values(
-            last_trial=self._trial_id, finals_published=self.finals_published
-        )
-        self._trial_id = None
-        self.health.active = False
+        self.diagnostics.set_values(last_trial=self.trial_id, finals_published=self.published)
+        self.trial_id = None
+        self.end_run()
 
     # -- output ---------------------------------------------------------------------------
     def _publish(self, pub, fractions: StreamFractions, *, final: bool) -> None:
@@ -121,7 +108,7 @@ class DetectorNode(rosnode.SensorNode):
             msg = self._msg_class()
             stamp = int(self._stamp[i])
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
-            msg.trial_id = self._trial_id or ""
+            msg.trial_id = self.trial_id or ""
             msg.sample_index = int(i)
             msg.elapsed = float(self._elapsed[i])
             msg.overall = float(fractions.overall[k])
@@ -134,7 +121,7 @@ class DetectorNode(rosnode.SensorNode):
             msg.final = final
             pub.publish(msg)
             if final:
-                self.finals_published += 1
+                self.published += 1
 
 
 def main(args: Sequence[str] | None = None) -> int:

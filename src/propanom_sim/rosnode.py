@@ -375,41 +375,18 @@ def guarded(health: InputMonitor, callback: Callable[[Any], None], label: str = 
     return on_message
 
 
-class ChannelOrder:
-    """Column order that maps a frame's channel names onto ``channels`` (cached per list)."""
-
-    def __init__(self, channels: Sequence[str]) -> None:
-        self.channels = tuple(channels)
-        self._for: tuple[str, ...] | None = None
-        self._order: np.ndarray | None = None
-
-    def __call__(self, names: Sequence[str]) -> np.ndarray:
-        """The order; ValueError naming what is missing when the names are not a permutation."""
-        names = tuple(names)
-        if names != self._for:
-            self._for = names
-            self._order = None
-            if len(set(names)) == len(names) and sorted(names) == sorted(self.channels):
-                self._order = np.array([names.index(c) for c in self.channels])
-        if self._order is None:
-            missing = sorted(set(self.channels) - set(names))
-            duplicated = sorted({n for n in names if names.count(n) > 1})
-            raise ValueError(
-                f"channels {list(names)} are not {list(self.channels)}"
-                f" (missing {missing}{f', repeated {duplicated}' if duplicated else ''})"
-            )
-        return self._order
-
-
 class SensorNode(Node):
     """Base of the nodes that consume the telemetry (detector, classifier, monitor).
 
-    It owns the node's /diagnostics and input health, the ``stall_periods`` parameter and the
-    TrialInfo bookkeeping (:attr:`expected`: run lengths by trial id). A node loads what it
-    needs through :meth:`file_parameter`: until a load succeeds it stays in ERROR, saying why;
-    setting the parameter at run time loads the new file (or refuses it, saying why). Its
-    subscriptions go through :meth:`subscribe`: a callback raises ValueError for a message it
-    cannot use, and the guard records and reports it (see :func:`guarded`).
+    It owns the node's /diagnostics and input health, the ``stall_periods`` parameter, the
+    TrialInfo bookkeeping (:attr:`expected`: run lengths by trial id) and the run under way
+    (:attr:`trial_id`, :meth:`start_run`, :meth:`end_run`: a run's silence after its last
+    sample is no stall). A node loads what it needs through :meth:`file_parameter`: until a
+    load succeeds it stays in ERROR, saying why; setting the parameter at run time loads the
+    new file (or refuses it, saying why). Its subscriptions go through :meth:`subscribe`: a
+    callback raises ValueError for a message it cannot use, and the guard records and reports
+    it (see :func:`guarded`). What went in and out (:meth:`exit_counts`) and the per-sample
+    cost (:meth:`cost_values`) are said the same way by every node.
     """
 
     #: Runs whose TrialInfo is kept (the oldest is forgotten first).
@@ -417,6 +394,14 @@ class SensorNode(Node):
     #: Whether a sensor frame's handling is its sample's cost (a node that pairs a frame
     #: with another message records the cost where the pair is processed).
     time_frames = True
+    #: How /diagnostics names the per-sample cost: ``{cost_key}_{statistic}_{unit}`` for each
+    #: statistic (``mean`` or ``pNN``), in ``ms`` (two decimals) or ``us`` (none).
+    cost_key = "cost"
+    cost_unit = "ms"
+    cost_statistics: tuple[str, ...] = ("p50", "p99")
+    #: What :attr:`published` counts: in the exit line, and its key on /diagnostics.
+    published_name = "published"
+    published_key = "published"
 
     def __init__(self, name: str, role: str, **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
@@ -429,7 +414,9 @@ class SensorNode(Node):
         self.diagnostics = Diagnostics(self, role)
         self.health = InputMonitor(self, self.diagnostics, self.stall_periods)
         self.expected: dict[str, int] = {}
+        self.trial_id: str | None = None  # the run under way
         self.frames_received = 0
+        self.published = 0
         self._files: dict[str, tuple[str, Callable[[str], dict[str, Any]]]] = {}
         self._cost_s: list[float] = []
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -543,6 +530,20 @@ class SensorNode(Node):
         self.on_frame(frame)
         self.record_cost(time.perf_counter() - start)
 
+    # -- the run under way ----------------------------------------------------------------
+    def start_run(self, trial_id: str) -> None:
+        """``trial_id`` is the run under way: its input is watched for stalls."""
+        self.trial_id = trial_id
+        self.health.active = True
+
+    def end_run(self) -> None:
+        """The run is over: silence is not a stall."""
+        self.health.active = False
+
+    def is_last(self, trial_id: str, sample_index: int) -> bool:
+        """Whether ``sample_index`` is the last sample of ``trial_id`` (by its TrialInfo)."""
+        return int(sample_index) == self.expected.get(trial_id, -1) - 1
+
     def on_frame(self, frame: Any) -> None:
         """One sensor frame (the node is loaded); ValueError for a frame it cannot use."""
         raise NotImplementedError
@@ -560,10 +561,20 @@ class SensorNode(Node):
             self._cost_s.clear()
 
     def cost_values(self, cost_s: np.ndarray) -> dict[str, Any]:
-        """The diagnostic values of the last 200 per-sample costs (s)."""
-        ms = cost_s * 1e3
-        return {
-            "cost_p50_ms": f"{np.percentile(ms, 50):.2f}",
-            "cost_p99_ms": f"{np.percentile(ms, 99):.2f}",
-            "frames_received": self.frames_received,
-        }
+        """The diagnostic values of the last 200 per-sample costs (s), then the counts."""
+        scale, digits = {"ms": (1e3, 2), "us": (1e6, 0)}[self.cost_unit]
+        cost = cost_s * scale
+        values: dict[str, Any] = {}
+        for statistic in self.cost_statistics:
+            value = cost.mean() if statistic == "mean" else np.percentile(cost, int(statistic[1:]))
+            values[f"{self.cost_key}_{statistic}_{self.cost_unit}"] = f"{value:.{digits}f}"
+        return {**values, "frames_received": self.frames_received, **self.count_values()}
+
+    def count_values(self) -> dict[str, Any]:
+        """What the node reports beside its cost (every 200 samples)."""
+        return {self.published_key: self.published, "trial_id": self.trial_id}
+
+    def exit_counts(self) -> str:
+        """Frames received and messages published (logged when the node exits)."""
+        received = f"{self.frames_received} sensor frames received"
+        return f"{received}, {self.published} {self.published_name}"

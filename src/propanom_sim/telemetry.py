@@ -562,3 +562,29 @@ def trial_info_cdr(
         settings=[Setting(key=k, value=v, text=t) for k, v, t in settings_pairs(settings)],
     )
     return bytes(store.serialize_cdr(msg, interfaces.TRIAL.msgtype))
+
+
+class ChannelOrder:
+    """Column order that maps a frame's channel names onto ``channels`` (cached per list)."""
+
+    def __init__(self, channels: Sequence[str]) -> None:
+        self.channels = tuple(channels)
+        self._for: tuple[str, ...] | None = None
+        self._order: np.ndarray | None = None
+
+    def __call__(self, names: Sequence[str]) -> np.ndarray:
+        """The order; ValueError naming what is missing when the names are not a permutation."""
+        names = tuple(names)
+        if names != self._for:
+            self._for = names
+            self._order = None
+            if len(set(names)) == len(names) and sorted(names) == sorted(self.channels):
+                self._order = np.array([names.index(c) for c in self.channels])
+        if self._order is None:
+            missing = sorted(set(self.channels) - set(names))
+            duplicated = sorted({n for n in names if names.count(n) > 1})
+            raise ValueError(
+                f"channels {list(names)} are not {list(self.channels)}"
+                f" (missing {missing}{f', repeated {duplicated}' if duplicated else ''})"
+            )
+        return self._order
