@@ -390,3 +390,78 @@ def test_pyproject_declares_exactly_what_src_imports():
         f"pyproject.toml declares {sorted(declared - needed)} that src/ does not import and "
         f"misses {sorted(needed - declared)}"
     )
+
+
+# ------------------------------------------------------------------ rclpy's public API only
+
+
+def rclpy_node_private_names() -> set[str]:
+    """The private attributes rclpy's ``Node`` keeps (``self._name``), from its source."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("rclpy")  # a top-level package: found, not imported
+    if spec is None or not spec.submodule_search_locations:
+        pytest.skip("rclpy is not installed")
+    tree = ast.parse((Path(spec.submodule_search_locations[0]) / "node.py").read_text())
+    node_class = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Node")
+    return {
+        a.attr
+        for a in ast.walk(node_class)
+        if isinstance(a, ast.Attribute)
+        and isinstance(a.value, ast.Name)
+        and a.value.id == "self"
+        and a.attr.startswith("_")
+        and not a.attr.startswith("__")
+    }
+
+
+def private_reaches(root: Path, private: set[str]) -> list[str]:
+    """Where ``root``'s modules read or write another object's private state: a name of
+    ``private`` that the module does not assign to ``self`` itself, or a private attribute
+    set on anything but ``self`` / ``cls``."""
+    out = []
+    for path in sorted(root.rglob("*.py")):
+        tree = ast.parse(path.read_text())
+        attributes = [a for a in ast.walk(tree) if isinstance(a, ast.Attribute)]
+        own = {
+            a.attr
+            for a in attributes
+            if isinstance(a.ctx, ast.Store)
+            and isinstance(a.value, ast.Name)
+            and a.value.id == "self"
+        }
+        where = path.relative_to(root)
+        for a in attributes:
+            if a.attr in private and a.attr not in own:
+                out.append(f"{where} line {a.lineno}: .{a.attr} (rclpy's Node)")
+            elif (
+                isinstance(a.ctx, ast.Store)
+                and a.attr.startswith("_")
+                and not (isinstance(a.value, ast.Name) and a.value.id in ("self", "cls"))
+            ):
+                out.append(f"{where} line {a.lineno}: sets .{a.attr} on another object")
+    return out
+
+
+def test_no_module_reaches_into_rclpy_or_stashes_state_on_a_node():
+    private = rclpy_node_private_names()
+    assert {"_parameter_overrides", "_parameters"} <= private
+    bad = private_reaches(SRC, private)
+    assert not bad, "private state reached into:\n" + "\n".join(bad)
+
+
+def test_the_private_state_check_finds_both_kinds(tmp_path):
+    _write(
+        tmp_path,
+        {
+            "a.py": "def f(node):\n    node._parameter_overrides.pop('x')\n",
+            "b.py": "def g(node):\n    node._stash = [1]\n",
+            "c.py": "class C:\n    def __init__(self):\n        self._parameter_overrides = 1\n"
+            "    def h(self):\n        return self._parameter_overrides\n",
+        },
+    )
+    bad = private_reaches(tmp_path, {"_parameter_overrides"})
+    assert bad == [
+        "a.py line 2: ._parameter_overrides (rclpy's Node)",
+        "b.py line 2: sets ._stash on another object",
+    ]

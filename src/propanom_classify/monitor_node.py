@@ -86,22 +86,27 @@ class MonitorNode(rosnode.SensorNode):
             "monitor card (JSON: model, detector, alarm rules)",
             "monitor",
             self._load_card,
+            self._install_card,
             default=str(monitor.DEFAULT_CARD),
             ready="waiting for sensor frames and valve states",
         )
         # Subscribed once the card is loaded: a first-use detector refit delays the run.
         self.subscribe_inputs((interfaces.VALVES, self._on_valves))
 
-    def _load_card(self, path: str) -> dict:
+    def _load_card(self, path: str):
         import torch
 
         from propanom_classify import monitor
 
         torch.set_num_threads(self.threads)
         try:
-            loaded = monitor.load_monitor(path, say=lambda text: self.get_logger().info(text))
+            return monitor.load_monitor(path, say=lambda text: self.get_logger().info(text))
         except (KeyError, TypeError) as exc:  # JSON, but not a card
             raise ValueError(f"{path}: not a monitor card ({type(exc).__name__}: {exc})") from None
+
+    def _install_card(self, loaded) -> dict:
+        from propanom_classify import monitor
+
         self.monitor = loaded
         self.live = self.monitor.live(catalog.N_SAMPLES)
         self.trial_id = None  # the next sample starts a run with this card

@@ -60,7 +60,11 @@ class ClassifierNode(rosnode.SensorNode):
         self._msg_class = topic.msg_class()
         self._pub = self.create_publisher(self._msg_class, topic.name, topic.qos.to_rclpy())
         self.file_parameter(
-            "model_file", "model file written by propanom-train", "model", self._load_model
+            "model_file",
+            "model file written by propanom-train",
+            "model",
+            self._load_model,
+            self._install_model,
         )
         self.subscribe_inputs()
 
@@ -73,15 +77,17 @@ class ClassifierNode(rosnode.SensorNode):
         """The model's live stream of the run under way (None without a model)."""
         return self.core.live if self.core is not None else None
 
-    def _load_model(self, path: str) -> dict:
+    def _load_model(self, path: str) -> FrameClassifier:
         import torch
 
         from propanom_classify.modelfile import load_model
 
         check_context(self.context_mode)
         torch.set_num_threads(self.threads)
-        model = load_model(path, device=self.device)
-        self.core = FrameClassifier(model, self.context_mode)
+        return FrameClassifier(load_model(path, device=self.device), self.context_mode)
+
+    def _install_model(self, core: FrameClassifier) -> dict:
+        self.core = core
         self.trial_id = None  # the next frame starts a run with this model
         return {"device": self.device, "threads": self.threads}
 

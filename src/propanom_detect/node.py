@@ -49,12 +49,12 @@ class DetectorNode(rosnode.SensorNode):
             "detector_file",
             "detector file written by propanom-fit-detector",
             "detector",
-            self._load_detector,
+            MDistanceDetector.load,
+            self._install_detector,
         )
         self.subscribe_inputs()
 
-    def _load_detector(self, path: str) -> dict:
-        detector = MDistanceDetector.load(path)
+    def _install_detector(self, detector: MDistanceDetector) -> dict:
         self._finish_trial()  # a run under way ends with the detector it started with
         self.detector, self.stream = detector, detector.stream()
         self._stamp = np.zeros(detector.n_samples, dtype=np.int64)

@@ -9,6 +9,7 @@ import math
 import sys
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -150,8 +151,9 @@ def declare(
 
     rclpy raises when a ``-p name:=value`` override breaks the descriptor's range; ``check``
     (value -> the reason it is wrong, or None; writable parameters) refuses what a range
-    cannot say. A node must keep running and say why, so the default is used and the reason
-    logged.
+    cannot say. A node must keep running and say why, so the default is declared instead
+    (``ignore_override``) and the reason logged and, when the node has made its
+    :class:`Diagnostics` (``node.diagnostics``) before declaring, put on /diagnostics (ERROR).
     """
     from rclpy.exceptions import InvalidParameterValueException
 
@@ -165,13 +167,10 @@ def declare(
             return value
         node.undeclare_parameter(name)
     node.get_logger().error(f"parameter {name}: {reason}; using the default {default!r}")
-    node._propanom_param_errors = [*getattr(node, "_propanom_param_errors", []), reason]
     diagnostics = getattr(node, "diagnostics", None)
-    if isinstance(diagnostics, Diagnostics):  # declared after the node's Diagnostics
+    if isinstance(diagnostics, Diagnostics):
         diagnostics.update(ERROR, f"invalid parameter: {reason}")
-    overrides = node._parameter_overrides
-    overrides.pop(name, None)
-    return node.declare_parameter(name, default, descriptor).value
+    return node.declare_parameter(name, default, descriptor, ignore_override=True).value
 
 
 class Diagnostics:
@@ -192,8 +191,6 @@ class Diagnostics:
         self._level = OK
         self._values: dict[str, str] = {}
         self._timer = node.create_timer(period, self.publish)
-        for error in getattr(node, "_propanom_param_errors", []):
-            self.update(ERROR, f"invalid parameter: {error}")
 
     @property
     def level(self) -> int:
@@ -375,6 +372,16 @@ def guarded(health: InputMonitor, callback: Callable[[Any], None], label: str = 
     return on_message
 
 
+@dataclass(frozen=True)
+class _FileParameter:
+    """A file a :class:`SensorNode` loads: what it is, how it loads and goes into use."""
+
+    what: str
+    load: Callable[[str], Any]
+    install: Callable[[Any], dict[str, Any]]
+    ready: str
+
+
 class SensorNode(Node):
     """Base of the nodes that consume the telemetry (detector, classifier, monitor).
 
@@ -405,21 +412,25 @@ class SensorNode(Node):
 
     def __init__(self, name: str, role: str, **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
+        self.diagnostics = Diagnostics(self, role)  # first: it reports invalid parameters
         self.stall_periods = declare(
             self,
             "stall_periods",
             10,
             int_param("WARN after this many sample periods without a sensor frame", 1, 10**6),
         )
-        self.diagnostics = Diagnostics(self, role)
         self.health = InputMonitor(self, self.diagnostics, self.stall_periods)
         self.expected: dict[str, int] = {}
         self.trial_id: str | None = None  # the run under way
         self.frames_received = 0
         self.published = 0
-        self._files: dict[str, tuple[str, Callable[[str], dict[str, Any]]]] = {}
+        self._files: dict[str, _FileParameter] = {}
+        self._pending: dict[str, Any] = {}  # loaded by the on-set check, installed after
         self._cost_s: list[float] = []
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        # rclpy's pattern: the on-set callback validates (a file loads, or the set is
+        # refused), the post-set callback applies what was set.
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
 
     # -- what the node loads --------------------------------------------------------------
     @property
@@ -432,50 +443,65 @@ class SensorNode(Node):
         name: str,
         description: str,
         what: str,
-        load: Callable[[str], dict[str, Any]],
+        load: Callable[[str], Any],
+        install: Callable[[Any], dict[str, Any]],
         default: str = "",
         ready: str = "waiting for sensor frames",
     ) -> None:
         """Declare the file parameter ``name`` and load it now and whenever it is set.
 
-        ``load(path)`` builds what the node needs and returns the values to report; it raises
-        one of :data:`LOAD_ERRORS` when the file will not do. Until a load succeeds the node is
-        in ERROR ("no <what> loaded: why"); a failed set at run time is refused with the
-        reason, and what was loaded before stays in use.
+        ``load(path)`` reads the file into what the node needs, changing nothing in the node;
+        it raises one of :data:`LOAD_ERRORS` when the file will not do. ``install(loaded)``
+        puts it in use and returns the values to report. Until a load succeeds the node is in
+        ERROR ("no <what> loaded: why"); a set at run time loads the file while rclpy checks
+        the new value (a failed load refuses the set, with the reason, and what was loaded
+        before stays in use) and installs it once the value is set.
         """
         path = declare(self, name, default, str_param(description))
-        self._files[name] = (what, load)
-        self._ready_message = ready
+        self._files[name] = _FileParameter(what, load, install, ready)
         try:
-            values = self._load(name, path)
+            loaded = self._load(name, path)
         except LOAD_ERRORS as exc:
             self.health.fault(f"no {what} loaded: {exc}")
         else:
-            self.health.ready(ready, **values)
+            self._install(name, path, loaded)
 
-    def _load(self, name: str, path: str) -> dict[str, Any]:
+    def _load(self, name: str, path: str) -> Any:
         if not path:
             raise ValueError(f"parameter {name} is not set")
-        return {name: path, **self._files[name][1](path)}
+        return self._files[name].load(path)
 
-    def _on_set_parameters(self, params: Sequence[Any]) -> Any:
+    def _install(self, name: str, path: str, loaded: Any) -> None:
+        file = self._files[name]
+        self.health.ready(file.ready, **{name: path, **file.install(loaded)})
+
+    def _check_parameters(self, params: Sequence[Any]) -> Any:
+        """rclpy's on-set callback: a new file must load, or the set is refused."""
         from rcl_interfaces.msg import SetParametersResult
 
+        self._pending.clear()
         for param in params:
-            if param.name in self._files:  # declared and loaded: a new file at run time
-                what = self._files[param.name][0]
-                try:
-                    values = self._load(param.name, param.value)
-                except LOAD_ERRORS as exc:
-                    if self.loaded:  # what was loaded before stays in use
-                        self.get_logger().error(f"{param.name}: {exc}; no new {what} loaded")
-                    else:
-                        self.health.fault(f"no {what} loaded: {exc}")
-                    return SetParametersResult(successful=False, reason=str(exc))
-                self.health.ready(self._ready_message, **values)
+            if param.name not in self._files:  # (a file parameter is declared before this)
+                continue
+            what = self._files[param.name].what
+            try:
+                self._pending[param.name] = self._load(param.name, param.value)
+            except LOAD_ERRORS as exc:
+                self._pending.clear()
+                if self.loaded:  # what was loaded before stays in use
+                    self.get_logger().error(f"{param.name}: {exc}; no new {what} loaded")
+                else:
+                    self.health.fault(f"no {what} loaded: {exc}")
+                return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params: Sequence[Any]) -> None:
+        """rclpy's post-set callback: what was set goes into use."""
+        for param in params:
+            if param.name in self._pending:
+                self._install(param.name, param.value, self._pending.pop(param.name))
             elif param.name == "stall_periods":
                 self.health.stall_periods = param.value
-        return SetParametersResult(successful=True)
 
     # -- inputs ---------------------------------------------------------------------------
     def subscribe(self, topic: interfaces.Topic, callback: Callable[[Any], None]) -> None:

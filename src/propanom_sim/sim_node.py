@@ -27,6 +27,7 @@ class SimNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("propanom_sim", **kwargs)
+        self.diagnostics = rosnode.Diagnostics(self, "simulator")  # first: it reports bad params
         p = rosnode
         self.anomaly_class = p.declare(
             self,
@@ -83,7 +84,9 @@ class SimNode(Node):
             False,
             p.bool_param("shut the node down after the last trial"),
         )
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        # rclpy's pattern: validate in the on-set callback, apply in the post-set one.
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
 
         def pub(topic: interfaces.Topic, msg_class=None):
             cls = msg_class or topic.msg_class()
@@ -94,7 +97,6 @@ class SimNode(Node):
         self._pub_valves = pub(interfaces.VALVES)
         self._pub_truth = pub(interfaces.TRUTH)
         self._pub_clock = pub(interfaces.CLOCK, Clock)
-        self.diagnostics = rosnode.Diagnostics(self, "simulator")
         self._gate: flow.StartGate | None = None  # made for each trial
         self._flow = flow.AckFlow([self._pub_sensors, self._pub_valves, self._pub_truth])
 
@@ -112,7 +114,8 @@ class SimNode(Node):
         # A 2 ms tick publishes each sample within 2 ms of its due time.
         return 0.0 if rtf == 0 else min(catalog.SAMPLE_PERIOD / rtf, 0.002)
 
-    def _on_set_parameters(self, params: Sequence[Parameter]) -> SetParametersResult:
+    def _check_parameters(self, params: Sequence[Parameter]) -> SetParametersResult:
+        """rclpy's on-set callback: refuse what the descriptors' ranges cannot say."""
         for param in params:
             if param.name == "trial_id" and any(c.isspace() for c in param.value):
                 return SetParametersResult(
@@ -120,6 +123,10 @@ class SimNode(Node):
                 )
             if param.name == "anomaly_class" and (reason := _class_error(param.value)):
                 return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params: Sequence[Parameter]) -> None:
+        """rclpy's post-set callback: the values set go into use."""
         for param in params:
             setattr(self, param.name, param.value)
             if param.name == "real_time_factor" and self._run is not None:
@@ -128,7 +135,6 @@ class SimNode(Node):
         if any(p.name == "real_time_factor" for p in params):
             self._timer.cancel()
             self._timer = self.create_timer(self._period(), self._tick)
-        return SetParametersResult(successful=True)
 
     # -- trials ---------------------------------------------------------------------------
     def _start_trial(self) -> None:
