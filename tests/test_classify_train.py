@@ -69,7 +69,7 @@ def test_resume_continues_exactly(dataset, tmp_path):
         load_model(tmp_path / "a.pt").predict_proba(x),
         load_model(tmp_path / "b.pt").predict_proba(x),
     )
-    with pytest.raises(train.CliError, match="other settings"):
+    with pytest.raises(train.TrainingError, match="other settings"):
         train.train(_cfg(dataset, tmp_path / "b.pt", epochs=4, resume=True, seed=6))
 
 
@@ -85,14 +85,14 @@ def test_early_stopping_keeps_best(dataset, tmp_path):
 
 
 def test_cli_errors_are_one_line(dataset, tmp_path, capsys):
-    for argv in (
-        [str(tmp_path / "none"), "--out", str(tmp_path / "m.pt")],
-        [str(dataset), "--out", str(tmp_path / "m.pt"), "--labels", "relabeled"],
-        [str(dataset), "--out", str(tmp_path / "m.pt"), "--epochs", "0"],
-        [str(dataset), "--out", str(tmp_path / "m.pt"), "--resume"],
-        [str(dataset), "--out", str(tmp_path / "m.pt"), "--epochs", "x"],
+    for argv, code in (
+        ([str(tmp_path / "none"), "--out", str(tmp_path / "m.pt")], 1),  # bad input
+        ([str(dataset), "--out", str(tmp_path / "m.pt"), "--labels", "relabeled"], 1),
+        ([str(dataset), "--out", str(tmp_path / "m.pt"), "--epochs", "0"], 2),  # usage
+        ([str(dataset), "--out", str(tmp_path / "m.pt"), "--resume"], 1),
+        ([str(dataset), "--out", str(tmp_path / "m.pt"), "--epochs", "x"], 2),
     ):
-        assert train.main(argv) == 2
+        assert train.main(argv) == code, argv
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "propanom-train: error:" in err and "Traceback" not in err
 
@@ -126,7 +126,7 @@ def test_evaluate_cli_writes_json_and_figures(dataset, tmp_path, capsys):
     assert m["split"] == "test" and m["n_trials"] == len(
         json.loads((out / "trials.json").read_text())
     )
-    assert evaluate.main([str(tmp_path / "none.pt"), str(dataset), "--out", str(out)]) == 2
+    assert evaluate.main([str(tmp_path / "none.pt"), str(dataset), "--out", str(out)]) == 1
     assert "no such model file" in capsys.readouterr().err
 
 
@@ -177,7 +177,7 @@ def test_precision_resolution_and_bf16_run(dataset, tmp_path):
     assert train.resolve_precision("fp32", "cpu") == "fp32"
     assert train.resolve_precision("auto", "cuda") == "fp32"
     assert train.resolve_precision("auto", "cpu") in ("fp32", "bf16")
-    with pytest.raises(train.CliError, match="--precision"):
+    with pytest.raises(train.TrainingError, match="precision must be one of"):
         train.resolve_precision("fp16", "cpu")
     res = train.train(_cfg(dataset, tmp_path / "bf.pt", epochs=1, precision="bf16"))
     assert np.isfinite(res.history[0]["val_loss"])

@@ -102,7 +102,7 @@ def test_unreachable_scheduler_is_one_readable_line(tmp_path, capsys):
             ["--trials", "2", "--out", str(tmp_path / "x"), "--scheduler", "tcp://127.0.0.1:9"]
         )
     err = capsys.readouterr().err
-    assert code == 2
+    assert code == 1  # bad input (the scheduler given), not a usage error
     assert err.count("\n") == 1 and "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in err
 
 

@@ -15,6 +15,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import psutil
@@ -25,10 +26,11 @@ from propanom_classify import train
 from propanom_classify.distributed import Ranks
 from propanom_classify.modelfile import read_header
 from propanom_classify.synthetic import write_synthetic_dataset
-from propanom_classify.train import RANK_DUMP_ENV, TrainConfig, run_paths
+from propanom_classify.train import TrainConfig, run_paths
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
+RANK_DUMP = Path(__file__).with_name("ddp_rank_dump.py")
 RUN_TIMEOUT_S = 120.0  # one torchrun start-up + 3 tiny epochs takes about 10 s here
 EPOCHS, BATCH, SEED, LR = 3, 5, 5, 1e-2
 #: 1 vs 2 ranks (same global batches, float summation order differs); measured on the 2-core
@@ -95,9 +97,6 @@ def _torchrun(dataset, out, *extra: str, dump=None) -> subprocess.Popen:
         "GLOO_SOCKET_IFNAME": "lo",
         "PROPANOM_DIST_TIMEOUT_S": "60",
     }
-    env.pop(RANK_DUMP_ENV, None)
-    if dump is not None:
-        env[RANK_DUMP_ENV] = str(dump)
     argv = [
         sys.executable,
         "-m",
@@ -108,8 +107,8 @@ def _torchrun(dataset, out, *extra: str, dump=None) -> subprocess.Popen:
         "127.0.0.1",
         "--master-port",
         str(_free_port()),
-        "-m",
-        "propanom_classify.train",
+        # with dump: the tool, each rank also writing its final weights there
+        *(["-m", "propanom_classify.train"] if dump is None else [str(RANK_DUMP), str(dump)]),
         *_args(dataset, out, *extra),
     ]
     return subprocess.Popen(

@@ -148,15 +148,13 @@ def test_override_and_version_errors():
 def test_cli_bad_arguments_one_line(argv, capsys):
     with pytest.raises(SystemExit) as e:
         dt.main(argv)
-    assert e.value.code != 0
+    assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "error" in err[0]
 
 
 def test_cli_missing_sweep_file_one_line(tmp_path, capsys):
-    with pytest.raises(SystemExit) as e:
-        dt.main(["table", "--sweep", str(tmp_path / "none.npz")])
-    assert e.value.code == 1
+    assert dt.main(["table", "--sweep", str(tmp_path / "none.npz")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "none.npz" in err[0]
 
@@ -164,9 +162,8 @@ def test_cli_missing_sweep_file_one_line(tmp_path, capsys):
 def test_cli_sweep_class_must_be_a_leak(tmp_path, capsys, small_detector):
     path = tmp_path / "det.npz"
     small_detector.save(path)
-    with pytest.raises(SystemExit) as e:
-        dt.main(
-            ["sweep", "--detector", str(path), "--out", str(tmp_path / "s.npz"), "--classes", "2"]
-        )
-    assert e.value.code == 1
+    code = dt.main(
+        ["sweep", "--detector", str(path), "--out", str(tmp_path / "s.npz"), "--classes", "2"]
+    )
+    assert code == 1
     assert "not an internal leak" in capsys.readouterr().err

@@ -80,7 +80,7 @@ def test_a_different_request_into_the_same_folder_is_refused(tmp_path):
 def test_cli_reports_bad_input_in_one_line(tmp_path, capsys):
     code = generate.main(["--trials", "2", "--out", str(tmp_path / "x"), "--classes", "0 77"])
     err = capsys.readouterr().err
-    assert code == 2 and err.count("\n") == 1 and "class_id" in err
+    assert code == 1 and err.count("\n") == 1 and "class_id" in err  # bad input: exit 1
     assert (
         generate.main(
             [

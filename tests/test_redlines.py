@@ -264,4 +264,6 @@ def test_the_tool_scores_redlines_and_the_monitor_on_the_same_runs(small_card, t
 def test_bad_input_is_one_readable_line(argv, message, tmp_path, capsys):
     code = redline_eval.main(["--seed", "1", "--out", str(tmp_path / "o"), *argv])
     err = capsys.readouterr().err
-    assert code == 2 and message in err and len(err.strip().splitlines()) == 1
+    usage = argv[0] in ("--per-class", "--budget")  # a flag out of range: 2; bad input: 1
+    assert code == (2 if usage else 1), (code, err)
+    assert message in err and len(err.strip().splitlines()) == 1

@@ -102,7 +102,7 @@ def test_windows_training_runs_resumes_and_records_its_settings(dataset, tmp_pat
     resumed = train.train(_cfg(dataset, tmp_path / "b.pt", epochs=3, resume=True))
     for a, b in zip(h, resumed.history, strict=True):
         assert a["train_loss"] == b["train_loss"] and a["val_loss"] == b["val_loss"]
-    with pytest.raises(train.CliError, match="other settings"):
+    with pytest.raises(train.TrainingError, match="other settings"):
         train.train(_cfg(dataset, tmp_path / "b.pt", epochs=4, resume=True, anomaly_fraction=0.2))
 
 
@@ -170,15 +170,15 @@ def test_cli_windows_and_one_line_errors(dataset, tmp_path, capsys):
     assert train.main(argv) == 0, capsys.readouterr().err
     assert "--sampler windows" in read_header(out)["command"]
     assert run_paths(out)[1].is_file()
-    for extra in (
-        ["--inputs", "sensors+valves"],  # the synthetic set has no valve features
-        ["--sampler", "windows", "--windows-per-epoch", "0"],
-        ["--sampler", "windows", "--anomaly-fraction", "2"],
-        ["--sampler", "windows", "--scored", "150"],
-        ["--sampler", "bogus"],
-        ["--inputs", "nope"],
+    for extra, code in (
+        (["--inputs", "sensors+valves"], 1),  # bad input: the set has no valve features
+        (["--sampler", "windows", "--windows-per-epoch", "0"], 2),  # bad arguments
+        (["--sampler", "windows", "--anomaly-fraction", "2"], 2),
+        (["--sampler", "windows", "--scored", "150"], 2),
+        (["--sampler", "bogus"], 2),
+        (["--inputs", "nope"], 2),
     ):
-        assert train.main([*base, *extra]) == 2, extra
+        assert train.main([*base, *extra]) == code, extra
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "propanom-train: error:" in err, (extra, err)
 
@@ -203,5 +203,5 @@ def test_select_by_macro_f1_keeps_the_best_f1_epoch(dataset, tmp_path):
     assert res.best_epoch == 1 + int(np.argmax(f1))
     header = read_header(res.model_path)
     assert header["metrics"]["val_macro_f1"] == pytest.approx(max(f1))
-    with pytest.raises(train.CliError, match="--select"):
+    with pytest.raises(train.TrainingError, match="select must be one of"):
         train.train(_cfg(dataset, tmp_path / "n.pt", select="accuracy"))

@@ -1,23 +1,21 @@
-"""Shared CLI plumbing: one-line errors, thread and device setup."""
+"""The classifier tools' CLI plumbing: the project's convention (:mod:`propanom_sim.cli`:
+``Parser``, ``run_main``, exit 2 for usage errors and 1 for bad input) and thread and
+device setup."""
 
 from __future__ import annotations
 
-import argparse
 import os
-import sys
-from collections.abc import Callable
-from typing import Any, NoReturn
+from typing import Any
+
+from propanom_classify.errors import DeviceError
+from propanom_sim.cli import Parser, run_main
+from propanom_sim.errors import UsageError
+
+__all__ = ["CliError", "Parser", "UsageError", "json_default", "run_main", "setup_torch"]
 
 
-class CliError(Exception):
-    """A user error: printed as one line, exit status 2."""
-
-
-class Parser(argparse.ArgumentParser):
-    """argparse that reports bad input in one line (no usage dump)."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+#: The old name of the usage error (exit 2): raised by command-line code about its arguments.
+CliError = UsageError
 
 
 def json_default(o: Any) -> Any:
@@ -31,31 +29,16 @@ def json_default(o: Any) -> Any:
     raise TypeError(type(o).__name__)
 
 
-def run_main(prog: str, body: Callable[[], int]) -> int:
-    """Run a CLI body; known errors become one readable line and exit status 2."""
-    from propanom_classify.modelfile import ModelFileError
-    from propanom_sim.dataset import DatasetError
-
-    try:
-        return body()
-    except (CliError, DatasetError, ModelFileError, FileNotFoundError, ValueError) as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{prog}: interrupted", file=sys.stderr)
-        return 130
-
-
 def setup_torch(device: str, threads: int | None) -> str:
     """Set the CPU thread count (default: all cores) and check the device exists."""
     import torch
 
     n = threads if threads else (os.cpu_count() or 1)
     if n < 1:
-        raise CliError(f"--threads must be >= 1, got {threads}")
+        raise DeviceError(f"threads must be >= 1, got {threads}")
     torch.set_num_threads(n)
     if device not in ("cpu", "cuda"):
-        raise CliError(f"--device must be cpu or cuda, got {device!r}")
+        raise DeviceError(f"device must be cpu or cuda, got {device!r}")
     if device == "cuda" and not torch.cuda.is_available():
-        raise CliError("--device cuda: no CUDA device is available (this torch is CPU-only?)")
+        raise DeviceError("device cuda: no CUDA device is available (this torch is CPU-only?)")
     return device

@@ -15,7 +15,6 @@
 
 from __future__ import annotations
 
-import argparse
 import os
 import shutil
 import sys
@@ -27,7 +26,7 @@ import numpy as np
 
 from propanom_classify import pipeline
 from propanom_classify.monitor import DEFAULT_CARD, load_monitor
-from propanom_sim import catalog
+from propanom_sim import catalog, cli
 
 
 def nominal_set(out: Path, n_trials: int, seed: int) -> list[Path]:
@@ -80,7 +79,7 @@ def verdict(result: pipeline.PipelineResult, class_id: int) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="propanom-demo", description=__doc__.split("\n")[0])
+    parser = cli.Parser(prog="propanom-demo", description=__doc__.split("\n")[0])
     parser.add_argument(
         "--class",
         dest="class_id",
@@ -101,9 +100,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         catalog.class_by_id(args.class_id)
-    except ValueError as exc:
-        print(f"propanom-demo: error: {exc}", file=sys.stderr)
-        return 2
+    except ValueError as exc:  # --class names no class: a usage error
+        cli.fail("propanom-demo", f"--class: {exc}")
+        return cli.USAGE
     start = time.monotonic()
     paths = nominal_set(args.out / "nominal", args.nominal, seed=1)
     detector = fitted_detector(args.out / f"detector-{args.nominal}.npz", paths)

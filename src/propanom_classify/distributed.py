@@ -20,7 +20,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from propanom_classify._cli import CliError
+from propanom_classify.errors import DeviceError
 
 #: Seconds a collective (and the start-up rendezvous) may wait for the other ranks; override
 #: with ``PROPANOM_DIST_TIMEOUT_S``. A rank that dies is noticed sooner: torchrun stops the rest.
@@ -139,18 +139,18 @@ def process_group(device: str, timeout_s: float | None = None) -> Iterator[Ranks
         yield Ranks()
         return
     if not dist.is_available():
-        raise CliError("WORLD_SIZE > 1 but this torch has no torch.distributed")
+        raise DeviceError("WORLD_SIZE > 1 but this torch has no torch.distributed")
     world = int(os.environ["WORLD_SIZE"])
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     local_world = int(os.environ.get("LOCAL_WORLD_SIZE", str(world)))
     backend = "nccl" if device == "cuda" else "gloo"
     if backend == "nccl":
         if not torch.cuda.is_available():
-            raise CliError("--device cuda: no CUDA device is available (this torch is CPU-only?)")
+            raise DeviceError("device cuda: no CUDA device is available (this torch is CPU-only?)")
         if local_rank >= torch.cuda.device_count():
-            raise CliError(
+            raise DeviceError(
                 f"local rank {local_rank} has no GPU ({torch.cuda.device_count()} visible): "
-                "use --nproc-per-node <= the number of GPUs"
+                "start at most as many processes per node as there are GPUs"
             )
         torch.cuda.set_device(local_rank)
     own = not dist.is_initialized()

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from propanom_classify._cli import CliError, Parser, run_main, setup_torch
+from propanom_classify._cli import Parser, run_main, setup_torch
 from propanom_classify.metrics import (
     confusion_counts,
     correct_post_failure,
@@ -41,6 +41,7 @@ from propanom_classify.metrics import (
 from propanom_classify.model import Classifier
 from propanom_sim.catalog import N_CLASSES
 from propanom_sim.dataset import LABEL_SETS, SPLITS, Dataset
+from propanom_sim.errors import DatasetError, UsageError
 
 
 def predict_split(
@@ -98,12 +99,12 @@ def evaluate(
     the split (:func:`detector_flags`) may be given as ``anomalous`` when already computed.
     """
     if split not in SPLITS:
-        raise CliError(f"--split must be one of {SPLITS}, got {split!r}")
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     indices = ds.split[split]
     if max_trials is not None:
         indices = indices[:max_trials]
     if len(indices) == 0:
-        raise CliError(f"{ds.path}: split {split!r} has no trials")
+        raise DatasetError(f"{ds.path}: split {split!r} has no trials")
     lab = ds.labels(labels)
     y_pred, loss = predict_split(
         model, ds, indices, lab, batch_size=batch_size, context=context, progress=progress
@@ -276,7 +277,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from propanom_classify.modelfile import load_model
 
         if args.debounce < 1:
-            raise CliError(f"--debounce must be >= 1, got {args.debounce}")
+            raise UsageError(f"--debounce must be >= 1, got {args.debounce}")
         device = setup_torch(args.device, args.threads)
         model = load_model(args.model, device=device)
         ds = Dataset.open(args.dataset)

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from propanom_sim import catalog, parallel
+from propanom_sim import catalog, cli, parallel
 
 if TYPE_CHECKING:
     from propanom_detect import MDistanceDetector
@@ -442,7 +442,7 @@ def tables(log: dict) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = argparse.ArgumentParser(prog="propanom-experiment", description=__doc__.split("\n")[0])
+    parser = cli.Parser(prog="propanom-experiment", description=__doc__.split("\n")[0])
     parser.add_argument("--trials", type=int, default=DEFAULT_TRIALS)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--seed", type=int, default=0)
@@ -488,17 +488,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.argv = argv
     if args.trials < 2 * catalog.N_CLASSES:
-        print(
-            f"propanom-experiment: error: --trials must be at least {2 * catalog.N_CLASSES}"
-            " (two per class)",
-            file=sys.stderr,
-        )
-        return 2
+        parser.error(f"--trials must be at least {2 * catalog.N_CLASSES} (two per class)")
     try:
         log = run(args)
-    except (ValueError, OSError, parallel.SchedulerError) as exc:
-        print(f"propanom-experiment: error: {exc}", file=sys.stderr)
-        return 1
+    except cli.INPUT_ERRORS as exc:
+        cli.fail("propanom-experiment", exc)
+        return cli.BAD_INPUT
     print(tables(log))
     if args.ship is not None:
         print(f"shipped {ship(args.out, args.ship, log)}")

@@ -19,16 +19,13 @@ from typing import Any
 
 import torch
 
+from propanom_classify.errors import ModelFileError
 from propanom_classify.model import Classifier, LSTMNet
 from propanom_classify.windows import WindowScheme
 from propanom_sim.catalog import CHANNELS, CLASSES, INPUT_SETS
 
 FORMAT = "propanom-lstm"
 VERSION = 1
-
-
-class ModelFileError(ValueError):
-    """A model file that is missing, malformed or does not match the catalog."""
 
 
 def build_header(

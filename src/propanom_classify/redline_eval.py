@@ -33,10 +33,12 @@ from typing import Any
 
 import numpy as np
 
-from propanom_classify._cli import CliError, Parser, json_default, run_main
+from propanom_classify._cli import Parser, json_default, run_main
+from propanom_classify.errors import MonitorCardError
 from propanom_detect import redlines as rl
 from propanom_detect.alarm import AlarmRule, first_true
 from propanom_sim import catalog
+from propanom_sim.errors import UsageError
 
 #: Seed offsets of the four sets (trial seeds are ``generate.trial_seed(seed + offset, i)``).
 SET_OFFSETS = {"faults": 0, "nominal": 1, "calib": 2, "fit": 3}
@@ -93,7 +95,7 @@ def plan_sets(
     for name, items in sets.items():
         for _, s in items:
             if s in seen:
-                raise CliError(f"seed {s} is in both the {seen[s]} and the {name} set")
+                raise ValueError(f"seed {s} is in both the {seen[s]} and the {name} set")
             seen[s] = name
     return sets
 
@@ -507,13 +509,13 @@ def _check_args(args: argparse.Namespace) -> None:
     for name, lo in (("per_class", 1), ("nominal", 1), ("calib", 1), ("fit", 2), ("workers", 1)):
         v = getattr(args, name)
         if v < lo:
-            raise CliError(f"--{name.replace('_', '-')} must be >= {lo}, got {v}")
+            raise UsageError(f"--{name.replace('_', '-')} must be >= {lo}, got {v}")
     if args.budget is not None and not 0.0 <= args.budget < 1.0:
-        raise CliError(f"--budget must be in [0, 1), got {args.budget}")
+        raise UsageError(f"--budget must be in [0, 1), got {args.budget}")
     if args.persistence is not None and args.persistence < 1:
-        raise CliError(f"--persistence must be >= 1, got {args.persistence}")
+        raise UsageError(f"--persistence must be >= 1, got {args.persistence}")
     if args.seed < 0:
-        raise CliError(f"--seed must be >= 0, got {args.seed}")
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
 
 
 def select_faults(spec: str | None, novel: bool) -> list[Fault]:
@@ -525,14 +527,14 @@ def select_faults(spec: str | None, novel: bool) -> list[Fault]:
     try:
         ids = [int(s) for s in spec.split(",") if s.strip()]
     except ValueError:
-        raise CliError(f"--classes must be comma-separated integers, got {spec!r}") from None
+        raise ValueError(f"classes must be comma-separated integers, got {spec!r}") from None
     bad = [i for i in ids if i not in by_id]
     if bad or not ids:
         known = f"1..{catalog.N_CLASSES - 1}"
         if len(every) > catalog.N_CLASSES - 1:
             known += f" and the out-of-catalog ids {every[catalog.N_CLASSES - 1].id}.."
             known += str(every[-1].id)
-        raise CliError(f"--classes: unknown fault id(s) {bad or spec!r}; known: {known}")
+        raise ValueError(f"unknown fault id(s) {bad or spec!r}; known: {known}")
     return [by_id[i] for i in dict.fromkeys(ids)]
 
 
@@ -544,28 +546,28 @@ def _main(args: argparse.Namespace) -> int:
 
     card_path = Path(args.card) if args.card else DEFAULT_CARD
     if not card_path.is_file():
-        raise CliError(f"{card_path}: no monitor card")
+        raise MonitorCardError(f"{card_path}: no monitor card")
     try:
         card = json.loads(card_path.read_text())
         rule = AlarmRule.from_dict(card["alarm"])
     except (json.JSONDecodeError, KeyError, TypeError, UnicodeDecodeError) as exc:
-        raise CliError(f"{card_path}: not a monitor card ({exc})") from None
+        raise MonitorCardError(f"{card_path}: not a monitor card ({exc})") from None
     budget = args.budget if args.budget is not None else rule.target_run_rate
     if budget is None:
-        raise CliError(f"{card_path}: the alarm rule states no budget; give --budget")
+        raise UsageError(f"{card_path}: the alarm rule states no budget; give --budget")
     persistence = args.persistence if args.persistence is not None else rule.persistence
     faults = select_faults(args.classes, not args.no_novel)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise CliError(f"--out {out}: cannot create it ({exc.strerror})") from None
+        raise ValueError(f"{out}: cannot create it ({exc.strerror})") from None
     t0 = time.time()
     sets = plan_sets(args.seed, faults, args.per_class, args.nominal, args.calib, args.fit)
     detector_seeds = {int(s) for s in card.get("detector", {}).get("nominal_seeds", [])}
     shared = sorted(s for items in sets.values() for _, s in items if s in detector_seeds)
     if shared:
-        raise CliError(f"seed {args.seed}: {len(shared)} trial seeds are the detector's")
+        raise UsageError(f"--seed {args.seed}: {len(shared)} trial seeds are the detector's")
 
     data = out / "data"
     x_fit, _ = simulate_set("fit", sets["fit"], False, data, args.workers)
@@ -574,7 +576,7 @@ def _main(args: argparse.Namespace) -> int:
     x_flt, start_flt = simulate_set("faults", sets["faults"], True, data, args.workers)
     times = catalog.sample_times()
     if x_flt.shape[1] != times.size:
-        raise CliError(f"runs have {x_flt.shape[1]} samples, expected {times.size}")
+        raise ValueError(f"runs have {x_flt.shape[1]} samples, expected {times.size}")
     n_ch = len(catalog.CHANNELS)
 
     # Redlines: fit, calibrate, score the fresh nominal and the fault runs.

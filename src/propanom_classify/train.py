@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import shlex
 import sys
 import time
@@ -51,14 +50,16 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from propanom_classify._cli import CliError, Parser, run_main, setup_torch
+from propanom_classify._cli import Parser, run_main, setup_torch
 from propanom_classify.distributed import Ranks, process_group
+from propanom_classify.errors import TrainingError
 from propanom_classify.metrics import timestep_scores
 from propanom_classify.model import HIDDEN, LSTMNet, channel_stats, predict_logits, sample_stats
 from propanom_classify.modelfile import build_header, save_model
 from propanom_classify.windows import WindowDraw, WindowSampler, WindowScheme
 from propanom_sim.catalog import INPUT_SETS, N_CLASSES, NOMINAL
 from propanom_sim.dataset import LABEL_SETS, Dataset
+from propanom_sim.errors import UsageError
 
 CKPT_FORMAT = "propanom-train-checkpoint"
 PRECISIONS = ("auto", "fp32", "bf16")
@@ -71,9 +72,6 @@ DEFAULT_BATCH = {"trials": 8, "windows": 256}
 DEFAULT_CLASS_WEIGHTS = {"trials": "sqrt-inverse", "windows": "none"}
 IGNORE = -100  # target of an unscored window position (F.cross_entropy's ignore_index)
 LOG_FIELDS = ("epoch", "train_loss", "val_loss", "val_macro_f1", "seconds", "samples_per_s", "lr")
-#: Debugging and tests: when set to a directory, every rank writes ``rank<R>.pt`` there at the
-#: end (its final weights and history), so ranks can be compared; nothing else reads it.
-RANK_DUMP_ENV = "PROPANOM_TRAIN_RANK_DUMP"
 
 
 @dataclass
@@ -114,7 +112,7 @@ class TrainConfig:
     def resolved(self) -> TrainConfig:
         """The config with the per-sampler defaults filled in (what identity() records)."""
         if self.sampler not in SAMPLERS:
-            raise CliError(f"--sampler must be one of {SAMPLERS}, got {self.sampler!r}")
+            raise TrainingError(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
         return replace(
             self,
             batch_size=DEFAULT_BATCH[self.sampler] if self.batch_size is None else self.batch_size,
@@ -169,6 +167,8 @@ class TrainResult:
     stopped_on_budget: bool = False
     rank: int = 0  # under torchrun: this process's rank (only rank 0 wrote the files)
     world_size: int = 1
+    #: This rank's weights after its last epoch (on the CPU), so that ranks can be compared.
+    final_state: dict[str, torch.Tensor] | None = field(default=None, repr=False)
 
 
 def resolve_precision(precision: str, device: str) -> str:
@@ -178,7 +178,7 @@ def resolve_precision(precision: str, device: str) -> str:
     losses equal to fp32 to 3-4 digits. On GPU the paper's fp32 is kept (not measured).
     """
     if precision not in PRECISIONS:
-        raise CliError(f"--precision must be one of {PRECISIONS}, got {precision!r}")
+        raise TrainingError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     if precision != "auto":
         return precision
     if device == "cpu" and torch.ops.mkldnn._is_mkldnn_bf16_supported():
@@ -197,7 +197,7 @@ def select_trials(ds: Dataset, max_trials: int | None, seed: int) -> tuple[np.nd
     train, val = ds.split["train"], ds.split["val"]
     if max_trials is not None:
         if max_trials < 1:
-            raise CliError(f"--max-trials must be >= 1, got {max_trials}")
+            raise TrainingError(f"max_trials must be >= 1, got {max_trials}")
         rng = np.random.default_rng([seed, 1_000_003])
         if len(train) > max_trials:
             train = np.sort(rng.choice(train, max_trials, replace=False))
@@ -205,7 +205,7 @@ def select_trials(ds: Dataset, max_trials: int | None, seed: int) -> tuple[np.nd
         if len(val) > n_val:
             val = np.sort(rng.choice(val, n_val, replace=False))
     if len(train) == 0 or len(val) == 0:
-        raise CliError(
+        raise TrainingError(
             f"{ds.path}: needs training and validation trials, has {len(train)}, {len(val)}"
         )
     return train, val
@@ -262,7 +262,7 @@ def class_weights(labels: np.ndarray, indices: np.ndarray, kind: str) -> torch.T
     if kind == "none":
         return None
     if kind != "sqrt-inverse":
-        raise CliError(f"--class-weights must be none or sqrt-inverse, got {kind!r}")
+        raise TrainingError(f"class_weights must be none or sqrt-inverse, got {kind!r}")
     counts = np.zeros(N_CLASSES)
     for i in range(0, len(indices), 256):
         block = np.asarray(labels[np.sort(indices)[i : i + 256]]).ravel()
@@ -278,7 +278,7 @@ def window_class_weights(
     if kind == "none":
         return None
     if kind != "sqrt-inverse":
-        raise CliError(f"--class-weights must be none or sqrt-inverse, got {kind!r}")
+        raise TrainingError(f"class_weights must be none or sqrt-inverse, got {kind!r}")
     draw = sampler.draw(n, np.random.default_rng([seed, 0]))
     counts = np.zeros(N_CLASSES)
     for i in range(0, len(draw), 4096):
@@ -520,27 +520,37 @@ def train(cfg: TrainConfig) -> TrainResult:
     Launched by torchrun (``WORLD_SIZE`` > 1), this process is one rank of a data-parallel
     run (module docstring); otherwise a single process, exactly as without torchrun.
     """
-    if cfg.labels not in LABEL_SETS:
-        raise CliError(f"--labels must be one of {LABEL_SETS}, got {cfg.labels!r}")
-    cfg = cfg.resolved()
-    if cfg.inputs not in INPUT_SETS:
-        raise CliError(f"--inputs must be one of {tuple(INPUT_SETS)}, got {cfg.inputs!r}")
-    if cfg.class_weights not in CLASS_WEIGHTS:
-        raise CliError(f"--class-weights must be none or sqrt-inverse, got {cfg.class_weights!r}")
-    if cfg.select not in SELECTIONS:
-        raise CliError(f"--select must be one of {SELECTIONS}, got {cfg.select!r}")
-    for name in ("epochs", "batch_size", "patience", "scored"):
-        if getattr(cfg, name) < 1:
-            raise CliError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
-    if cfg.sampler == "windows":
-        if cfg.windows_per_epoch is not None and cfg.windows_per_epoch < 1:
-            raise CliError(f"--windows-per-epoch must be >= 1, got {cfg.windows_per_epoch}")
-        if not 0.0 <= cfg.anomaly_fraction <= 1.0:
-            raise CliError(f"--anomaly-fraction must be in [0, 1], got {cfg.anomaly_fraction}")
-        if cfg.scored > cfg.window:
-            raise CliError(f"--scored ({cfg.scored}) must be <= the window length ({cfg.window})")
+    cfg = check_config(cfg)
     with process_group(cfg.device) as ranks:
         return _train(cfg, ranks)
+
+
+def check_config(cfg: TrainConfig) -> TrainConfig:
+    """``cfg`` resolved (:meth:`TrainConfig.resolved`); TrainingError naming a bad setting."""
+    if cfg.labels not in LABEL_SETS:
+        raise TrainingError(f"labels must be one of {LABEL_SETS}, got {cfg.labels!r}")
+    cfg = cfg.resolved()
+    if cfg.inputs not in INPUT_SETS:
+        raise TrainingError(f"inputs must be one of {tuple(INPUT_SETS)}, got {cfg.inputs!r}")
+    if cfg.class_weights not in CLASS_WEIGHTS:
+        raise TrainingError(
+            f"class_weights must be none or sqrt-inverse, got {cfg.class_weights!r}"
+        )
+    if cfg.select not in SELECTIONS:
+        raise TrainingError(f"select must be one of {SELECTIONS}, got {cfg.select!r}")
+    for name in ("epochs", "batch_size", "patience", "scored"):
+        if getattr(cfg, name) < 1:
+            raise TrainingError(f"{name} must be >= 1, got {getattr(cfg, name)}")
+    if cfg.sampler == "windows":
+        if cfg.windows_per_epoch is not None and cfg.windows_per_epoch < 1:
+            raise TrainingError(f"windows_per_epoch must be >= 1, got {cfg.windows_per_epoch}")
+        if not 0.0 <= cfg.anomaly_fraction <= 1.0:
+            raise TrainingError(f"anomaly_fraction must be in [0, 1], got {cfg.anomaly_fraction}")
+        if cfg.scored > cfg.window:
+            raise TrainingError(
+                f"scored ({cfg.scored}) must be <= the window length ({cfg.window})"
+            )
+    return cfg
 
 
 def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
@@ -567,7 +577,7 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
                 score_first=cfg.score_first,
             )
         except ValueError as e:
-            raise CliError(f"--sampler windows: {e}") from None
+            raise TrainingError(f"sampler windows: {e}") from None
         n_windows = cfg.windows_per_epoch or max(
             1, round(len(train_idx) * ds.n_samples / cfg.scored)
         )
@@ -586,8 +596,8 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
         net = LSTMNet(n_inputs, cfg.hidden, N_CLASSES)
         net.set_normalization(*channel_stats(inputs, train_idx))
     else:
-        raise CliError(
-            f"--normalization must be per-sample or per-channel, got {cfg.normalization!r}"
+        raise TrainingError(
+            f"normalization must be per-sample or per-channel, got {cfg.normalization!r}"
         )
     net.to(device)
     optim = torch.optim.Adam(net.parameters(), lr=cfg.lr)
@@ -611,13 +621,13 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
 
     if cfg.resume:  # every rank reads rank 0's checkpoint (one file system)
         if not ckpt_path.is_file():
-            raise CliError(f"--resume: no checkpoint at {ckpt_path}")
+            raise TrainingError(f"resume: no checkpoint at {ckpt_path}")
         ck = torch.load(ckpt_path, map_location=device, weights_only=True)
         if ck.get("format") != CKPT_FORMAT:
-            raise CliError(f"{ckpt_path}: not a training checkpoint")
+            raise TrainingError(f"{ckpt_path}: not a training checkpoint")
         saved = json.loads(ck["identity"])
         if saved != cfg.identity() or ck["fingerprint"] != fingerprint:
-            raise CliError(f"{ckpt_path}: was made with other settings or data; cannot resume")
+            raise TrainingError(f"{ckpt_path}: was made with other settings or data; cannot resume")
         net.load_state_dict(ck["net"])
         optim.load_state_dict(ck["optim"])
         torch.set_rng_state(ck["torch_rng"].cpu())
@@ -814,7 +824,7 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
         if cfg.max_minutes is not None and elapsed >= 60.0 * cfg.max_minutes:
             res.stopped_on_budget = True
             break
-    _dump_rank(net, res)
+    res.final_state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
     return res
 
 
@@ -823,17 +833,6 @@ def _save_checkpoint(path: Path, content: dict[str, Any]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     torch.save(content, tmp)
     tmp.replace(path)
-
-
-def _dump_rank(net: LSTMNet, res: TrainResult) -> None:
-    """With ``$PROPANOM_TRAIN_RANK_DUMP`` set: this rank's final weights and history there."""
-    where = os.environ.get(RANK_DUMP_ENV)
-    if where:
-        Path(where).mkdir(parents=True, exist_ok=True)
-        torch.save(
-            {"net": net.state_dict(), "history": json.dumps(res.history)},
-            Path(where) / f"rank{res.rank}.pt",
-        )
 
 
 def build_parser() -> Parser:
@@ -960,6 +959,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             inputs=args.inputs,
             command=shlex.join(["propanom-train", *(sys.argv[1:] if argv is None else argv)]),
         )
+        try:  # the settings come from the flags: a bad one is a usage error
+            check_config(cfg)
+        except TrainingError as exc:
+            raise UsageError(str(exc)) from None
         res = train(cfg)
         if res.rank != 0:
             return 0

@@ -12,7 +12,6 @@ it. Both exit non-zero with one readable line on bad input. What they run is lib
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -23,6 +22,7 @@ from propanom_detect.detector import MDistanceDetector
 from propanom_detect.nominal import nominal_sensors
 from propanom_detect.relabel import relabel_dataset
 from propanom_sim import catalog, parallel
+from propanom_sim.cli import Parser
 
 __all__ = ["fit_main", "nominal_sensors", "relabel_dataset", "relabel_main"]
 
@@ -34,7 +34,7 @@ def _progress_bar(total: int, desc: str):
 
 
 def fit_main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="propanom-fit-detector", description="Fit the M-distance detector to nominal runs."
     )
     parser.add_argument("sources", nargs="+", type=Path, help="datasets, bags or folders of bags")
@@ -85,7 +85,7 @@ def fit_main(argv: Sequence[str] | None = None) -> int:
 
 
 def relabel_main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="propanom-relabel", description="Correct a dataset's labels with the detector."
     )
     parser.add_argument("dataset", type=Path, help="dataset written by propanom-bag2data")

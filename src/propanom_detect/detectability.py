@@ -22,7 +22,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +31,7 @@ import numpy as np
 from propanom_detect.detector import MDistanceDetector
 from propanom_detect.false_alarm import nominal_false_alarms
 from propanom_detect.nominal import simulate_sensors, twin_nominal_sensors
+from propanom_sim import cli
 
 #: Leak classes and their component (catalog ids 3, 8, 13).
 LEAK_CLASSES = (3, 8, 13)
@@ -439,12 +440,6 @@ def load_sweeps(path: str | Path) -> tuple[list[LeakSweep], dict]:
 
 
 # ---------------------------------------------------------------------------- CLI
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, no usage dump
-        print(f"{self.prog}: error: {message}", file=sys.stderr)
-        raise SystemExit(2)
-
-
 def _classes(text: str) -> list[int]:
     out: list[int] = []
     for part in text.split(","):
@@ -479,8 +474,8 @@ def _positive(text: str) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="propanom-detectability", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+    p = cli.Parser(prog="propanom-detectability", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", required=True, parser_class=cli.Parser)
 
     def common(q: argparse.ArgumentParser) -> None:
         q.add_argument(
@@ -533,101 +528,121 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _run(args: argparse.Namespace) -> None:
+def _table(args: argparse.Namespace) -> None:
+    """``table``: the detectable lower-bound table of a sweep (a ``settings`` literal)."""
     from propanom_sim import catalog
 
-    if args.cmd == "table":
-        sweeps, meta = load_sweeps(args.sweep)
-        print(f"# propanom-detectability table --sweep {args.sweep} --margin {args.margin}")
-        print("DETECTABLE_LEAK_LOG10_LOWER = {")
-        for sw in sweeps:
-            md = min_detectable(sw.share, sw.log10_fractions, args.level)
-            print(
-                f"    # class {sw.class_id} min detectable: "
-                + ", ".join(f"{t:g}:{v:.2f}" for t, v in zip(sw.starts_s, md, strict=True))
-            )
-            edges, lower = detectable_lower_table(sw.starts_s, md, sw.log10_fractions, args.margin)
-            comp = catalog.class_by_id(sw.class_id).component
-            print(f"    Component.{comp.name}: ({edges}, {lower}),")
-            null = sw.null_detected.mean()
-            print(f"    # null detection share (nominal runs, same windows): {null:.3f}")
-        print("}")
-        if args.figure:
-            plot_sweeps(sweeps, args.figure, args.level)
-        return
+    sweeps, _meta = load_sweeps(args.sweep)
+    print(f"# propanom-detectability table --sweep {args.sweep} --margin {args.margin}")
+    print("DETECTABLE_LEAK_LOG10_LOWER = {")
+    for sw in sweeps:
+        md = min_detectable(sw.share, sw.log10_fractions, args.level)
+        print(
+            f"    # class {sw.class_id} min detectable: "
+            + ", ".join(f"{t:g}:{v:.2f}" for t, v in zip(sw.starts_s, md, strict=True))
+        )
+        edges, lower = detectable_lower_table(sw.starts_s, md, sw.log10_fractions, args.margin)
+        comp = catalog.class_by_id(sw.class_id).component
+        print(f"    Component.{comp.name}: ({edges}, {lower}),")
+        null = sw.null_detected.mean()
+        print(f"    # null detection share (nominal runs, same windows): {null:.3f}")
+    print("}")
+    if args.figure:
+        plot_sweeps(sweeps, args.figure, args.level)
+
+
+def _false_alarm(args: argparse.Namespace) -> None:
+    """``false-alarm``: held-out nominal false alarms, cross-fitted and in-sample cutoffs."""
     t0 = time.perf_counter()
-    if args.cmd == "false-alarm":
-        fit = twin_nominal_sensors(args.n_fit, args.fit_seed0, args.workers)
-        held = twin_nominal_sensors(args.n_held, args.held_seed0, args.workers)
+    fit = twin_nominal_sensors(args.n_fit, args.fit_seed0, args.workers)
+    held = twin_nominal_sensors(args.n_held, args.held_seed0, args.workers)
+    print(
+        f"fitted on {args.n_fit} nominal runs (seeds {args.fit_seed0}+), scored "
+        f"{args.n_held} held-out nominal runs (seeds {args.held_seed0}+)"
+    )
+    print(
+        "| cutoffs | F_ovr > 1 per sample | F_FB > 1 (T=1, 20, 100) | window F > 1 "
+        f"| trials with any alarm | trials with >= {MIN_FLAGGED} | flags in worst 5 % "
+        "| most in one trial |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for k in (5, 0):
+        det = MDistanceDetector(cutoff_folds=k).fit(fit)
+        r = nominal_false_alarms(det, held, MIN_FLAGGED)
+        label = f"cross-fitted ({k} folds)" if k else "in-sample (paper)"
+        fb = ", ".join(f"{v:.2%}" for v in r["fb_per_window"])
+        win = ", ".join(f"{v:.2%}" for v in r["window_per_window"])
         print(
-            f"fitted on {args.n_fit} nominal runs (seeds {args.fit_seed0}+), scored "
-            f"{args.n_held} held-out nominal runs (seeds {args.held_seed0}+)"
+            f"| {label} | {r['per_sample']:.2%} | {fb} | {win} | {r['trials_any']:.0%} "
+            f"| {r['trials_ge_min_flagged']:.0%} | {r['worst_5pct_share_of_flags']:.0%} "
+            f"| {r['max_flagged_in_a_trial']} |"
         )
-        print(
-            "| cutoffs | F_ovr > 1 per sample | F_FB > 1 (T=1, 20, 100) | window F > 1 "
-            f"| trials with any alarm | trials with >= {MIN_FLAGGED} | flags in worst 5 % "
-            "| most in one trial |"
-        )
-        print("|---|---|---|---|---|---|---|---|")
-        for k in (5, 0):
-            det = MDistanceDetector(cutoff_folds=k).fit(fit)
-            r = nominal_false_alarms(det, held, MIN_FLAGGED)
-            label = f"cross-fitted ({k} folds)" if k else "in-sample (paper)"
-            fb = ", ".join(f"{v:.2%}" for v in r["fb_per_window"])
-            win = ", ".join(f"{v:.2%}" for v in r["window_per_window"])
-            print(
-                f"| {label} | {r['per_sample']:.2%} | {fb} | {win} | {r['trials_any']:.0%} "
-                f"| {r['trials_ge_min_flagged']:.0%} | {r['worst_5pct_share_of_flags']:.0%} "
-                f"| {r['max_flagged_in_a_trial']} |"
-            )
-        print(f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
-        return
+    print(f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
+
+
+def _detector(args: argparse.Namespace) -> tuple[MDistanceDetector, float]:
+    """The ``--detector`` of ``fit``, ``sweep`` and ``score`` (loaded, or fitted and saved),
+    and when the command started."""
+    t0 = time.perf_counter()
     det = fit_or_load(
         args.detector, args.n_nominal, args.nominal_seed0, args.cutoff_folds, args.workers
     )
     print(f"detector: {det!r} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
-    if args.cmd == "fit":
-        return
-    if args.cmd == "sweep":
-        seeds = list(range(args.seed0, args.seed0 + args.seeds))
-        sweeps = []
-        for c in args.classes:
-            if catalog.class_by_id(c).mode is not catalog.FailureMode.INTERNAL_LEAKAGE:
-                raise ValueError(f"class {c} is not an internal leak (use 3, 8, 13)")
-            sweeps.append(
-                leak_sweep(
-                    det,
-                    c,
-                    args.starts,
-                    args.log10_fractions,
-                    seeds,
-                    args.workers,
-                    args.settle_s,
-                    args.min_flagged,
-                    progress=True,
-                )
-            )
-        meta = {
-            "classes": args.classes,
-            "settle_s": args.settle_s,
-            "min_flagged": args.min_flagged,
-            "detector": str(args.detector),
-        }
-        save_sweeps(sweeps, args.out, meta)
-        for sw in sweeps:
-            md = min_detectable(sw.share, sw.log10_fractions)
-            print(
-                f"class {sw.class_id}: min detectable log10 fraction by start: "
-                + ", ".join(f"{t:g} s: {v:.2f}" for t, v in zip(sw.starts_s, md, strict=True))
-            )
-            null = sw.null_detected.mean()
-            print(f"  null detection share (nominal runs, same windows): {null:.3f}")
-        if args.figure:
-            plot_sweeps(sweeps, args.figure)
-        return
-    # score
-    from propanom_sim import sample_settings
+    return det, t0
 
+
+def _fit(args: argparse.Namespace) -> None:
+    """``fit``: the detector, fitted on nominal twin runs and saved."""
+    _detector(args)
+
+
+def _sweep(args: argparse.Namespace) -> None:
+    """``sweep``: detected share over leak fraction x start time, saved (and drawn)."""
+    from propanom_sim import catalog
+
+    det, _ = _detector(args)
+    seeds = list(range(args.seed0, args.seed0 + args.seeds))
+    sweeps = []
+    for c in args.classes:
+        if catalog.class_by_id(c).mode is not catalog.FailureMode.INTERNAL_LEAKAGE:
+            raise ValueError(f"class {c} is not an internal leak (use 3, 8, 13)")
+        sweeps.append(
+            leak_sweep(
+                det,
+                c,
+                args.starts,
+                args.log10_fractions,
+                seeds,
+                args.workers,
+                args.settle_s,
+                args.min_flagged,
+                progress=True,
+            )
+        )
+    meta = {
+        "classes": args.classes,
+        "settle_s": args.settle_s,
+        "min_flagged": args.min_flagged,
+        "detector": str(args.detector),
+    }
+    save_sweeps(sweeps, args.out, meta)
+    for sw in sweeps:
+        md = min_detectable(sw.share, sw.log10_fractions)
+        print(
+            f"class {sw.class_id}: min detectable log10 fraction by start: "
+            + ", ".join(f"{t:g} s: {v:.2f}" for t, v in zip(sw.starts_s, md, strict=True))
+        )
+        null = sw.null_detected.mean()
+        print(f"  null detection share (nominal runs, same windows): {null:.3f}")
+    if args.figure:
+        plot_sweeps(sweeps, args.figure)
+
+
+def _score(args: argparse.Namespace) -> None:
+    """``score``: detected share per class on generated sets, per leak-bound version."""
+    from propanom_sim import catalog, sample_settings
+
+    det, t0 = _detector(args)
     n = args.n_per_class
     nominal = _overall(
         det, simulate_sensors([sample_settings(0, args.seed0 + i) for i in range(n)], args.workers)
@@ -674,15 +689,29 @@ def _run(args: argparse.Namespace) -> None:
     print(f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
 
 
-def main(argv: list[str] | None = None) -> None:
-    """``propanom-detectability``: bad input exits non-zero with one line."""
-    args = _parser().parse_args(argv)
+#: What each subcommand runs.
+COMMANDS: dict[str, Callable[[argparse.Namespace], None]] = {
+    "fit": _fit,
+    "sweep": _sweep,
+    "table": _table,
+    "false-alarm": _false_alarm,
+    "score": _score,
+}
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
-        _run(args)
-    except (ValueError, OSError, KeyError) as exc:
-        print(f"propanom-detectability: error: {exc}", file=sys.stderr)
-        raise SystemExit(1) from None
+        COMMANDS[args.cmd](args)
+    except KeyError as exc:  # a sweep file without the arrays it should hold
+        raise ValueError(f"missing {exc}") from None
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``propanom-detectability``; returns the exit status (bad input: 1, with one line)."""
+    args = _parser().parse_args(argv)
+    return cli.run_main("propanom-detectability", lambda: _run(args))
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -139,3 +139,7 @@ class HorizonError(StreamInputError):
             sample_index,
             None,
         )
+
+
+class StreamClosedError(StreamInputError):
+    """A push after :meth:`DetectionStream.flush`; call ``reset()`` for a new trial."""

@@ -9,6 +9,7 @@ Table A.2 GP draws and, when ``--twin-fit`` is given, nominal runs of the digita
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections.abc import Sequence
 
@@ -16,6 +17,7 @@ import numpy as np
 
 from propanom_detect.detector import MDistanceDetector
 from propanom_detect.nominal import twin_nominal_sensors
+from propanom_sim import cli
 
 
 def nominal_false_alarms(
@@ -91,13 +93,18 @@ def gp_nominal(n_trials: int, seed: int, n_points: int = 200) -> np.ndarray:
     return gp.nominal_trials(n_trials, gp.grid(n_points), rng)[:, :, None]
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``propanom-false-alarm``; returns the exit status."""
+    parser = cli.Parser(prog="propanom-false-alarm", description=__doc__.splitlines()[0])
     parser.add_argument("--gp-fit", type=int, default=200)
     parser.add_argument("--gp-held", type=int, default=2000)
     parser.add_argument("--twin-fit", type=int, default=0, help="0: skip the twin")
     parser.add_argument("--twin-held", type=int, default=200)
     args = parser.parse_args(argv)
+    return cli.run_main("propanom-false-alarm", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
     gp_fit, gp_held = gp_nominal(args.gp_fit, 1), gp_nominal(args.gp_held, 2)
     _print(
         "GP (Table A.2), windows (1, 20, 100) strides (1, 1, 5), 200 points",
@@ -119,7 +126,8 @@ def main(argv: list[str] | None = None) -> None:
             args.twin_fit,
             args.twin_held,
         )
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

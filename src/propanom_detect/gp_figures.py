@@ -9,6 +9,7 @@ against window size, one line per anomaly duration; F1 from ``sklearn.metrics.f1
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ import numpy as np
 from propanom_detect import gp
 from propanom_detect.detector import MDistanceDetector
 from propanom_detect.windows import forward_backward
+from propanom_sim import cli
 
 GP_CHANNELS = ("y",)
 
@@ -126,18 +128,24 @@ def figure_a2(path: Path, quick: bool = False, n_points: int = 200, seed: int = 
     return table
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``propanom-gp-figures``; returns the exit status."""
+    parser = cli.Parser(prog="propanom-gp-figures", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("docs/figures"))
     parser.add_argument("--quick", action="store_true", help="fewer window sizes and draws")
     args = parser.parse_args(argv)
+    return cli.run_main("propanom-gp-figures", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     figure5(args.out / "gp_fig5.png")
     table = figure_a2(args.out / "gp_figA2.png", quick=args.quick)
     print("F1 (rows: durations 0.05, 0.1, 0.2, 0.4; columns: window sizes)")
     print(np.array2string(table, precision=3))
     print(f"wrote {args.out / 'gp_fig5.png'} and {args.out / 'gp_figA2.png'}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -30,7 +30,7 @@ from propanom_detect.errors import (
     HorizonError,
     SampleGapError,
     SampleOrderError,
-    StreamInputError,
+    StreamClosedError,
 )
 from propanom_detect.kernels import stream_window
 from propanom_detect.state import DetectorState
@@ -65,10 +65,6 @@ class StreamFractions:
 
     def __len__(self) -> int:
         return len(self.sample_index)
-
-
-class StreamClosedError(StreamInputError):
-    """A push after :meth:`DetectionStream.flush`; call ``reset()`` for a new trial."""
 
 
 class DetectionStream:

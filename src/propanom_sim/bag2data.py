@@ -25,7 +25,6 @@ says so.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 from collections.abc import Iterable, Sequence
@@ -33,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from propanom_sim import bags, interfaces, parallel, telemetry
+from propanom_sim import bags, cli, interfaces, parallel, telemetry
 from propanom_sim.dataset import Dataset, DatasetError, DatasetWriter
 
 _ULLAGE = "ullage_pressure"
@@ -251,7 +250,7 @@ def _finite(value: float) -> float | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="propanom-bag2data", description=__doc__.split("\n")[0])
+    parser = cli.Parser(prog="propanom-bag2data", description=__doc__.split("\n")[0])
     parser.add_argument("bags", nargs="+", type=Path, help="bag folders or folders of bags")
     parser.add_argument("--out", type=Path, required=True, help="dataset folder to create")
     parser.add_argument("--split-seed", type=int, default=0, help="seed of the 80/10/10 split")

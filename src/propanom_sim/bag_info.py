@@ -11,7 +11,6 @@ with the way out for a bag cut short (``propanom-bag-recover``, see :func:`bags.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from collections.abc import Sequence
@@ -21,7 +20,7 @@ from pathlib import Path
 from rosbags.interfaces import Qos, QosHistory, QosLiveliness, QosTime
 from ruamel.yaml import YAML
 
-from propanom_sim import bags
+from propanom_sim import bags, cli
 
 #: Storage ids by file suffix, as rosbag2 names its plugins.
 STORAGE_IDS = {".mcap": "mcap", ".db3": "sqlite3"}
@@ -261,7 +260,7 @@ def format_summary(summary: BagSummary) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``propanom-bag-info BAG [-t]``: print a bag's summary, like `ros2 bag info`."""
-    parser = argparse.ArgumentParser(prog="propanom-bag-info", description=__doc__.split("\n")[0])
+    parser = cli.Parser(prog="propanom-bag-info", description=__doc__.split("\n")[0])
     parser.add_argument("bag", type=Path, help="bag folder, or one .mcap or .db3 file")
     parser.add_argument(
         "-t", "--topic-name", action="store_true", help="only print the topic names"

@@ -21,12 +21,8 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
 from propanom_sim import interfaces, telemetry
+from propanom_sim.errors import BagError
 from propanom_sim.instruments import ValveTelemetry
-
-
-class BagError(ValueError):
-    """A bag that cannot be read as the project's telemetry; the message names the bag."""
-
 
 #: The first and the last 8 bytes of a complete mcap file.
 MCAP_MAGIC = b"\x89MCAP0\r\n"

@@ -28,12 +28,9 @@ from pathlib import Path
 from typing import Any
 
 from propanom_sim import catalog
+from propanom_sim.errors import MapError
 
 _INDEX = re.compile(r"^(\w+)\[(\d+)\]$")
-
-
-class MapError(ValueError):
-    """A map file that cannot be applied; the message names the file and the entry."""
 
 
 @dataclass(frozen=True)

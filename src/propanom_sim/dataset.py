@@ -49,6 +49,7 @@ from propanom_sim.catalog import (
     require_trained,
     sample_times,
 )
+from propanom_sim.errors import DatasetError
 
 FORMAT = "propanom-dataset"
 VERSION = 1
@@ -69,10 +70,6 @@ _FIELDS: dict[str, tuple[tuple[int, ...], np.dtype]] = {
 _OPTIONAL: dict[str, tuple[tuple[int, ...], np.dtype]] = {
     "valve_features": ((len(VALVE_FEATURES),), np.dtype(np.float32)),
 }
-
-
-class DatasetError(ValueError):
-    """A dataset that cannot be written or read as asked; the message names what and where."""
 
 
 def _digest() -> Any:

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from propanom_sim import bags, catalog, parallel
+from propanom_sim import bags, catalog, cli, parallel
 
 MANIFEST = "manifest.json"
 FORMAT = "propanom-generated-bags/1"
@@ -261,7 +261,7 @@ def _parse_classes(text: str) -> list[int]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="propanom-generate", description=__doc__.split("\n")[0])
+    parser = cli.Parser(prog="propanom-generate", description=__doc__.split("\n")[0])
     parser.add_argument("--trials", type=int, required=True, help="number of trials")
     parser.add_argument("--seed", type=int, default=0, help="seed of the set (default 0)")
     parser.add_argument("--out", type=Path, required=True, help="output folder, e.g. bags/NAME")
@@ -293,12 +293,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 pool=pool,
                 compression=args.compression,
             )
-    except (ValueError, OSError, parallel.SchedulerError) as exc:
-        print(f"propanom-generate: error: {exc}", file=sys.stderr)
-        return 2
+    except cli.INPUT_ERRORS as exc:
+        cli.fail("propanom-generate", exc)
+        return cli.BAD_INPUT
     except KeyboardInterrupt:
         print("propanom-generate: interrupted; run the same command to resume", file=sys.stderr)
-        return 130
+        return cli.INTERRUPTED
     parallel.say_retries("propanom-generate", pool)
     print(f"{manifest['n_trials']} trials in {len(shard_paths(args.out))} bags under {args.out}")
     return 0

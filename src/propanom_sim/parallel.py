@@ -29,6 +29,8 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any
 
+from propanom_sim.errors import SchedulerError
+
 #: Distributions whose versions decide the bytes of a result: workers must match the caller.
 PINNED = ("propanom", "numpy", "numba", "scipy", "rosbags", "backports.zstd", "mcap")
 #: Modules the local pool's fork server imports once (the tasks' own, and what they import).
@@ -68,11 +70,6 @@ def preload(module: str) -> None:
     """
     if module not in PRELOAD:
         PRELOAD.append(module)
-
-
-class SchedulerError(RuntimeError):
-    """The cluster cannot run the work: unreachable, no workers, other package versions, or a
-    task that failed for reasons of its environment (or kept killing its workers)."""
 
 
 @dataclass(frozen=True)

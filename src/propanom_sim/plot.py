@@ -5,12 +5,11 @@ Usage: propanom-plot-trial --class ID --seed S --out FILE.png [--compare-nominal
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 import numpy as np
 
-from propanom_sim import catalog
+from propanom_sim import catalog, cli
 
 _PHASE_COLORS = ("#dfe9f5", "#f7e6cf", "#e3f2dc")
 
@@ -176,16 +175,9 @@ def _zoom_panel(ax, trial, nominal) -> None:
     ax.set_xlim(a, b)
 
 
-class _Parser(argparse.ArgumentParser):
-    """Argument errors as one line on stderr and exit status 2 (no usage dump)."""
-
-    def error(self, message: str):  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``propanom-plot-trial``; returns the exit status."""
-    parser = _Parser(prog="propanom-plot-trial", description=__doc__)
+    parser = cli.Parser(prog="propanom-plot-trial", description=__doc__)
     parser.add_argument("--class", dest="class_id", type=int, default=0, help="class id 0-24")
     parser.add_argument("--seed", type=int, default=0, help="trial seed (>= 0)")
     parser.add_argument("--out", required=True, help="output PNG path")
@@ -195,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
         help="overlay the fault-free run of the same seed (grey)",
     )
     args = parser.parse_args(argv)
-    try:
+
+    def body() -> int:
         from propanom_sim import sample_settings, simulate
 
         settings = sample_settings(args.class_id, args.seed)
@@ -203,11 +196,10 @@ def main(argv: list[str] | None = None) -> int:
         compare = args.compare_nominal and args.class_id != 0
         nominal = simulate(sample_settings(0, args.seed)) if compare else None
         plot_trial(trial, args.out, nominal)
-    except (ValueError, OSError) as exc:
-        print(f"propanom-plot-trial: error: {exc}", file=sys.stderr)
-        return 2
-    print(args.out)
-    return 0
+        print(args.out)
+        return 0
+
+    return cli.run_main("propanom-plot-trial", body)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,6 @@ them are), bag timestamps from the receive time, or from the node clock under
 
 from __future__ import annotations
 
-import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -22,7 +21,7 @@ from rosbags.interfaces import (
     QosReliability,
 )
 
-from propanom_sim import bagwriter, interfaces, rosnode
+from propanom_sim import bagwriter, cli, interfaces, rosnode
 
 
 def _offered_qos(info) -> Qos:
@@ -139,7 +138,7 @@ def record_main(argv: Sequence[str] | None = None) -> int:
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if argv is None else argv)
-    parser = argparse.ArgumentParser(prog="propanom-record", description=__doc__.split("\n")[0])
+    parser = cli.Parser(prog="propanom-record", description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, required=True, help="bag folder to create")
     parser.add_argument("--topics", nargs="+", help="topics to record (default: the project's)")
     parser.add_argument("--all", action="store_true", help="record every topic of the graph")
@@ -167,7 +166,7 @@ def record_main(argv: Sequence[str] | None = None) -> int:
 
 def recover_main(argv: Sequence[str] | None = None) -> int:
     """``propanom-bag-recover BAG``: rebuild a bag left by a killed recorder."""
-    parser = argparse.ArgumentParser(prog="propanom-bag-recover", description=recover_main.__doc__)
+    parser = cli.Parser(prog="propanom-bag-recover", description=recover_main.__doc__)
     parser.add_argument("bag", type=Path)
     args = parser.parse_args(argv)
     try:

@@ -11,7 +11,6 @@ the project's SensorFrame and TrialInfo (see :mod:`propanom_sim.channel_map`).
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import math
 import sys
@@ -24,11 +23,8 @@ from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from propanom_sim import bags, catalog, channel_map, flow, interfaces, rosnode, telemetry
-
-
-class ReplayError(ValueError):
-    """A bag or map that cannot be replayed; the message names what is wrong."""
+from propanom_sim import bags, catalog, channel_map, cli, flow, interfaces, rosnode, telemetry
+from propanom_sim.errors import ReplayError
 
 
 def _rclpy_qos(offers: Sequence[Any], fallback: interfaces.QosSpec):
@@ -358,7 +354,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if argv is None else argv)
-    parser = argparse.ArgumentParser(prog="propanom-replay", description=__doc__.split("\n")[0])
+    parser = cli.Parser(prog="propanom-replay", description=__doc__.split("\n")[0])
     parser.add_argument("bag", type=Path)
     parser.add_argument("--rate", type=float, default=1.0, help="1 = recorded speed, 0 = max")
     parser.add_argument("--loop", action="store_true")
