@@ -5,15 +5,15 @@
 Rows, measured in this run on this machine (the graph of bench_pipeline.py: sim -> detector
 -> classifier, the shipped model, no monitor, so the console's share of the work is the
 largest it gets):
-- the graph's maximum real-time factor (rate 0, zero drops) with the console node on its
-  executor (``propanom-pipeline --console``: page and Foxglove bridge) and a headless
-  Chromium showing the page, against the same graph without them, runs alternated so a
+- the graph's maximum real-time factor (rate 0, zero drops) with the console beside it
+  (``propanom-pipeline --console``: page and Foxglove bridge, in a process of its own) and a
+  headless Chromium showing the page, against the same graph without them, runs alternated so a
   change of load on the machine hits both; each factor is timed from the first sensor frame
   to the last classification of the first ``samples`` samples, the best of ``reps`` runs per
   side (the figure a quiet machine gives), and the median ratio of the pairs is said too;
   target: >= 95 % of the factor without;
-- the same with the console node alone (no browser), which tells the node's share from the
-  browser's (which shares this machine's two cores with the graph);
+- the same with the console process alone (no browser), which tells the console's share from
+  the browser's (both share this machine's two cores with the graph);
 - page update latency at 1x: in the page, the time a sample is drawn minus its sensor stamp
   (the sim stamps samples with the wall clock at 1x), read back from the page through
   selenium; target p99 <= 250 ms. Beside it, the graph's own sensor stamp to classification
@@ -58,8 +58,8 @@ def _browser():
 
 
 def _run(detector: Path, model: Path, rate: float, samples: int, driver=None, console_only=False):
-    """One graph run; with ``driver`` the console node is on the executor and the browser
-    shows its page (``console_only``: the node, no browser). Returns (real-time factor,
+    """One graph run; with ``driver`` the console runs beside the graph and the browser
+    shows its page (``console_only``: the console, no browser). Returns (real-time factor,
     result, page latencies in s or None)."""
     import time
 
@@ -84,9 +84,9 @@ def _run(detector: Path, model: Path, rate: float, samples: int, driver=None, co
         latency = None
         try:
             if console_only or driver is not None:
-                node = console.attach(p, port=0, foxglove_port=0)
+                page = console.attach(p, port=0, foxglove_port=0)
             if driver is not None:
-                driver.get(node.url)
+                driver.get(page.url)
                 deadline = time.monotonic() + 30
                 while not driver.execute_script("return window.__propanom.connected"):
                     if time.monotonic() > deadline:
@@ -159,7 +159,7 @@ def rows(quick: bool = True) -> list[Row]:
             share >= MIN_SHARE,
         ),
         row(
-            "the same, the console node alone (no browser): its share of the graph's executor",
+            "the same, the console process alone (no browser)",
             f"{max(node_only):.0f}x ({alone:.1%} of the factor without; runs "
             + ", ".join(f"{v:.0f}" for v in node_only)
             + ")",

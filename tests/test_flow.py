@@ -109,3 +109,73 @@ def test_sample_topics_are_read_keep_all_and_latched_ones_keep_last():
     assert interfaces.CLOCK.qos.subscription_profile().history == HistoryPolicy.KEEP_LAST
     # What a writer offers (and a bag records) stays keep-last.
     assert interfaces.SENSORS.qos.to_rclpy().history == HistoryPolicy.KEEP_LAST
+
+
+def test_dds_profile_is_used_unless_the_user_names_one(monkeypatch):
+    for name in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
+        monkeypatch.delenv(name, raising=False)
+    interfaces.use_dds_profile()
+    import os
+
+    assert os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(interfaces.DDS_PROFILE)
+    assert "<heartbeatPeriod>" in interfaces.DDS_PROFILE.read_text()
+    monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", "")
+    monkeypatch.setenv("FASTDDS_DEFAULT_PROFILES_FILE", "/their/profile.xml")
+    interfaces.use_dds_profile()
+    assert os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == ""
+
+
+READER = """
+import sys, time, rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from propanom_sim import interfaces
+ctx = Context()
+rclpy.init(context=ctx, domain_id=int(sys.argv[1]))
+node = rclpy.create_node("reader", context=ctx)
+topic = interfaces.SENSORS
+node.create_subscription(topic.msg_class(), topic.name, lambda m: None,
+                         topic.qos.subscription_profile(), raw=True)
+ex = SingleThreadedExecutor(context=ctx)
+ex.add_node(node)
+end = time.monotonic() + 60
+while time.monotonic() < end:
+    ex.spin_once(timeout_sec=0.1)
+"""
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(120)
+def test_a_reader_in_another_process_acknowledges_within_a_heartbeat(ros_context, tmp_path):
+    """With the shipped Fast DDS profile a reader in another process acknowledges a window
+    of samples in well under Fast DDS's default 3 s heartbeat (which paced rate-0 sources)."""
+    import subprocess
+    import sys
+    import time
+
+    from rclpy.duration import Duration
+
+    script = tmp_path / "reader.py"
+    script.write_text(READER)
+    reader = subprocess.Popen([sys.executable, str(script), str(ros_context.get_domain_id())])
+    node = __import__("rclpy").create_node("writer", context=ros_context)
+    try:
+        topic = interfaces.SENSORS
+        pub = node.create_publisher(topic.msg_class(), topic.name, topic.qos.to_rclpy())
+        deadline = time.monotonic() + 60
+        while pub.get_subscription_count() < 1:
+            assert time.monotonic() < deadline, "the reader never matched"
+            time.sleep(0.05)
+        time.sleep(0.5)
+        waits = []
+        for _ in range(4):
+            for _ in range(flow.DEFAULT_ACK_WINDOW):
+                pub.publish(topic.msg_class()())
+            start = time.monotonic()
+            assert pub.wait_for_all_acked(Duration(seconds=10.0))
+            waits.append(time.monotonic() - start)
+        assert max(waits) < 1.0, f"acknowledged after {waits} s (the 3 s default heartbeat?)"
+    finally:
+        node.destroy_node()
+        reader.kill()
+        reader.wait()

@@ -16,7 +16,7 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -276,11 +276,16 @@ class Pipeline:
         ]
         for node in self.nodes:
             self.executor.add_node(node)
+        self._closers: list[Callable[[], object]] = []
 
     def expect_subscriber(self) -> None:
-        """One more sensor subscriber in this process (a console) the source must wait for:
+        """One more sensor subscriber (a console beside the graph) the source must wait for:
         else one that matched first would stand in for a node that has not yet."""
         self.source.expect_subscribers(1)
+
+    def close_with(self, close: Callable[[], object]) -> None:
+        """Call ``close`` (a companion process's) when the pipeline closes, before its nodes."""
+        self._closers.append(close)
 
     @property
     def n_expected(self) -> int:
@@ -348,6 +353,8 @@ class Pipeline:
         )
 
     def close(self) -> None:
+        for close in self._closers:
+            close()
         if self.writer is not None:
             self.writer.close()
         for node in self.nodes:
@@ -557,7 +564,7 @@ def run_once(
     **kwargs,
 ) -> PipelineResult:
     """Run one trial through the graph in a private rclpy context (``--ros-args`` applied);
-    ``web_console``: with the console node (propanom_console) on the same executor."""
+    ``web_console``: with the web console (propanom_console) in a process beside it."""
     import rclpy
     from rclpy.context import Context
 
@@ -569,7 +576,7 @@ def run_once(
             if web_console:  # prints the page's URL
                 from propanom_console.node import attach
 
-                attach(pipeline)
+                attach(pipeline, ros_args or ())
             if view:
                 with ConsoleView() as console:
                     return pipeline.run(timeout_s, view=console)

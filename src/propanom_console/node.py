@@ -2,12 +2,14 @@
 
 The node subscribes the graph's topics with ``raw=True`` and hands each message's CDR bytes to
 the console model (one append) and to the Foxglove bridge (one call into foxglove-sdk, skipped
-while no Foxglove client subscribes): a subscription callback does nothing else, so the
-console costs the executor it shares (``propanom-pipeline --console``) next to nothing.
+while no Foxglove client subscribes): a subscription callback does nothing else. Its
+subscriptions are keep-last: a console that falls behind skips samples itself and never
+holds a source back.
+``propanom-pipeline --console`` runs it as a process of its own beside the graph
+(:class:`ConsoleProcess`), so that none of it runs on the graph's executor or interpreter.
 Decoding, the page's rows and every WebSocket live on the web server's own thread and event
-loop (:mod:`propanom_console.server`). Its subscriptions are keep-last: a console that falls
-behind skips samples itself and never holds a source back (the graph's readers are keep-all,
-docs/graph.md "Start order and flow control").
+loop (:mod:`propanom_console.server`). (The graph's own readers are reliable and keep-all,
+docs/graph.md "Start order and flow control".)
 
 ``propanom-console --bag BAG`` serves a recorded bag after the fact (no ROS graph): the whole
 run at once, with the page's timeline to scrub through it.
@@ -16,7 +18,10 @@ run at once, with the page's timeline to scrub through it.
 from __future__ import annotations
 
 import argparse
+import os
+import queue
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -192,20 +197,124 @@ class ConsoleNode(Node):
         super().destroy_node()
 
 
-def attach(pipeline: Any, **parameters: Any) -> ConsoleNode:
-    """Add a console node to a :class:`propanom_classify.pipeline.Pipeline`'s executor
-    (``propanom-pipeline --console``) and print where the page is."""
-    from rclpy.parameter import Parameter
+class ConsoleProcess:
+    """``propanom-console`` in a process of its own beside a one-process graph
+    (``propanom-pipeline --console``).
 
-    node = ConsoleNode(
-        context=pipeline.context,
-        parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()],
-    )
+    Its decoding, page rows and WebSockets then hold neither the graph's executor nor its
+    interpreter lock: the graph pays one more DDS reader per topic and nothing else (docs/
+    graph.md "Live view", measured by bench/bench_console.py). It joins the graph's ROS
+    domain; the ``--ros-args`` sections of ``ros_args`` (the graph's command line) and
+    ``parameters`` set its parameters.
+    Starting waits (``start_timeout_s``) until the child has said where the page is; its
+    later output goes on to this process's stderr.
+    """
+
+    def __init__(
+        self,
+        domain_id: int,
+        ros_args: Sequence[str] = (),
+        start_timeout_s: float = 60.0,
+        **parameters: Any,
+    ) -> None:
+        args = [sys.executable, "-m", "propanom_console.node", *ros_sections(ros_args)]
+        args.append("--ros-args")
+        for name, value in parameters.items():
+            value = str(value).lower() if isinstance(value, bool) else value
+            args += ["-p", f"{name}:={value}"]
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED="1")
+        self.url: str | None = None
+        self.foxglove_url: str | None = None
+        self.errors: list[str] = []
+        self._lines: queue.Queue[str | None] = queue.Queue()
+        self._process = subprocess.Popen(
+            args, env=env, stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        )
+        self._reader = threading.Thread(target=self._read, name="console-stderr", daemon=True)
+        self._reader.start()
+        try:
+            self._wait_started(start_timeout_s, foxglove=parameters.get("foxglove", True))
+        except BaseException:
+            self.close()
+            raise
+
+    def _read(self) -> None:
+        assert self._process.stderr is not None
+        for line in self._process.stderr:
+            self._lines.put(line)
+        self._lines.put(None)
+
+    def _wait_started(self, timeout_s: float, foxglove: bool) -> None:
+        """Read the child's start lines (:func:`say`) until the page's URL or an error, and
+        the Foxglove bridge's URL where one was asked for; forward what it prints."""
+        deadline = time.monotonic() + timeout_s
+        while self.url is None or (foxglove and self.foxglove_url is None and not self.errors):
+            try:
+                line = self._lines.get(timeout=max(deadline - time.monotonic(), 0.0))
+            except queue.Empty:
+                raise TimeoutError(f"propanom-console did not start in {timeout_s:.0f} s") from None
+            if line is None:
+                code = self._process.wait()
+                raise RuntimeError(f"propanom-console exited ({code}) before serving the page")
+            print(line, end="", file=sys.stderr, flush=True)
+            if line.startswith("console: http"):
+                self.url = line.split(" ", 1)[1].strip()
+            elif line.startswith("foxglove: "):
+                self.foxglove_url = line.split(" ", 1)[1].strip()
+            elif line.startswith("console: error: "):
+                self.errors.append(line.split(": ", 2)[2].strip())
+                if self.url is None:
+                    break
+        threading.Thread(target=self._forward, name="console-log", daemon=True).start()
+
+    def _forward(self) -> None:
+        while (line := self._lines.get()) is not None:
+            print(line, end="", file=sys.stderr, flush=True)
+
+    @property
+    def running(self) -> bool:
+        return self._process.poll() is None
+
+    def close(self, timeout_s: float = 10.0) -> int:
+        """Stop the child as Ctrl-C does (SIGINT), then SIGKILL past ``timeout_s``; its exit
+        status."""
+        if self._process.poll() is None:
+            self._process.send_signal(signal.SIGINT)
+            try:
+                self._process.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self._process.kill()
+                self._process.wait()
+        self._reader.join(timeout=2.0)
+        if not self._reader.is_alive() and self._process.stderr is not None:
+            self._process.stderr.close()
+        return self._process.returncode
+
+
+def ros_sections(argv: Sequence[str]) -> list[str]:
+    """The ``--ros-args ... [--]`` sections of a command line, without the rest."""
+    out: list[str] = []
+    inside = False
+    for arg in argv:
+        if arg == "--ros-args":
+            inside = True
+        elif arg == "--" and inside:
+            inside = False
+        elif not inside:
+            continue
+        out.append(arg)
+    if inside:
+        out.append("--")
+    return out
+
+
+def attach(pipeline: Any, ros_args: Sequence[str] = (), **parameters: Any) -> ConsoleProcess:
+    """Start a console process beside a :class:`propanom_classify.pipeline.Pipeline`, on its
+    ROS domain, which the graph's source waits for and which closes with the pipeline."""
+    process = ConsoleProcess(pipeline.context.get_domain_id(), ros_args, **parameters)
     pipeline.expect_subscriber()
-    pipeline.executor.add_node(node)
-    pipeline.nodes.insert(0, node)
-    say(node)
-    return node
+    pipeline.close_with(process.close)
+    return process
 
 
 def say(node: ConsoleNode) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import importlib
+import os
 import sys
 from dataclasses import dataclass
 from enum import StrEnum
@@ -25,6 +26,26 @@ if TYPE_CHECKING:
     from rosbags.typesys.store import Typestore
 
 MSG_PACKAGE = "propanom_msgs"
+
+#: The Fast DDS profile of the graph's writers (rmw_fastrtps_cpp, Jazzy's default RMW): a
+#: 5 ms heartbeat instead of Fast DDS's 3 s. A reliable reader in another process
+#: acknowledges a sample only when the writer's heartbeat asks, so with the default a rate-0
+#: source (flow.AckFlow, a window of 256 samples) went at most 256 samples per 3 s, about 40x
+#: real time, through any graph of separate processes (docs/graph.md "Start order and flow
+#: control"). Readers in the writer's own process are acknowledged at once either way.
+DDS_PROFILE = Path(__file__).with_name("fastdds_profile.xml")
+_DDS_PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+def use_dds_profile() -> None:
+    """Point Fast DDS at :data:`DDS_PROFILE` unless the user names a profile file of their
+    own. It takes effect for the process's first DDS participant (``rclpy.init``), so it runs
+    when this module is imported, which every node and tool does before it initialises ROS."""
+    if not any(os.environ.get(name) for name in _DDS_PROFILE_VARIABLES):
+        os.environ[_DDS_PROFILE_VARIABLES[0]] = str(DDS_PROFILE)
+
+
+use_dds_profile()
 
 #: The message types of propanom_msgs, dependencies first.
 MSG_TYPES: tuple[str, ...] = (
