@@ -553,17 +553,118 @@ def check_config(cfg: TrainConfig) -> TrainConfig:
     return cfg
 
 
+@dataclass
+class _Run:
+    """What one training run works with, set up once (:func:`_set_up`)."""
+
+    cfg: TrainConfig
+    ranks: Ranks
+    device_kind: str  # "cpu" or "cuda"
+    device: Any  # this rank's device
+    ds: Dataset
+    labels: np.ndarray
+    inputs: Any  # the dataset's input arrays (ds.inputs)
+    train_idx: np.ndarray
+    val_idx: np.ndarray
+    scheme: WindowScheme
+    sampler: WindowSampler | None  # None: the trials sampler
+    n_windows: int  # windows per epoch (windows sampler)
+    fingerprint: str
+    paths: tuple[Path, Path, Path]  # model, checkpoint, log
+
+    @property
+    def bf16(self) -> bool:
+        return self.cfg.precision == "bf16"
+
+    @property
+    def main_rank(self) -> bool:
+        """The one process that prints and writes files."""
+        return self.ranks.is_main
+
+
+@dataclass
+class _Progress:
+    """Where training stands between epochs (what a checkpoint saves and resume restores)."""
+
+    start_epoch: int = 1
+    bad_epochs: int = 0
+    elapsed: float = 0.0
+    best_state: dict[str, torch.Tensor] | None = None
+    best_criterion: float = float("inf")
+
+
 def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
+    run = _set_up(cfg, ranks)
+    cfg = run.cfg
+    torch.manual_seed(cfg.seed)
+    net = _build_net(run)
+    net.to(run.device)
+    optim = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    weight = _loss_weights(run)
+    model_path, ckpt_path, log_path = run.paths
+    res = TrainResult(
+        model_path=model_path,
+        checkpoint_path=ckpt_path,
+        log_path=log_path,
+        rank=ranks.rank,
+        world_size=ranks.world_size,
+    )
+    progress = _resume(run, net, optim, res) if cfg.resume else _Progress()
+    model = _parallel(run, net)
+    header_extra = _header_extra(run)
+    for epoch in range(progress.start_epoch, cfg.epochs + 1):
+        row = _epoch(run, epoch, net, model, optim, weight)
+        progress.elapsed += row["seconds"]
+        res.history.append(row)
+        if run.main_rank:
+            _write_log(log_path, res.history)
+        val_loss, val_f1 = row["val_loss"], row["val_macro_f1"]
+        criterion = val_loss if cfg.select == "val-loss" else -val_f1  # lower is better
+        improved = criterion < progress.best_criterion
+        if improved:
+            progress.best_criterion = criterion
+            res.best_val_loss, res.best_epoch, progress.bad_epochs = val_loss, epoch, 0
+            progress.best_state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
+            metrics = {
+                "best_epoch": epoch,
+                "train_loss": row["train_loss"],
+                "val_loss": val_loss,
+                "val_macro_f1": val_f1,
+            }
+            header_extra["training"]["seconds"] = progress.elapsed
+            if run.main_rank:
+                header = build_header(net, run.scheme, metrics=metrics, **header_extra)
+                save_model(model_path, net, header)
+        else:
+            progress.bad_epochs += 1
+        if cfg.progress and run.main_rank:
+            mark = " *" if improved else ""
+            print(
+                f"epoch {epoch}: train {row['train_loss']:.4f}  val {val_loss:.4f}  "
+                f"macroF1 {val_f1:.3f}  {row['seconds']:.1f}s  "
+                f"{row['samples_per_s']:.0f} samples/s{mark}",
+                file=sys.stderr,
+            )
+        if run.main_rank:
+            _save_checkpoint(ckpt_path, _checkpoint(run, epoch, net, optim, res, progress))
+        if progress.bad_epochs >= cfg.patience:
+            res.stopped_early = True
+            break
+        if cfg.max_minutes is not None and progress.elapsed >= 60.0 * cfg.max_minutes:
+            res.stopped_on_budget = True
+            break
+    res.final_state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
+    return res
+
+
+def _set_up(cfg: TrainConfig, ranks: Ranks) -> _Run:
+    """The device, the data, the trials and the sampler of a run (no torch RNG drawn)."""
     device = setup_torch(cfg.device, ranks.threads(cfg.threads))
     cfg = replace(cfg, precision=resolve_precision(cfg.precision, device))
-    device_kind, device = device, ranks.device(device)
-    bf16 = cfg.precision == "bf16"
-    main_rank = ranks.is_main  # the one process that prints and writes files
     ds = Dataset.open(cfg.dataset)
     labels = ds.labels(cfg.labels)
     inputs = ds.inputs(cfg.inputs)  # DatasetError for sensors+valves without valve features
     train_idx, val_idx = select_trials(ds, cfg.max_trials, cfg.seed)
-    scheme = WindowScheme(cfg.window, cfg.stride, cfg.score_first)
     sampler: WindowSampler | None = None
     n_windows = 0
     if cfg.sampler == "windows":
@@ -581,12 +682,30 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
         n_windows = cfg.windows_per_epoch or max(
             1, round(len(train_idx) * ds.n_samples / cfg.scored)
         )
-    model_path, ckpt_path, log_path = run_paths(cfg.out)
-    fingerprint = ds.fingerprint(cfg.labels)
-    if main_rank:
-        model_path.parent.mkdir(parents=True, exist_ok=True)
+    run = _Run(
+        cfg=cfg,
+        ranks=ranks,
+        device_kind=device,
+        device=ranks.device(device),
+        ds=ds,
+        labels=labels,
+        inputs=inputs,
+        train_idx=train_idx,
+        val_idx=val_idx,
+        scheme=WindowScheme(cfg.window, cfg.stride, cfg.score_first),
+        sampler=sampler,
+        n_windows=n_windows,
+        fingerprint=ds.fingerprint(cfg.labels),
+        paths=run_paths(cfg.out),
+    )
+    if run.main_rank:
+        run.paths[0].parent.mkdir(parents=True, exist_ok=True)
+    return run
 
-    torch.manual_seed(cfg.seed)
+
+def _build_net(run: _Run) -> LSTMNet:
+    """The network (its initial weights from the torch seed) with its input normalization."""
+    cfg, ds, inputs, train_idx = run.cfg, run.ds, run.inputs, run.train_idx
     n_inputs = len(inputs.names)
     if cfg.normalization == "per-sample":
         net = LSTMNet(n_inputs, cfg.hidden, N_CLASSES, norm_samples=ds.n_samples)
@@ -599,233 +718,246 @@ def _train(cfg: TrainConfig, ranks: Ranks) -> TrainResult:
         raise TrainingError(
             f"normalization must be per-sample or per-channel, got {cfg.normalization!r}"
         )
-    net.to(device)
-    optim = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    if sampler is None:
-        weight = class_weights(labels, train_idx, cfg.class_weights)
+    return net
+
+
+@dataclass
+class _Weights:
+    """The class weights of the loss, on the device and as numpy (None: unweighted)."""
+
+    tensor: torch.Tensor | None
+    array: np.ndarray | None
+
+
+def _loss_weights(run: _Run) -> _Weights:
+    cfg = run.cfg
+    if run.sampler is None:
+        weight = class_weights(run.labels, run.train_idx, cfg.class_weights)
     else:
-        weight = window_class_weights(labels, sampler, n_windows, cfg.seed, cfg.class_weights)
-    weight_np = None if weight is None else weight.numpy()
-    if weight is not None:
-        weight = weight.to(device)
-    res = TrainResult(
-        model_path=model_path,
-        checkpoint_path=ckpt_path,
-        log_path=log_path,
-        rank=ranks.rank,
-        world_size=ranks.world_size,
-    )
-    start_epoch, bad_epochs, elapsed = 1, 0, 0.0
-    best_state: dict[str, torch.Tensor] | None = None
-    best_criterion = float("inf")
-
-    if cfg.resume:  # every rank reads rank 0's checkpoint (one file system)
-        if not ckpt_path.is_file():
-            raise TrainingError(f"resume: no checkpoint at {ckpt_path}")
-        ck = torch.load(ckpt_path, map_location=device, weights_only=True)
-        if ck.get("format") != CKPT_FORMAT:
-            raise TrainingError(f"{ckpt_path}: not a training checkpoint")
-        saved = json.loads(ck["identity"])
-        if saved != cfg.identity() or ck["fingerprint"] != fingerprint:
-            raise TrainingError(f"{ckpt_path}: was made with other settings or data; cannot resume")
-        net.load_state_dict(ck["net"])
-        optim.load_state_dict(ck["optim"])
-        torch.set_rng_state(ck["torch_rng"].cpu())
-        best_state = ck["best_state"]
-        res.history = json.loads(ck["history"])
-        res.best_epoch, res.best_val_loss = int(ck["best_epoch"]), float(ck["best_val_loss"])
-        best_criterion = float(ck.get("best_criterion", res.best_val_loss))
-        bad_epochs, elapsed = int(ck["bad_epochs"]), float(ck["elapsed"])
-        start_epoch = int(ck["epoch"]) + 1
-        if bad_epochs >= cfg.patience:
-            res.stopped_early = True
-            start_epoch = cfg.epochs + 1
-
-    model: torch.nn.Module = net
-    if ranks.distributed:
-        # DDP broadcasts rank 0's parameters and buffers here; the buffers (normalization)
-        # never change afterwards, so they are not re-broadcast at every forward.
-        model = torch.nn.parallel.DistributedDataParallel(
-            _ScoredLogits(net, scheme),
-            device_ids=[ranks.local_rank] if device_kind == "cuda" else None,
-            forward_sync_buffers=False,
+        weight = window_class_weights(
+            run.labels, run.sampler, run.n_windows, cfg.seed, cfg.class_weights
         )
-        ranks.check_same(net)
+    if weight is None:
+        return _Weights(None, None)
+    return _Weights(weight.to(run.device), weight.numpy())
 
-    header_extra = {
+
+def _resume(run: _Run, net: LSTMNet, optim: Any, res: TrainResult) -> _Progress:
+    """Restore ``net``, ``optim``, the torch RNG and ``res`` from the run's checkpoint.
+
+    Every rank reads rank 0's checkpoint (one file system); it must be of these settings
+    and data.
+    """
+    cfg, ckpt_path = run.cfg, run.paths[1]
+    if not ckpt_path.is_file():
+        raise TrainingError(f"resume: no checkpoint at {ckpt_path}")
+    ck = torch.load(ckpt_path, map_location=run.device, weights_only=True)
+    if ck.get("format") != CKPT_FORMAT:
+        raise TrainingError(f"{ckpt_path}: not a training checkpoint")
+    saved = json.loads(ck["identity"])
+    if saved != cfg.identity() or ck["fingerprint"] != run.fingerprint:
+        raise TrainingError(f"{ckpt_path}: was made with other settings or data; cannot resume")
+    net.load_state_dict(ck["net"])
+    optim.load_state_dict(ck["optim"])
+    torch.set_rng_state(ck["torch_rng"].cpu())
+    res.history = json.loads(ck["history"])
+    res.best_epoch, res.best_val_loss = int(ck["best_epoch"]), float(ck["best_val_loss"])
+    progress = _Progress(
+        start_epoch=int(ck["epoch"]) + 1,
+        bad_epochs=int(ck["bad_epochs"]),
+        elapsed=float(ck["elapsed"]),
+        best_state=ck["best_state"],
+        best_criterion=float(ck.get("best_criterion", res.best_val_loss)),
+    )
+    if progress.bad_epochs >= cfg.patience:
+        res.stopped_early = True
+        progress.start_epoch = cfg.epochs + 1
+    return progress
+
+
+def _parallel(run: _Run, net: LSTMNet) -> torch.nn.Module:
+    """``net`` as the ranks train it: itself, or under torchrun wrapped in DDP."""
+    ranks = run.ranks
+    if not ranks.distributed:
+        return net
+    # DDP broadcasts rank 0's parameters and buffers here; the buffers (normalization)
+    # never change afterwards, so they are not re-broadcast at every forward.
+    model = torch.nn.parallel.DistributedDataParallel(
+        _ScoredLogits(net, run.scheme),
+        device_ids=[ranks.local_rank] if run.device_kind == "cuda" else None,
+        forward_sync_buffers=False,
+    )
+    ranks.check_same(net)
+    return model
+
+
+def _header_extra(run: _Run) -> dict[str, Any]:
+    """What the model file's header records of the training (beside the net's own)."""
+    cfg, ds = run.cfg, run.ds
+    header_extra: dict[str, Any] = {
         "training": {
             "dataset": str(Path(cfg.dataset).resolve()),
-            "fingerprint": fingerprint,
+            "fingerprint": run.fingerprint,
             "labels": cfg.labels,
-            "n_train_trials": len(train_idx),
-            "n_val_trials": len(val_idx),
+            "n_train_trials": len(run.train_idx),
+            "n_val_trials": len(run.val_idx),
             "split_seed": ds.split_info.get("seed"),
             "config": cfg.identity()
-            | {"epochs": cfg.epochs, "patience": cfg.patience, "device": device_kind},
+            | {"epochs": cfg.epochs, "patience": cfg.patience, "device": run.device_kind},
         },
         "command": cfg.command,
     }
+    if run.ranks.distributed:
+        header_extra["training"]["world_size"] = run.ranks.world_size
+    header_extra["inputs"] = list(run.inputs.names)
+    return header_extra
+
+
+def _epoch(
+    run: _Run,
+    epoch: int,
+    net: LSTMNet,
+    model: torch.nn.Module,
+    optim: Any,
+    weight: _Weights,
+) -> dict[str, float]:
+    """One epoch: the optimizer steps over its batches, then validation; its log row."""
+    cfg, ranks, device = run.cfg, run.ranks, run.device
+    model.train()
+    t0 = time.perf_counter()
+    tot, n_scored = 0.0, 0
+    tot_share = torch.zeros((), dtype=torch.float64, device=device)
+    rng = np.random.default_rng([cfg.seed, epoch])
+    if run.sampler is None:
+        batches = _batches(run.train_idx, cfg.batch_size, rng)
+    else:
+        drawn = run.sampler.draw(run.n_windows, rng)
+        batches = list(range(0, run.n_windows, cfg.batch_size))
+    bar = tqdm(
+        batches,
+        desc=f"epoch {epoch}/{cfg.epochs}",
+        leave=False,
+        disable=not (cfg.progress and run.main_rank),
+        dynamic_ncols=True,
+    )
+    for idx in bar:
+        if run.sampler is not None:
+            batch = drawn[idx : idx + cfg.batch_size].sorted()  # memmap reads go forward
+            loss, value, n = _window_batch_loss(run, net, model, batch, weight)
+        else:
+            loss, value, n = _trial_batch_loss(run, net, model, idx, weight)
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
+        n_scored += n
+        if value is None:
+            tot += loss.item() * n
+            bar.set_postfix(loss=f"{tot / n_scored:.4f}")
+        else:  # the ranks' shares, reduced after the epoch
+            tot_share = tot_share + value * n
     if ranks.distributed:
-        header_extra["training"]["world_size"] = ranks.world_size
-    header_extra["inputs"] = list(inputs.names)
-    val_batch = cfg.batch_size if sampler is None else DEFAULT_BATCH["trials"]
-    for epoch in range(start_epoch, cfg.epochs + 1):
-        model.train()
-        t0 = time.perf_counter()
-        tot, n_scored = 0.0, 0
-        tot_share = torch.zeros((), dtype=torch.float64, device=device)
-        rng = np.random.default_rng([cfg.seed, epoch])
-        if sampler is None:
-            batches = _batches(train_idx, cfg.batch_size, rng)
-        else:
-            drawn = sampler.draw(n_windows, rng)
-            batches = list(range(0, n_windows, cfg.batch_size))
-        bar = tqdm(
-            batches,
-            desc=f"epoch {epoch}/{cfg.epochs}",
-            leave=False,
-            disable=not (cfg.progress and main_rank),
-            dynamic_ncols=True,
+        (tot,) = ranks.sum([float(tot_share)])
+    train_s = time.perf_counter() - t0
+    val_loss, val_f1 = validate(
+        net,
+        run.ds,
+        run.labels,
+        run.val_idx,
+        run.scheme,
+        batch_size=cfg.batch_size if run.sampler is None else DEFAULT_BATCH["trials"],
+        device=device,
+        bf16=run.bf16,
+        weight=weight.tensor,
+        ranks=ranks,
+        inputs=run.inputs,
+    )
+    seconds = time.perf_counter() - t0
+    if ranks.distributed:  # rank 0's numbers everywhere: identical history and decisions
+        tot, val_loss, val_f1, seconds, train_s = ranks.from_main(
+            [tot, val_loss, val_f1, seconds, train_s]
         )
-        for idx in bar:
-            if sampler is not None:
-                wb = drawn[idx : idx + cfg.batch_size].sorted()  # memmap reads go forward
-                if ranks.distributed:
-                    loss, value, n = window_shard_loss(
-                        model,
-                        inputs,
-                        labels,
-                        wb,
-                        cfg.window,
-                        ranks,
-                        device=device,
-                        bf16=bf16,
-                        weight=weight,
-                        weight_np=weight_np,
-                    )
-                else:
-                    x, y, st_t = load_windows(inputs, labels, wb, cfg.window, device)
-                    loss, n = window_loss(net, x, y, st_t, bf16=bf16, weight=weight)
-                    value = None
-            elif ranks.distributed:
-                normalizer, n = batch_normalizer(labels, idx, scheme, weight_np)
-                loss, value = shard_loss(
-                    model,
-                    ds,
-                    labels,
-                    idx,
-                    scheme,
-                    ranks,
-                    normalizer=normalizer,
-                    device=device,
-                    bf16=bf16,
-                    weight=weight,
-                    inputs=inputs,
-                )
-            else:
-                x, y = _load(inputs, labels, idx, device)
-                loss, n = scored_loss(net, x, y, scheme, bf16=bf16, weight=weight)
-                value = None
-            optim.zero_grad(set_to_none=True)
-            loss.backward()
-            optim.step()
-            n_scored += n
-            if value is None:
-                tot += loss.item() * n
-                bar.set_postfix(loss=f"{tot / n_scored:.4f}")
-            else:  # the ranks' shares, reduced after the epoch
-                tot_share = tot_share + value * n
-        if ranks.distributed:
-            (tot,) = ranks.sum([float(tot_share)])
-        train_s = time.perf_counter() - t0
-        val_loss, val_f1 = validate(
-            net,
-            ds,
-            labels,
-            val_idx,
-            scheme,
-            batch_size=val_batch,
-            device=device,
-            bf16=bf16,
-            weight=weight,
-            ranks=ranks,
-            inputs=inputs,
+        ranks.check_same(net)
+    return {
+        "epoch": epoch,
+        "train_loss": tot / n_scored,
+        "val_loss": val_loss,
+        "val_macro_f1": val_f1,
+        "seconds": seconds,
+        "samples_per_s": n_scored / train_s,
+        "lr": cfg.lr,
+    }
+
+
+def _window_batch_loss(
+    run: _Run, net: LSTMNet, model: torch.nn.Module, batch: WindowDraw, weight: _Weights
+) -> tuple[torch.Tensor, torch.Tensor | None, int]:
+    """(loss to step on, this rank's share of the batch loss or None, scored samples)."""
+    if run.ranks.distributed:
+        return window_shard_loss(
+            model,
+            run.inputs,
+            run.labels,
+            batch,
+            run.cfg.window,
+            run.ranks,
+            device=run.device,
+            bf16=run.bf16,
+            weight=weight.tensor,
+            weight_np=weight.array,
         )
-        seconds = time.perf_counter() - t0
-        if ranks.distributed:  # rank 0's numbers everywhere: identical history and decisions
-            tot, val_loss, val_f1, seconds, train_s = ranks.from_main(
-                [tot, val_loss, val_f1, seconds, train_s]
-            )
-            ranks.check_same(net)
-        elapsed += seconds
-        row = {
-            "epoch": epoch,
-            "train_loss": tot / n_scored,
-            "val_loss": val_loss,
-            "val_macro_f1": val_f1,
-            "seconds": seconds,
-            "samples_per_s": n_scored / train_s,
-            "lr": cfg.lr,
-        }
-        res.history.append(row)
-        if main_rank:
-            _write_log(log_path, res.history)
-        criterion = val_loss if cfg.select == "val-loss" else -val_f1  # lower is better
-        improved = criterion < best_criterion
-        if improved:
-            best_criterion = criterion
-            res.best_val_loss, res.best_epoch, bad_epochs = val_loss, epoch, 0
-            best_state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
-            metrics = {
-                "best_epoch": epoch,
-                "train_loss": row["train_loss"],
-                "val_loss": val_loss,
-                "val_macro_f1": val_f1,
-            }
-            header_extra["training"]["seconds"] = elapsed
-            if main_rank:
-                save_model(
-                    model_path, net, build_header(net, scheme, metrics=metrics, **header_extra)
-                )
-        else:
-            bad_epochs += 1
-        if cfg.progress and main_rank:
-            mark = " *" if improved else ""
-            print(
-                f"epoch {epoch}: train {row['train_loss']:.4f}  val {val_loss:.4f}  "
-                f"macroF1 {val_f1:.3f}  {seconds:.1f}s  {row['samples_per_s']:.0f} samples/s{mark}",
-                file=sys.stderr,
-            )
-        if main_rank:
-            _save_checkpoint(
-                ckpt_path,
-                {
-                    "format": CKPT_FORMAT,
-                    "identity": json.dumps(cfg.identity()),
-                    "fingerprint": fingerprint,
-                    "epoch": epoch,
-                    "net": net.state_dict(),
-                    "optim": optim.state_dict(),
-                    "torch_rng": torch.get_rng_state(),
-                    "best_state": best_state,
-                    "best_epoch": res.best_epoch,
-                    "best_val_loss": res.best_val_loss,
-                    **({"best_criterion": best_criterion} if cfg.select != "val-loss" else {}),
-                    "bad_epochs": bad_epochs,
-                    "elapsed": elapsed,
-                    "history": json.dumps(res.history),
-                }
-                # Information only: resuming with another world size is allowed (docs).
-                | ({"world_size": ranks.world_size} if ranks.distributed else {}),
-            )
-        if bad_epochs >= cfg.patience:
-            res.stopped_early = True
-            break
-        if cfg.max_minutes is not None and elapsed >= 60.0 * cfg.max_minutes:
-            res.stopped_on_budget = True
-            break
-    res.final_state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
-    return res
+    x, y, st_t = load_windows(run.inputs, run.labels, batch, run.cfg.window, run.device)
+    loss, n = window_loss(net, x, y, st_t, bf16=run.bf16, weight=weight.tensor)
+    return loss, None, n
+
+
+def _trial_batch_loss(
+    run: _Run, net: LSTMNet, model: torch.nn.Module, idx: np.ndarray, weight: _Weights
+) -> tuple[torch.Tensor, torch.Tensor | None, int]:
+    """(loss to step on, this rank's share of the batch loss or None, scored samples)."""
+    if run.ranks.distributed:
+        normalizer, n = batch_normalizer(run.labels, idx, run.scheme, weight.array)
+        loss, value = shard_loss(
+            model,
+            run.ds,
+            run.labels,
+            idx,
+            run.scheme,
+            run.ranks,
+            normalizer=normalizer,
+            device=run.device,
+            bf16=run.bf16,
+            weight=weight.tensor,
+            inputs=run.inputs,
+        )
+        return loss, value, n
+    x, y = _load(run.inputs, run.labels, idx, run.device)
+    loss, n = scored_loss(net, x, y, run.scheme, bf16=run.bf16, weight=weight.tensor)
+    return loss, None, n
+
+
+def _checkpoint(
+    run: _Run, epoch: int, net: LSTMNet, optim: Any, res: TrainResult, progress: _Progress
+) -> dict[str, Any]:
+    """What a checkpoint after ``epoch`` holds: enough to resume bit for bit."""
+    cfg = run.cfg
+    return {
+        "format": CKPT_FORMAT,
+        "identity": json.dumps(cfg.identity()),
+        "fingerprint": run.fingerprint,
+        "epoch": epoch,
+        "net": net.state_dict(),
+        "optim": optim.state_dict(),
+        "torch_rng": torch.get_rng_state(),
+        "best_state": progress.best_state,
+        "best_epoch": res.best_epoch,
+        "best_val_loss": res.best_val_loss,
+        **({"best_criterion": progress.best_criterion} if cfg.select != "val-loss" else {}),
+        "bad_epochs": progress.bad_epochs,
+        "elapsed": progress.elapsed,
+        "history": json.dumps(res.history),
+    } | (  # information only: resuming with another world size is allowed (docs)
+        {"world_size": run.ranks.world_size} if run.ranks.distributed else {}
+    )
 
 
 def _save_checkpoint(path: Path, content: dict[str, Any]) -> None:
