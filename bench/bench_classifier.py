@@ -26,7 +26,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -34,10 +36,12 @@ import torch.nn.functional as F
 
 from _table import Row, add_arguments, emit, row
 from propanom_classify.model import Classifier, LSTMNet, channel_stats
-from propanom_classify.synthetic import synthetic_trial
 from propanom_classify.train import scored_loss
 from propanom_classify.windows import WindowScheme
 from propanom_sim.catalog import N_CLASSES, N_SAMPLES, SAMPLE_PERIOD
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # test support
+from synthetic import synthetic_trial
 
 
 def _batch(n: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -27,8 +27,10 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -37,9 +39,11 @@ from _table import Row, add_arguments, emit, row
 from propanom_classify import train
 from propanom_classify.dataset import Dataset
 from propanom_classify.model import LSTMNet, sample_stats
-from propanom_classify.synthetic import write_synthetic_dataset
 from propanom_classify.windows import WindowSampler, WindowScheme
 from propanom_sim.catalog import N_SAMPLES, NOMINAL
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # test support
+from synthetic import write_synthetic_dataset
 
 
 def _net(ds: Dataset) -> LSTMNet:

@@ -13,8 +13,8 @@ from propanom_classify.dataset import (
     DatasetWriter,
     stratified_split,
 )
-from propanom_classify.synthetic import synthetic_trial, write_synthetic_dataset
 from propanom_sim.catalog import CHANNELS, N_CLASSES
+from synthetic import synthetic_trial, write_synthetic_dataset
 
 T = 120
 

@@ -9,9 +9,9 @@ import torch
 from propanom_classify import load_model
 from propanom_classify.model import Classifier, LSTMNet, channel_stats
 from propanom_classify.modelfile import ModelFileError, build_header, read_header, save_model
-from propanom_classify.synthetic import synthetic_trial
 from propanom_classify.windows import WindowScheme
 from propanom_sim.catalog import CLASSES, N_CLASSES
+from synthetic import synthetic_trial
 
 torch.set_num_threads(1)
 T = 260

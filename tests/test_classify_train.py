@@ -11,8 +11,8 @@ import torch
 
 from propanom_classify import evaluate, train
 from propanom_classify.modelfile import load_model, read_header
-from propanom_classify.synthetic import write_synthetic_dataset
 from propanom_classify.train import LOG_FIELDS, TrainConfig, run_paths
+from synthetic import write_synthetic_dataset
 
 torch.set_num_threads(1)
 

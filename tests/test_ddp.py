@@ -25,8 +25,8 @@ import torch
 from propanom_classify import train
 from propanom_classify.distributed import Ranks
 from propanom_classify.modelfile import read_header
-from propanom_classify.synthetic import write_synthetic_dataset
 from propanom_classify.train import TrainConfig, run_paths
+from synthetic import write_synthetic_dataset
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 

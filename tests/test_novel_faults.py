@@ -400,7 +400,7 @@ def test_training_entry_points_refuse_novel_ids(tmp_path):
 def test_training_refuses_a_dataset_holding_a_novel_trial(tmp_path):
     from propanom_classify import train
     from propanom_classify.dataset import Dataset, DatasetError
-    from propanom_classify.synthetic import write_synthetic_dataset
+    from synthetic import write_synthetic_dataset
 
     path = tmp_path / "tiny"
     write_synthetic_dataset(path, trials_per_class=2, n_samples=40, classes=(0, 2))

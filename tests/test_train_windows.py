@@ -12,9 +12,9 @@ from propanom_classify import train
 from propanom_classify.dataset import DatasetWriter
 from propanom_classify.model import LSTMNet
 from propanom_classify.modelfile import load_model, read_header
-from propanom_classify.synthetic import synthetic_trial, write_synthetic_dataset
 from propanom_classify.train import TrainConfig, run_paths
 from propanom_sim.catalog import CHANNELS, INPUT_SETS, VALVE_FEATURES
+from synthetic import synthetic_trial, write_synthetic_dataset
 
 torch.set_num_threads(1)
 N = 200

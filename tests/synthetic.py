@@ -1,5 +1,8 @@
 """Synthetic trials with the twin's array shapes, for tests and benchmarks (no physics).
 
+Test support, not part of the package: tests import it as ``synthetic`` (pytest puts tests/
+on the path), the benchmarks that need it put tests/ on their path.
+
 Each class k > 0 adds a bump of its own shape to one channel between anomaly start and end;
 labels are the class inside that interval, nominal elsewhere. Sensor magnitudes are in the
 twin's SI ranges (MPa pressures, ~300 K temperatures, a metre-scale level) so normalization
