@@ -86,3 +86,17 @@ def write_synthetic_dataset(
                 tr = synthetic_trial(c, s, n_samples, duration)
                 w.add_trial(tr, trial_id=f"syn-{c:02d}-{j:04d}", seed=s, source="synthetic")
         return w.close(split_seed=seed)
+
+
+def write_small_model(path: str | os.PathLike[str], seed: int = 0) -> None:
+    """An untrained 8-6 LSTM model file on the 7 sensors (windows of 20, stride 10)."""
+    import torch
+
+    from propanom_classify.model import LSTMNet
+    from propanom_classify.modelfile import build_header, save_model
+    from propanom_classify.windows import WindowScheme
+
+    torch.manual_seed(seed)
+    net = LSTMNet(len(CHANNELS), (8, 6), N_CLASSES)
+    net.set_normalization(np.full(len(CHANNELS), 1e5), np.full(len(CHANNELS), 1e5))
+    save_model(path, net, build_header(net, WindowScheme(length=20, stride=10)))

@@ -10,23 +10,17 @@ import numpy as np
 import pytest
 
 from propanom_sim import catalog
+from synthetic import write_small_model
 
 N_SAMPLES = 60
 
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
-    import torch
+    from propanom_classify.modelfile import load_model
 
-    from propanom_classify.model import LSTMNet
-    from propanom_classify.modelfile import build_header, load_model, save_model
-    from propanom_classify.windows import WindowScheme
-
-    torch.manual_seed(0)
-    net = LSTMNet(len(catalog.CHANNELS), (8, 6), catalog.N_CLASSES)
-    net.set_normalization(np.full(7, 1e5), np.full(7, 1e5))
     path = tmp_path_factory.mktemp("model") / "model.pt"
-    save_model(path, net, build_header(net, WindowScheme(length=20, stride=10)))
+    write_small_model(path)
     return load_model(path)
 
 
