@@ -173,12 +173,23 @@ def test_train_cli_happy_path(dataset, tmp_path, capsys):
     assert hdr["hidden"] == [100, 75, 50]
 
 
-def test_precision_resolution_and_bf16_run(dataset, tmp_path):
+def test_precision_resolution(monkeypatch):
     assert train.resolve_precision("fp32", "cpu") == "fp32"
     assert train.resolve_precision("auto", "cuda") == "fp32"
-    assert train.resolve_precision("auto", "cpu") in ("fp32", "bf16")
     with pytest.raises(train.TrainingError, match="precision must be one of"):
         train.resolve_precision("fp16", "cpu")
+    for native in (True, False):
+        monkeypatch.setattr(train, "bf16_supported", lambda device, native=native: native)
+        assert train.resolve_precision("auto", "cpu") == ("bf16" if native else "fp32")
+        if native:
+            assert train.resolve_precision("bf16", "cpu") == "bf16"
+        else:  # a clear error, not oneDNN's "could not create a primitive descriptor"
+            with pytest.raises(train.TrainingError, match="needs native bf16 on cpu"):
+                train.resolve_precision("bf16", "cpu")
+
+
+@pytest.mark.skipif(not train.bf16_supported("cpu"), reason="no native bf16 on this CPU")
+def test_bf16_run(dataset, tmp_path):
     res = train.train(_cfg(dataset, tmp_path / "bf.pt", epochs=1, precision="bf16"))
     assert np.isfinite(res.history[0]["val_loss"])
     assert read_header(tmp_path / "bf.pt")["training"]["config"]["precision"] == "bf16"

@@ -115,6 +115,7 @@ def test_default_trials_identity_unchanged(dataset):
     }  # fmt: skip
 
 
+@pytest.mark.skipif(not train.bf16_supported("cpu"), reason="no native bf16 on this CPU")
 def test_windows_with_class_weights_and_bf16(dataset, tmp_path):
     res = train.train(
         _cfg(dataset, tmp_path / "w.pt", epochs=1, class_weights="sqrt-inverse", precision="bf16")

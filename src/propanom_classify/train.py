@@ -171,17 +171,33 @@ class TrainResult:
     final_state: dict[str, torch.Tensor] | None = field(default=None, repr=False)
 
 
+def bf16_supported(device: str) -> bool:
+    """Whether the LSTM runs in bf16 on ``device``: on a CPU, oneDNN's bf16 kernels need
+    AVX-512 (or AMX); without them creating the LSTM primitive fails."""
+    if device == "cpu":
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    return (
+        device.startswith("cuda") and torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    )
+
+
 def resolve_precision(precision: str, device: str) -> str:
     """``fp32`` or ``bf16``; ``auto`` is bf16 on a CPU with native bf16, fp32 elsewhere.
 
     Measured on this project's CPU (docs/classifier.md): bf16 autocast trains faster with
     losses equal to fp32 to 3-4 digits. On GPU the paper's fp32 is kept (not measured).
+    Raises TrainingError for ``bf16`` on a device without it.
     """
     if precision not in PRECISIONS:
         raise TrainingError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    if precision == "bf16" and not bf16_supported(device):
+        raise TrainingError(
+            f"precision bf16 needs native bf16 on {device} (oneDNN: AVX-512 or AMX), "
+            "which this machine lacks; use fp32 or auto"
+        )
     if precision != "auto":
         return precision
-    if device == "cpu" and torch.ops.mkldnn._is_mkldnn_bf16_supported():
+    if device == "cpu" and bf16_supported(device):
         return "bf16"
     return "fp32"
 

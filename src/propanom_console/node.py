@@ -197,6 +197,11 @@ class ConsoleNode(Node):
         super().destroy_node()
 
 
+#: The console process runs at a lower CPU priority than the graph it shows (``nice``): on a
+#: machine whose cores the graph fills, the view falls behind and skips, the graph does not.
+VIEWER_NICE = ("nice", "-n", "10")
+
+
 class ConsoleProcess:
     """``propanom-console`` in a process of its own beside a one-process graph
     (``propanom-pipeline --console``).
@@ -217,7 +222,8 @@ class ConsoleProcess:
         start_timeout_s: float = 60.0,
         **parameters: Any,
     ) -> None:
-        args = [sys.executable, "-m", "propanom_console.node", *ros_sections(ros_args)]
+        args = [*VIEWER_NICE, sys.executable, "-m", "propanom_console.node"]
+        args += ros_sections(ros_args)
         args.append("--ros-args")
         for name, value in parameters.items():
             value = str(value).lower() if isinstance(value, bool) else value
