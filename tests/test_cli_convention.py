@@ -15,8 +15,6 @@ from propanom_sim.errors import UsageError
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "src"
-#: Tools whose parser is still a plain argparse.ArgumentParser (edited elsewhere meanwhile).
-NOT_YET = {"propanom_classify/pipeline.py", "propanom_console/node.py"}
 
 
 def scripts() -> dict[str, str]:
@@ -44,11 +42,7 @@ def test_one_parser_class():
                 ast.unparse(b).endswith("ArgumentParser") for b in node.bases
             ):
                 found.append(f"{where}: class {node.name}")
-            if (
-                isinstance(node, ast.Call)
-                and ast.unparse(node.func) == "argparse.ArgumentParser"
-                and where not in NOT_YET
-            ):
+            if isinstance(node, ast.Call) and ast.unparse(node.func) == "argparse.ArgumentParser":
                 found.append(f"{where} line {node.lineno}: argparse.ArgumentParser()")
     assert found == ["propanom_sim/cli.py: class Parser"], found
 

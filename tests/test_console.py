@@ -904,7 +904,7 @@ def test_the_page_follows_a_live_graph_and_a_replayed_bag(
 def test_pipeline_console_flag_serves_the_page_while_it_runs(
     tmp_path, twin_detector_file, ros_domain_id, monkeypatch, capsys
 ):
-    """propanom-pipeline --console: the console node on the graph's executor, its URL printed
+    """propanom-pipeline --console: the console in a process beside the graph, its URL printed
     (ports from --ros-args, as for every node of the graph)."""
     from propanom_classify import pipeline
     from stand_bags import STAND_MAP, write_stand_bag

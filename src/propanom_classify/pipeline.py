@@ -12,7 +12,6 @@ each sample before the source publishes the next.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -26,6 +25,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from propanom_sim import catalog, interfaces
+from propanom_sim.cli import Parser, run_main
 
 DEFAULT_MODEL = Path("models") / "propanom-lstm.pt"
 #: Collector value of a sample with no OperatorState (the operator states are -2..24).
@@ -630,7 +630,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if argv is None else argv)
-    parser = argparse.ArgumentParser(prog="propanom-pipeline", description=__doc__.split("\n")[0])
+    parser = Parser(prog="propanom-pipeline", description=__doc__.split("\n")[0])
     parser.add_argument("--class", dest="class_id", type=int, default=2)
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--rate", type=float, default=0.0, help="real-time factor, 0 = max")
@@ -669,7 +669,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     monitor_card = None if args.no_monitor else args.monitor or default_monitor_card()
     if args.map_file is not None and args.replay is None:
         parser.error("--map needs --replay BAG")
-    try:
+
+    def body() -> int:
         catalog.class_name(args.class_id)  # a catalog class or an out-of-catalog fault
         detector = args.detector or default_detector(monitor_card)
         model = None if args.no_classifier else args.model
@@ -689,17 +690,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             ros_args=argv,
             web_console=args.console,
         )
-    except (ValueError, OSError, TimeoutError) as exc:
-        print(f"propanom-pipeline: error: {exc}", file=sys.stderr)
-        return 1
-    summary = summarize(result)
-    for line in summary_lines(summary):
-        print(line)
-    if args.plot:
-        print(f"figure: {plot_result(result, args.plot)}")
-    if args.summary:
-        args.summary.write_text(json.dumps(summary, indent=1, default=float))
-    return 0
+        summary = summarize(result)
+        for line in summary_lines(summary):
+            print(line)
+        if args.plot:
+            print(f"figure: {plot_result(result, args.plot)}")
+        if args.summary:
+            args.summary.write_text(json.dumps(summary, indent=1, default=float))
+        return 0
+
+    return run_main("propanom-pipeline", body)
 
 
 if __name__ == "__main__":

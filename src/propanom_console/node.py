@@ -17,7 +17,6 @@ run at once, with the page's timeline to scrub through it.
 
 from __future__ import annotations
 
-import argparse
 import os
 import queue
 import signal
@@ -35,6 +34,7 @@ from propanom_console.model import TOPICS as CONSOLE_TOPICS
 from propanom_console.model import ConsoleModel, load_messages
 from propanom_console.server import ConsoleServer, needs_token, new_token
 from propanom_sim import interfaces, rosnode
+from propanom_sim.cli import Parser, run_main
 
 
 class ConsoleNode(Node):
@@ -409,9 +409,7 @@ def main(args: Sequence[str] | None = None) -> int:
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if args is None else args)
-    parser = argparse.ArgumentParser(
-        prog="propanom-console", description=__doc__.split("\n")[0].split(": ", 1)[-1]
-    )
+    parser = Parser(prog="propanom-console", description=__doc__.split("\n")[0].split(": ", 1)[-1])
     parser.add_argument("--host", help="serve on this address (beyond loopback: a token)")
     parser.add_argument("--port", type=int, help="HTTP port of the page (default 8080)")
     parser.add_argument("--token", help="the token to require (default: generated if needed)")
@@ -427,13 +425,10 @@ def main(args: Sequence[str] | None = None) -> int:
     if opts.bag is not None:
         host = opts.host or "127.0.0.1"
         token = opts.token or (new_token() if needs_token(host) else None)
-        try:
-            return serve_bag(
-                opts.bag, host, 8080 if opts.port is None else opts.port, token, opts.trial
-            )
-        except (OSError, ValueError) as exc:
-            print(f"propanom-console: error: {exc}", file=sys.stderr)
-            return 1
+        port = 8080 if opts.port is None else opts.port
+        return run_main(
+            "propanom-console", lambda: serve_bag(opts.bag, host, port, token, opts.trial)
+        )
     given = {
         "host": opts.host,
         "port": opts.port,
