@@ -662,6 +662,34 @@ def test_beyond_loopback_a_token_is_generated(ros_context):
         node.destroy_node()
 
 
+def test_the_console_process_gets_only_the_ros_sections_of_the_graphs_command_line():
+    from propanom_console.node import ros_sections
+
+    argv = ["propanom-pipeline", "--class", "2", "--ros-args", "-p", "port:=0", "--", "--console"]
+    assert ros_sections(argv) == ["--ros-args", "-p", "port:=0", "--"]
+    assert ros_sections(["x", "--ros-args", "-p", "a:=1"]) == ["--ros-args", "-p", "a:=1", "--"]
+    assert ros_sections(["x", "--seed", "7"]) == []
+
+
+@pytest.mark.ros
+def test_a_console_process_that_cannot_serve_says_so_and_the_graph_goes_on(ros_domain_id):
+    """A taken port: the child stays up in ERROR and says why; starting it does not fail."""
+    import socket
+
+    from propanom_console.node import ConsoleProcess
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        console = ConsoleProcess(ros_domain_id, port=port, foxglove=False)
+        try:
+            assert console.url is None
+            assert console.errors and f"127.0.0.1:{port}" in console.errors[0]
+        finally:
+            assert console.close() == 0
+
+
 def test_the_command_line_refuses_a_bad_bag_in_one_line(tmp_path, capsys):
     from propanom_console.node import main
 

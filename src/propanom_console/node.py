@@ -277,10 +277,6 @@ class ConsoleProcess:
         while (line := self._lines.get()) is not None:
             print(line, end="", file=sys.stderr, flush=True)
 
-    @property
-    def running(self) -> bool:
-        return self._process.poll() is None
-
     def close(self, timeout_s: float = 10.0) -> int:
         """Stop the child as Ctrl-C does (SIGINT), then SIGKILL past ``timeout_s``; its exit
         status."""
