@@ -71,13 +71,13 @@ def _scale(cluster, client, n_workers: int, timeout_s: float = 120.0) -> None:
 
 def _warm() -> None:
     """Import the task's modules and run its kernels once (numba loads them from its cache)."""
-    from propanom_sim import generate
+    from propanom_sim.batch import generate
 
     generate.build_shard(0, generate.plan_trials(2, seed=321))
 
 
 def _generate_rate(n: int, shard_size: int, **pool_args) -> float:
-    from propanom_sim import parallel
+    from propanom_sim.batch import parallel
 
     return generate_rate(n, shard_size=shard_size, pool=parallel.TaskPool(**pool_args), seed=321)
 
@@ -103,7 +103,9 @@ def _generate_rounds(cluster, client, n: int, shard: int) -> tuple[dict, list[fl
 def _relabel_inputs(n_anomalous: int):
     """A detector fitted on 12 twin runs and ``n_anomalous`` anomalous trials to relabel."""
     from propanom_detect import MDistanceDetector
-    from propanom_sim import bags, catalog, generate
+    from propanom_sim import catalog
+    from propanom_sim.bag import bags
+    from propanom_sim.batch import generate
 
     out = Path(tempfile.mkdtemp(prefix="bench-cluster-relabel-"))
     try:
@@ -129,7 +131,7 @@ def _relabel_rates(inputs, **pool_args) -> tuple[float, float]:
     """(trials/s, seconds to put the detector on the workers): a warm-up relabel sends the
     detector, the timed one reuses it, as a long relabel run does after its first chunk."""
     from propanom_detect.relabel import detect_and_relabel
-    from propanom_sim import parallel
+    from propanom_sim.batch import parallel
 
     detector, sensors, class_id, start = inputs
     with parallel.TaskPool(**pool_args) as pool:
@@ -153,7 +155,7 @@ def rows(quick: bool = True) -> list[Row]:
     import dask
     import distributed  # noqa: F401  (its config defaults in place before dask.config.set)
 
-    from propanom_sim import parallel
+    from propanom_sim.batch import parallel
 
     n, shard = (40, 4) if quick else (160, 8)
     n_relabel = 768 if quick else 3072

@@ -68,7 +68,8 @@ def _run(detector: Path, model: Path, rate: float, samples: int, driver=None, co
 
     from propanom_classify.pipeline import Pipeline
     from propanom_console import node as console
-    from propanom_sim import catalog, interfaces
+    from propanom_sim import catalog
+    from propanom_sim.ros import interfaces
 
     context = Context()
     rclpy.init(context=context, domain_id=DOMAIN_ID)  # another graph on domain 0 would join

@@ -7,7 +7,7 @@ Rows, measured in this run on this machine (issue 12 items 8 and 9):
   and ``propanom-classify`` running as separate processes (12 trials, 32652 frames; 4 with
   --quick): final detections and class probabilities that arrive, counted by a keep-all
   subscriber here, and the frames per second the graph sustained (the classifier sets it:
-  rate 0 means as fast as the slowest reader takes it, :mod:`propanom_sim.flow`);
+  rate 0 means as fast as the slowest reader takes it, :mod:`propanom_sim.ros.flow`);
 - consecutive ``propanom-pipeline --rate 0 --record`` runs (30; 5 with --quick), each read
   back with the mcap library: runs whose bag holds one final detection per sensor sample.
 Both are counts against the whole (no baseline; ratio "—").
@@ -50,7 +50,8 @@ def separate_processes(detector: Path, trials: int, domain_id: int = 117) -> Row
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
 
-    from propanom_sim import catalog, interfaces
+    from propanom_sim import catalog
+    from propanom_sim.ros import interfaces
 
     n = trials * catalog.N_SAMPLES
     context = Context()
@@ -120,7 +121,7 @@ def separate_processes(detector: Path, trials: int, domain_id: int = 117) -> Row
 def _finals_per_sample(bag: Path) -> bool:
     from mcap.reader import make_reader
 
-    from propanom_sim import interfaces
+    from propanom_sim.ros import interfaces
 
     store = interfaces.typestore()
     sensors, finals = set(), set()

@@ -32,7 +32,7 @@ def generate_rate(
 ) -> float:
     """Trials/s of propanom-generate for ``n`` trials on ``workers`` local processes (or on
     ``pool``, a TaskPool), into a temporary folder removed afterwards."""
-    from propanom_sim import generate
+    from propanom_sim.batch import generate
 
     out = Path(tempfile.mkdtemp(prefix="bench-gen-"))
     try:
@@ -53,8 +53,10 @@ def generate_rate(
 
 def _encode_rates(n: int) -> tuple[float, float]:
     """Trials/s of the fixed-layout codec and of per-message typestore serialization."""
-    from propanom_sim import generate, interfaces, telemetry
-    from propanom_sim.instruments import ValveTelemetry
+    from propanom_sim.bag import telemetry
+    from propanom_sim.batch import generate
+    from propanom_sim.ros import interfaces
+    from propanom_sim.twin.instruments import ValveTelemetry
 
     plans = generate.plan_trials(n, seed=77)
     sims = [generate.simulate_plan(p)[:2] for p in plans]
@@ -88,7 +90,8 @@ def _encode_rates(n: int) -> tuple[float, float]:
 def _serialize_one_by_one(store, trial, trial_id: str, tel) -> None:
     import numpy as np
 
-    from propanom_sim import catalog, interfaces
+    from propanom_sim import catalog
+    from propanom_sim.ros import interfaces
 
     Header = store.types["std_msgs/msg/Header"]
     Time = store.types["builtin_interfaces/msg/Time"]
@@ -157,7 +160,7 @@ def _encoding_row(n: int, generate_rate: float) -> Row:
 def _bag2data_row(n: int) -> Row:
     """propanom-bag2data on a generated set: 2 worker processes against this process."""
     from propanom_classify import bag2data
-    from propanom_sim import generate, parallel
+    from propanom_sim.batch import generate, parallel
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-b2d-"))
     try:

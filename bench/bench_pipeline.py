@@ -85,7 +85,8 @@ def _run(detector: Path, model: Path, rate: float, stop_after: int = 0):
 
 def rows(quick: bool = True, model: Path | None = None) -> list[Row]:
     """Max real-time factor, keeping up at 200x, latency at 1x (no baseline: targets only)."""
-    from propanom_sim import catalog, interfaces
+    from propanom_sim import catalog
+    from propanom_sim.ros import interfaces
 
     n = catalog.N_SAMPLES
     outputs = (interfaces.DETECTION, interfaces.CLASSIFICATION)

@@ -35,7 +35,7 @@ def _warm() -> None:
 
 def _run_chunk(dicts) -> int:
     from propanom_sim import simulate
-    from propanom_sim.settings import TrialSettings
+    from propanom_sim.twin.settings import TrialSettings
 
     for d in dicts:
         simulate(TrialSettings.from_dict(d))

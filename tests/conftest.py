@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-import propanom_sim.interfaces  # noqa: F401  (its Fast DDS profile, before any test inits ROS)
+import propanom_sim.ros.interfaces  # noqa: F401  (its Fast DDS profile, before any test inits ROS)
 
 # Discovery stays on this host: tests never talk to another machine's participants.
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

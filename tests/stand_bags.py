@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from propanom_sim import interfaces
+from propanom_sim.ros import interfaces
 
 #: A channel map of :func:`write_stand_bag`'s topics onto three of the project's channels.
 STAND_MAP = (

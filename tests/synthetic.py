@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from propanom_sim.catalog import CHANNELS, N_CLASSES, VALVES
-from propanom_sim.dataset import Dataset, DatasetWriter
+from propanom_sim.data.dataset import Dataset, DatasetWriter
 
 _SCALE = np.array([2.0e7, 300.0, 3.0e7, 290.0, 4.0e5, 95.0, 1.5])
 

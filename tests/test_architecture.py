@@ -220,7 +220,7 @@ def test_the_source_has_the_modules_it_is_checked_on(edges):
     for package in (*FLOORS, CONSOLE):
         assert package in modules
     # the parser sees imports inside functions and under TYPE_CHECKING (known ones)
-    assert Edge("propanom_sim.simulate", "propanom_sim.reference", 0) in _unlined(edges)
+    assert Edge("propanom_sim.twin.simulate", "propanom_sim.twin.reference", 0) in _unlined(edges)
     assert Edge("propanom_classify.pipeline", "propanom_console.node", 0) in _unlined(edges)
 
 

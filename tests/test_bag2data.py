@@ -7,7 +7,8 @@ import pytest
 
 from propanom_classify import bag2data
 from propanom_classify.dataset import Dataset
-from propanom_sim import generate, sample_settings, simulate
+from propanom_sim import sample_settings, simulate
+from propanom_sim.batch import generate
 
 
 @pytest.fixture(scope="module")

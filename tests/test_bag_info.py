@@ -13,8 +13,10 @@ import pytest
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from propanom_classify import bag2data
-from propanom_sim import bag_info, bags, bagwriter, generate, interfaces
-from propanom_sim.record import recover_main
+from propanom_sim.bag import bag_info, bags, bagwriter
+from propanom_sim.batch import generate
+from propanom_sim.ros import interfaces
+from propanom_sim.ros.record import recover_main
 
 RECOVER = re.compile(r"`propanom-bag-recover (\S+)` can make it readable")
 
@@ -61,7 +63,7 @@ def _topic_lines(text: str) -> dict[str, tuple[str, int, str]]:
 def test_replay_of_a_truncated_bag_names_the_recovery_tool(
     generated, tmp_path, capsys, monkeypatch, ros_domain_id
 ):
-    from propanom_sim.replay import main
+    from propanom_sim.ros.replay import main
 
     monkeypatch.setenv("ROS_DOMAIN_ID", str(ros_domain_id))
     bag = _cut(generated[0], tmp_path / "cut")

@@ -7,7 +7,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from propanom_sim import bags, catalog, interfaces, telemetry
+from propanom_sim import catalog
+from propanom_sim.bag import bags, telemetry
+from propanom_sim.ros import interfaces
 
 N = 300
 

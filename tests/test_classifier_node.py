@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 
-from propanom_sim import catalog, interfaces, rosnode
+from propanom_sim import catalog
+from propanom_sim.ros import interfaces, rosnode
 from synthetic import write_small_model
 
 pytestmark = pytest.mark.ros

@@ -114,7 +114,11 @@ def test_one_errors_module_per_package_and_the_old_names_kept():
     from propanom_classify import modelfile
     from propanom_detect import errors as detect_errors
     from propanom_detect import stream
-    from propanom_sim import bags, channel_map, dataset, errors, parallel, replay
+    from propanom_sim import errors
+    from propanom_sim.bag import bags, channel_map
+    from propanom_sim.batch import parallel
+    from propanom_sim.data import dataset
+    from propanom_sim.ros import replay
 
     assert bags.BagError is errors.BagError and channel_map.MapError is errors.MapError
     assert replay.ReplayError is errors.ReplayError and dataset.DatasetError is errors.DatasetError

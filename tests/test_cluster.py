@@ -19,7 +19,9 @@ import pytest
 
 from propanom_detect import MDistanceDetector
 from propanom_detect.relabel import detect_and_relabel
-from propanom_sim import bags, catalog, generate, parallel
+from propanom_sim import catalog
+from propanom_sim.bag import bags
+from propanom_sim.batch import generate, parallel
 
 distributed = pytest.importorskip("distributed")
 
@@ -301,7 +303,7 @@ def test_local_pool_forks_unless_numba_threads_run_here():
 
     code = (
         "import numpy as np\n"
-        "from propanom_sim import parallel\n"
+        "from propanom_sim.batch import parallel\n"
         "print(parallel._context().get_start_method())\n"
         "from propanom_detect import MDistanceDetector\n"
         "MDistanceDetector(cutoff_folds=0).fit(np.random.default_rng(0).normal(size=(6, 300, 2)))\n"
@@ -320,7 +322,7 @@ def test_task_modules_of_the_upper_packages_add_themselves_to_the_fork_server_pr
     import propanom_detect.fitting
     import propanom_detect.relabel  # noqa: F401
 
-    assert parallel.PRELOAD[:2] == ["propanom_sim.generate", "propanom_sim.bag2data"]
+    assert parallel.PRELOAD[:2] == ["propanom_sim.batch.generate", "propanom_sim.data.bag2data"]
     assert {"propanom_detect.fitting", "propanom_detect.relabel"} <= set(parallel.PRELOAD)
 
 

@@ -21,8 +21,10 @@ from propanom_console import model as cmodel
 from propanom_console.codec import StreamDecoder
 from propanom_console.model import ConsoleModel, load_messages
 from propanom_console.server import ConsoleServer, host_name, is_loopback, needs_token
-from propanom_sim import catalog, interfaces, sample_settings, simulate, telemetry
-from propanom_sim.instruments import ValveTelemetry
+from propanom_sim import catalog, sample_settings, simulate
+from propanom_sim.bag import telemetry
+from propanom_sim.ros import interfaces
+from propanom_sim.twin.instruments import ValveTelemetry
 
 REPO = Path(__file__).resolve().parents[1]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -867,7 +869,7 @@ def test_the_page_follows_a_live_graph_and_a_replayed_bag(
     # class the system reported ------------------------------------------------------------
     from rclpy.executors import SingleThreadedExecutor
 
-    from propanom_sim.replay import ReplayNode
+    from propanom_sim.ros.replay import ReplayNode
 
     executor = SingleThreadedExecutor(context=ros_context)
     web = console.ConsoleNode(

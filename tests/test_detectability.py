@@ -11,8 +11,8 @@ from propanom_detect import MDistanceDetector
 from propanom_detect import detectability as dt
 from propanom_detect.nominal import twin_nominal_sensors
 from propanom_sim import catalog, sample_settings
-from propanom_sim import settings as st
 from propanom_sim.catalog import Component
+from propanom_sim.twin import settings as st
 
 LEAK_COMPONENTS = {3: Component.SOV_TOW, 8: Component.SOV_HB, 13: Component.SOV_PT}
 

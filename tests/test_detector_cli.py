@@ -10,7 +10,7 @@ import pytest
 from propanom_classify import bag2data
 from propanom_classify.dataset import Dataset
 from propanom_detect import MDistanceDetector, cli
-from propanom_sim import generate
+from propanom_sim.batch import generate
 
 
 @pytest.fixture(scope="module")

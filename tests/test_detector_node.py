@@ -10,7 +10,8 @@ import pytest
 from rclpy.parameter import Parameter
 
 from propanom_detect import MDistanceDetector
-from propanom_sim import catalog, interfaces, rosnode
+from propanom_sim import catalog
+from propanom_sim.ros import interfaces, rosnode
 
 pytestmark = pytest.mark.ros
 

@@ -1,10 +1,10 @@
-"""The sources' start gate and rate-0 flow control (propanom_sim.flow), on stand-in publishers."""
+"""The sources' start gate and rate-0 flow control (propanom_sim.ros.flow), on stand-ins."""
 
 from __future__ import annotations
 
 import pytest
 
-from propanom_sim import flow, interfaces
+from propanom_sim.ros import flow, interfaces
 
 
 class FakePublisher:
@@ -83,7 +83,7 @@ def test_ack_flow_reports_a_stalled_reader_and_its_recovery():
         def update(self, level: int, message: str) -> None:
             self.updates.append((level, message))
 
-    from propanom_sim import rosnode
+    from propanom_sim.ros import rosnode
 
     pub, clock, diag = FakePublisher(), Clock(), Diagnostics()
     ack = flow.AckFlow([pub], clock=clock)
@@ -129,7 +129,7 @@ READER = """
 import sys, time, rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
-from propanom_sim import interfaces
+from propanom_sim.ros import interfaces
 ctx = Context()
 rclpy.init(context=ctx, domain_id=int(sys.argv[1]))
 node = rclpy.create_node("reader", context=ctx)

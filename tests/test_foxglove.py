@@ -13,7 +13,8 @@ import time
 import numpy as np
 import pytest
 
-from propanom_sim import catalog, interfaces, sample_settings, simulate
+from propanom_sim import catalog, sample_settings, simulate
+from propanom_sim.ros import interfaces
 
 pytestmark = pytest.mark.ros
 
@@ -81,7 +82,7 @@ def _sim(ros_context):
     """The sim (class 21, seed 7, as fast as it goes), started by the first subscriber."""
     from rclpy.parameter import Parameter
 
-    from propanom_sim.sim_node import SimNode
+    from propanom_sim.ros.sim_node import SimNode
 
     return SimNode(
         context=ros_context,

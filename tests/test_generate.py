@@ -7,7 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from propanom_sim import bags, generate, sample_settings, simulate
+from propanom_sim import sample_settings, simulate
+from propanom_sim.bag import bags
+from propanom_sim.batch import generate
 
 
 def _read_all(out):

@@ -15,7 +15,8 @@ import json
 
 import pytest
 
-from propanom_sim import catalog, generate, sample_settings, simulate
+from propanom_sim import catalog, sample_settings, simulate
+from propanom_sim.batch import generate
 
 pytestmark = pytest.mark.slow
 
@@ -62,7 +63,7 @@ def test_settings_and_simulated_runs_are_the_pinned_bytes():
 
 def test_bags_dataset_detector_and_labels_are_the_pinned_bytes(tmp_path):
     from propanom_detect import MDistanceDetector, cli
-    from propanom_sim import bag2data
+    from propanom_sim.data import bag2data
 
     classes = [0] * 6 + [2, 8, 21, 16]
     generate.generate(tmp_path / "set", 10, seed=8, classes=classes, shard_size=5, progress=False)

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from propanom_sim import catalog, interfaces
+from propanom_sim import catalog
+from propanom_sim.ros import interfaces
 from stand_bags import write_stand_bag
 
 pytestmark = pytest.mark.ros

@@ -8,7 +8,7 @@ import pytest
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from msg_samples import assert_same_fields, sample_messages
-from propanom_sim import interfaces
+from propanom_sim.ros import interfaces
 
 MSG_NAMES = interfaces.MSG_TYPES
 

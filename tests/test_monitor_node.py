@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 
-from propanom_sim import catalog, interfaces, rosnode, sample_settings, simulate
+from propanom_sim import catalog, sample_settings, simulate
+from propanom_sim.ros import interfaces, rosnode
 
 pytestmark = pytest.mark.ros
 
@@ -72,8 +73,8 @@ def expected(card, trial):
 
 
 def _encode(trial, trial_id):
-    from propanom_sim import telemetry
-    from propanom_sim.instruments import ValveTelemetry
+    from propanom_sim.bag import telemetry
+    from propanom_sim.twin.instruments import ValveTelemetry
 
     return telemetry.encode_run(
         trial,

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from propanom_sim import catalog, interfaces, sample_settings, simulate
+from propanom_sim import catalog, sample_settings, simulate
+from propanom_sim.ros import interfaces
 
 pytestmark = pytest.mark.ros
 

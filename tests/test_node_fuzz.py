@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from propanom_sim import catalog, interfaces, sample_settings, simulate
+from propanom_sim import catalog, sample_settings, simulate
+from propanom_sim.ros import interfaces
 
 pytestmark = pytest.mark.ros
 
@@ -373,8 +374,8 @@ def test_malformed_input_from_another_process_stops_no_node(
     tmp_path,
     clean_shm,
 ):
-    from propanom_sim import telemetry
-    from propanom_sim.instruments import ValveTelemetry
+    from propanom_sim.bag import telemetry
+    from propanom_sim.twin.instruments import ValveTelemetry
 
     run = telemetry.encode_run(
         trial,

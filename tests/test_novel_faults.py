@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from propanom_sim import catalog, sample_settings, simulate
-from propanom_sim import settings as st
 from propanom_sim.catalog import NOVEL, NovelMode
-from propanom_sim.plant_design import SENSOR_NOISE_SIGMA
-from propanom_sim.settings import TrialSettings, nominal_settings
+from propanom_sim.twin import settings as st
+from propanom_sim.twin.plant_design import SENSOR_NOISE_SIGMA
+from propanom_sim.twin.settings import TrialSettings, nominal_settings
 
 SEEDS = (3, 11)
 SIGMA = np.asarray(SENSOR_NOISE_SIGMA)
@@ -371,7 +371,7 @@ def test_trained_classes_bit_identical_to_before():
 def test_training_entry_points_refuse_novel_ids(tmp_path):
     from propanom_classify import study_data
     from propanom_classify.dataset import DatasetError, DatasetWriter
-    from propanom_sim import generate
+    from propanom_sim.batch import generate
 
     msg = "novel faults are for evaluation only"
     with pytest.raises(ValueError, match=f"class_id 141 .*{msg}"):
@@ -418,7 +418,8 @@ def test_training_refuses_a_dataset_holding_a_novel_trial(tmp_path):
 
 
 def test_trial_info_and_truth_carry_the_novel_id_and_name():
-    from propanom_sim import interfaces, telemetry
+    from propanom_sim.bag import telemetry
+    from propanom_sim.ros import interfaces
 
     s = sample_settings(143, 3)
     tr = simulate(s)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from propanom_sim import catalog, sample_settings, simulate
-from propanom_sim import helium as he
-from propanom_sim import plant as pl
-from propanom_sim import plant_design as pd
+from propanom_sim.twin import helium as he
+from propanom_sim.twin import plant as pl
+from propanom_sim.twin import plant_design as pd
 
 NOMINAL_SEEDS = (0, 1, 2)
 

@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 
-from propanom_sim import bags, bagwriter, catalog, interfaces, sample_settings, simulate
+from propanom_sim import catalog, sample_settings, simulate
+from propanom_sim.bag import bags, bagwriter
+from propanom_sim.ros import interfaces
 
 pytestmark = pytest.mark.ros
 
@@ -21,8 +23,8 @@ def test_recorded_trial_reads_back_exactly(ros_context, executor, spin_until, tm
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    from propanom_sim.record import RecorderNode
-    from propanom_sim.sim_node import SimNode
+    from propanom_sim.ros.record import RecorderNode
+    from propanom_sim.ros.sim_node import SimNode
 
     sim = SimNode(
         context=ros_context,
@@ -71,7 +73,7 @@ def _spawn_recorder(out, domain_id: int, log) -> subprocess.Popen:
         [
             sys.executable,
             "-m",
-            "propanom_sim.record",
+            "propanom_sim.ros.record",
             "--out",
             str(out),
             "--topics",
@@ -129,7 +131,7 @@ def test_killed_recorder_loses_at_most_one_second(
             proc.wait(timeout=10)
         log.close()
     if how == "SIGKILL":
-        from propanom_sim.record import recover_main
+        from propanom_sim.ros.record import recover_main
 
         assert recover_main([str(tmp_path / "bag")]) == 0
     else:

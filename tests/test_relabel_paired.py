@@ -159,7 +159,7 @@ def test_nominal_settings_is_the_fault_free_twin(seed) -> None:
     """nominal_settings(seed) = sample_settings(c, seed) without its fault, for every class:
     the same dispersions and noise seed, and the same telemetry up to the fault's start."""
     from propanom_sim import catalog, sample_settings, simulate
-    from propanom_sim.settings import nominal_settings
+    from propanom_sim.twin.settings import nominal_settings
 
     base = nominal_settings(seed)
     twin = simulate(base)

@@ -7,8 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from propanom_sim import bags, catalog, generate, interfaces
-from propanom_sim.replay import ReplayNode, main
+from propanom_sim import catalog
+from propanom_sim.bag import bags
+from propanom_sim.batch import generate
+from propanom_sim.ros import interfaces
+from propanom_sim.ros.replay import ReplayNode, main
 from stand_bags import STAND_MAP, write_stand_bag
 
 pytestmark = pytest.mark.ros

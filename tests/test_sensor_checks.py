@@ -7,7 +7,7 @@ import pytest
 
 from propanom_detect import sensor_checks as sc
 from propanom_sim import catalog, sample_settings, simulate
-from propanom_sim.simulate import SENSOR_NOISE_SIGMA
+from propanom_sim.twin.simulate import SENSOR_NOISE_SIGMA
 
 
 @pytest.fixture(scope="module")

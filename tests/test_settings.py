@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from propanom_sim import catalog, sample_settings
-from propanom_sim import settings as st
 from propanom_sim.catalog import Duration, FailureMode
-from propanom_sim.settings import TrialSettings
+from propanom_sim.twin import settings as st
+from propanom_sim.twin.settings import TrialSettings
 
 SEEDS = range(6)
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 
-from propanom_sim import catalog, interfaces
+from propanom_sim import catalog
+from propanom_sim.ros import interfaces
 
 pytestmark = pytest.mark.ros
 
@@ -21,7 +22,7 @@ def test_sim_node_publishes_one_trial_equal_to_simulate(ros_context, executor, s
     from rclpy.node import Node
 
     from propanom_sim import sample_settings, simulate
-    from propanom_sim.sim_node import SimNode
+    from propanom_sim.ros.sim_node import SimNode
 
     listener = Node("listener", context=ros_context)
     got = {t.name: [] for t in interfaces.TELEMETRY_TOPICS}
@@ -61,7 +62,7 @@ def test_sim_node_publishes_one_trial_equal_to_simulate(ros_context, executor, s
 
 
 def test_sim_node_refuses_invalid_parameters_and_keeps_running(ros_context, executor):
-    from propanom_sim.sim_node import SimNode
+    from propanom_sim.ros.sim_node import SimNode
 
     sim = SimNode(
         context=ros_context, parameter_overrides=[Parameter("real_time_factor", value=0.0)]
@@ -83,8 +84,8 @@ def test_invalid_startup_parameter_is_reported_on_diagnostics(ros_context, execu
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.node import Node
 
-    from propanom_sim import rosnode
-    from propanom_sim.sim_node import SimNode
+    from propanom_sim.ros import rosnode
+    from propanom_sim.ros.sim_node import SimNode
 
     listener = Node("listener", context=ros_context)
     statuses = []

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from propanom_sim import catalog, sample_settings, simulate
-from propanom_sim import plant_design as pd
 from propanom_sim.catalog import Component, FailureMode
-from propanom_sim.simulate import SENSOR_NOISE_SIGMA
+from propanom_sim.twin import plant_design as pd
+from propanom_sim.twin.simulate import SENSOR_NOISE_SIGMA
 
 SEEDS = (3, 11)
 VALVE_INDEX = {Component.SOV_TOW: 0, Component.SOV_HB: 1, Component.SOV_PT: 2, Component.LRV: 4}
@@ -74,7 +74,7 @@ def test_same_settings_same_arrays_in_another_process(trials):
     tr = trials[SEEDS[0]][8]
     code = (
         "import json,sys,hashlib; from propanom_sim import sample_settings, simulate; "
-        "from propanom_sim.settings import TrialSettings; "
+        "from propanom_sim.twin.settings import TrialSettings; "
         "s=TrialSettings.from_dict(json.loads(sys.stdin.read())); "
         "assert sample_settings(s.class_id, s.seed) == s; t=simulate(s); "
         "print(hashlib.sha256(t.sensors.tobytes()+t.valve_position.tobytes()).hexdigest())"

@@ -11,8 +11,8 @@ from propanom_classify.study import paired_labels
 from propanom_detect import MDistanceDetector
 from propanom_detect.alarm import AlarmRule
 from propanom_sim import catalog
-from propanom_sim.settings import nominal_settings
-from propanom_sim.simulate import simulate
+from propanom_sim.twin.settings import nominal_settings
+from propanom_sim.twin.simulate import simulate
 
 
 class _NoClassifier:

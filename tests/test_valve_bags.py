@@ -18,10 +18,13 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from propanom_classify import bag2data
 from propanom_classify.dataset import Dataset
-from propanom_sim import bags, catalog, generate, interfaces, sample_settings, simulate, telemetry
+from propanom_sim import catalog, sample_settings, simulate
+from propanom_sim.bag import bags, telemetry
+from propanom_sim.batch import generate
 from propanom_sim.catalog import ValveEvent
-from propanom_sim.instruments import ValveTelemetry
-from propanom_sim.valve_features import trial_valve_features
+from propanom_sim.ros import interfaces
+from propanom_sim.twin.instruments import ValveTelemetry
+from propanom_sim.twin.valve_features import trial_valve_features
 
 ULLAGE = catalog.CHANNELS.index("ullage_pressure")
 #: Anomalous classes whose valve telemetry differs most from nominal (fail open/closed,
@@ -315,9 +318,9 @@ def test_live_sim_run_and_its_recording_give_the_trials_features(
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
-    from propanom_sim import bagwriter
-    from propanom_sim.record import RecorderNode
-    from propanom_sim.sim_node import SimNode
+    from propanom_sim.bag import bagwriter
+    from propanom_sim.ros.record import RecorderNode
+    from propanom_sim.ros.sim_node import SimNode
 
     listener = Node("listener", context=ros_context)
     got = {t.name: [] for t in (interfaces.SENSORS, interfaces.VALVES)}
@@ -365,7 +368,7 @@ def test_replay_carries_valve_telemetry_and_upgrades_old_bags(
 ):
     from rclpy.node import Node
 
-    from propanom_sim.replay import ReplayNode
+    from propanom_sim.ros.replay import ReplayNode
 
     run = telemetry.encode_run(
         trial_21,

@@ -1,4 +1,4 @@
-"""Valve instruments and their causal features (propanom_sim.instruments, valve_features)."""
+"""Valve instruments and their causal features (propanom_sim.twin.instruments, valve_features)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import pytest
 
 from propanom_sim import catalog, sample_settings, simulate
 from propanom_sim.catalog import VALVE_FEATURES, ValveEvent
-from propanom_sim.instruments import ValveTelemetry
-from propanom_sim.valve_features import ValveFeatureExtractor, trial_valve_features
+from propanom_sim.twin.instruments import ValveTelemetry
+from propanom_sim.twin.valve_features import ValveFeatureExtractor, trial_valve_features
 
 TIMING = [i for i, n in enumerate(VALVE_FEATURES) if "excess" in n]
 

@@ -4,7 +4,8 @@
 model.predict_proba(sensors)``; ``from propanom_classify import assess; assess(trials)``: the
 operator state of each run by the shipped monitor (docs/monitor.md). Torch is imported only
 when a model-side name is used, so the dataset tools stay light. ``Dataset`` and
-``DatasetWriter`` are :mod:`propanom_sim.dataset`'s (the format sits below detect and classify).
+``DatasetWriter`` are :mod:`propanom_sim.data.dataset`'s (the format sits below detect and
+classify).
 """
 
 from __future__ import annotations
@@ -25,8 +26,8 @@ __all__ = [
 ]
 
 _LAZY = {
-    "Dataset": "propanom_sim.dataset",
-    "DatasetWriter": "propanom_sim.dataset",
+    "Dataset": "propanom_sim.data.dataset",
+    "DatasetWriter": "propanom_sim.data.dataset",
     "WindowScheme": "propanom_classify.windows",
     "Classifier": "propanom_classify.model",
     "LiveClassifier": "propanom_classify.model",

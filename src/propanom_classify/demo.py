@@ -31,7 +31,7 @@ from propanom_sim import catalog, cli
 
 def nominal_set(out: Path, n_trials: int, seed: int) -> list[Path]:
     """Generated nominal bags (resumes or reuses what is there)."""
-    from propanom_sim import generate
+    from propanom_sim.batch import generate
 
     generate.generate(out, n_trials, seed, classes=[0], workers=os.cpu_count() or 1)
     return generate.shard_paths(out)
@@ -41,7 +41,7 @@ def fitted_detector(path: Path, bag_paths: Sequence[Path]) -> Path:
     """The detector fitted to the nominal bags, cached at ``path``."""
     if not path.is_file():
         from propanom_detect import MDistanceDetector
-        from propanom_sim import bags
+        from propanom_sim.bag import bags
 
         sensors = np.stack([run.sensors for p in bag_paths for run in bags.read_runs(p)])
         print(f"fitting the detector on {len(sensors)} nominal runs from {len(bag_paths)} bags")

@@ -40,7 +40,7 @@ from propanom_classify.metrics import (
 )
 from propanom_classify.model import Classifier
 from propanom_sim.catalog import N_CLASSES
-from propanom_sim.dataset import LABEL_SETS, SPLITS, Dataset
+from propanom_sim.data.dataset import LABEL_SETS, SPLITS, Dataset
 from propanom_sim.errors import DatasetError, UsageError
 
 

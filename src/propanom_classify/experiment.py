@@ -25,11 +25,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from propanom_sim import catalog, cli, parallel
+from propanom_sim import catalog, cli
+from propanom_sim.batch import parallel
 
 if TYPE_CHECKING:
     from propanom_detect import MDistanceDetector
-    from propanom_sim.dataset import Dataset
+    from propanom_sim.data.dataset import Dataset
 
 #: Defaults sized for the 90-minute budget on 2 CPU cores (docs/experiment.md).
 DEFAULT_TRIALS = 1000
@@ -77,8 +78,9 @@ def _per_trial_steps(
     from propanom_detect import MDistanceDetector
     from propanom_detect.nominal import nominal_sensors
     from propanom_detect.relabel import relabel_dataset
-    from propanom_sim import bag2data, generate
-    from propanom_sim.dataset import Dataset
+    from propanom_sim.batch import generate
+    from propanom_sim.data import bag2data
+    from propanom_sim.data.dataset import Dataset
 
     # Nominal runs weighted up: the detector is fitted on the training split's nominal runs.
     classes = [0] * args.nominal_weight + list(range(1, catalog.N_CLASSES))
@@ -238,7 +240,7 @@ def ship(out: Path, models_dir: Path, log: dict) -> Path:
     """Copy the relabeled model into ``models_dir`` with its metrics card (markdown)."""
     import shutil
 
-    from propanom_sim.dataset import Dataset
+    from propanom_sim.data.dataset import Dataset
 
     models_dir.mkdir(parents=True, exist_ok=True)
     target = models_dir / "propanom-lstm.pt"

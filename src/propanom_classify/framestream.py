@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from propanom_sim import catalog
-from propanom_sim.telemetry import ChannelOrder
+from propanom_sim.bag.telemetry import ChannelOrder
 
 #: How the model sees the past: the training scheme's windows, or the last 100 samples.
 CONTEXTS = ("window", "last-100")

@@ -13,7 +13,7 @@ What a control room acts on is not the class probabilities but one state per sam
 
 The alarm is causal and latched (``propanom_detect.alarm``): the detector's causal fraction
 (backward windows only, per-channel cutoffs in product mode) together with the valve
-telemetry's limit checks (``propanom_sim.valve_features.limit_fractions``: any stroke outside
+telemetry's limit checks (``propanom_sim.twin.valve_features.limit_fractions``: any stroke outside
 its acceptance band, any uncommanded or partial stroke, an LRV crack or reseat outside the
 nominal family's range), held above the calibrated threshold
 for the rule's persistence. The classifier sees the inputs it was trained on.
@@ -38,7 +38,7 @@ from propanom_detect.alarm import AlarmRule, AlarmTracker
 from propanom_detect.detector import MDistanceDetector
 from propanom_detect.sensor_checks import SensorChecks
 from propanom_sim import catalog
-from propanom_sim.valve_features import limit_fractions, trial_valve_features
+from propanom_sim.twin.valve_features import limit_fractions, trial_valve_features
 
 #: Every input a monitor may use, in column order: the sensors, then the valve features.
 ALL_INPUTS: tuple[str, ...] = catalog.INPUT_SETS["sensors+valves"]
@@ -422,8 +422,8 @@ def card_detector_file(card: str | os.PathLike[str] | None = None, *, say=print)
 
 def nominal_inputs(seeds: Sequence[int], channels: Sequence[str]) -> np.ndarray:
     """(N, T, len(channels)) inputs of the nominal twin runs of ``seeds``."""
-    from propanom_sim.settings import nominal_settings
-    from propanom_sim.simulate import simulate
+    from propanom_sim.twin.settings import nominal_settings
+    from propanom_sim.twin.simulate import simulate
 
     cols = _columns(channels)
     out = []

@@ -27,7 +27,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from propanom_sim import catalog, interfaces, rosnode, telemetry
+from propanom_sim import catalog
+from propanom_sim.bag import telemetry
+from propanom_sim.ros import interfaces, rosnode
 
 #: Sensor frames or valve states waiting for their other half, at most (each side): the
 #: per-sample topics' queue depth.

@@ -28,7 +28,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from propanom_classify.framestream import FrameClassifier, check_context
-from propanom_sim import interfaces, rosnode
+from propanom_sim.ros import interfaces, rosnode
 
 
 class ClassifierNode(rosnode.SensorNode):

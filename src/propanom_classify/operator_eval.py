@@ -26,7 +26,7 @@ from propanom_classify.metrics import correct_post_failure, operator_scores, tim
 from propanom_classify.monitor import Monitor, load_monitor
 from propanom_classify.study import paired_labels
 from propanom_sim import catalog
-from propanom_sim.dataset import Dataset
+from propanom_sim.data.dataset import Dataset
 
 
 def score(monitor: Monitor, ds: Dataset, labels_paired: np.ndarray) -> dict:

@@ -24,8 +24,9 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from propanom_sim import catalog, interfaces
+from propanom_sim import catalog
 from propanom_sim.cli import Parser, run_main
+from propanom_sim.ros import interfaces
 
 DEFAULT_MODEL = Path("models") / "propanom-lstm.pt"
 #: Collector value of a sample with no OperatorState (the operator states are -2..24).
@@ -221,8 +222,8 @@ class Pipeline:
         self.recorder = None
         self.writer = None
         if record is not None:
-            from propanom_sim import bagwriter
-            from propanom_sim.record import RecorderNode
+            from propanom_sim.bag import bagwriter
+            from propanom_sim.ros.record import RecorderNode
 
             self.writer = bagwriter.BagWriter(record, compression=record_compression)
         # Every sensor subscriber of the graph is in this process: the source starts once
@@ -230,7 +231,7 @@ class Pipeline:
         subscribers = 2 + (self.classifier is not None) + (self.monitor is not None)
         subscribers += record is not None
         if replay is not None:
-            from propanom_sim.replay import ReplayNode
+            from propanom_sim.ros.replay import ReplayNode
 
             # Replay the telemetry only: the graph computes its outputs anew.
             outputs = {t.name for t in interfaces.TOPICS} - {
@@ -246,7 +247,7 @@ class Pipeline:
                 context=context,
             )
         else:
-            from propanom_sim.sim_node import SimNode
+            from propanom_sim.ros.sim_node import SimNode
 
             self.source = SimNode(
                 context=context,

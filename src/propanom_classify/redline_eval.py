@@ -79,7 +79,7 @@ def plan_sets(
     seed: int, faults: Sequence[Fault], per_class: int, n_nominal: int, n_calib: int, n_fit: int
 ) -> dict[str, list[tuple[int, int]]]:
     """``{set: [(class_id, trial seed)]}``: the four sets, seeds disjoint across sets."""
-    from propanom_sim.generate import trial_seed
+    from propanom_sim.batch.generate import trial_seed
 
     def seeds(name: str, n: int) -> list[int]:
         return [trial_seed(seed + SET_OFFSETS[name], i) for i in range(n)]
@@ -106,8 +106,8 @@ def simulate_chunk(items: Sequence[tuple[int, int]], full: bool) -> tuple[np.nda
     ``full``: the monitor's 33 inputs (sensors, then valve features); else the 7 sensors.
     """
     from propanom_classify.monitor import run_inputs
-    from propanom_sim.sampling import sample_settings
-    from propanom_sim.simulate import simulate
+    from propanom_sim.twin.sampling import sample_settings
+    from propanom_sim.twin.simulate import simulate
 
     xs, starts = [], []
     for class_id, seed in items:
@@ -129,7 +129,7 @@ def simulate_set(
     """Simulate one set (or reuse ``data_dir/NAME.npy`` written for the same plan)."""
     from tqdm import tqdm
 
-    from propanom_sim.parallel import TaskPool
+    from propanom_sim.batch.parallel import TaskPool
 
     data_dir.mkdir(parents=True, exist_ok=True)
     x_path, meta_path = data_dir / f"{name}.npy", data_dir / f"{name}.json"

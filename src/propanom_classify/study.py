@@ -32,8 +32,8 @@ from propanom_detect.alarm import calibrate
 from propanom_detect.relabel import relabel, relabel_paired
 from propanom_detect.sensor_checks import SensorChecks
 from propanom_sim import catalog
-from propanom_sim.dataset import Dataset
-from propanom_sim.valve_features import fit_shift_bounds
+from propanom_sim.data.dataset import Dataset
+from propanom_sim.twin.valve_features import fit_shift_bounds
 
 DETECTOR_CHANNELS: tuple[str, ...] = catalog.CHANNELS
 DETECTOR_SETTINGS = {"cutoff": "per-channel", "cutoff_folds": 5}

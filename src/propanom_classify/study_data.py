@@ -23,12 +23,12 @@ import numpy as np
 from numpy.lib.format import open_memmap
 
 from propanom_sim import catalog
-from propanom_sim.dataset import Dataset, DatasetWriter
-from propanom_sim.generate import plan_trials
-from propanom_sim.sampling import sample_settings
-from propanom_sim.settings import nominal_settings
-from propanom_sim.simulate import simulate
-from propanom_sim.valve_features import trial_valve_features
+from propanom_sim.batch.generate import plan_trials
+from propanom_sim.data.dataset import Dataset, DatasetWriter
+from propanom_sim.twin.sampling import sample_settings
+from propanom_sim.twin.settings import nominal_settings
+from propanom_sim.twin.simulate import simulate
+from propanom_sim.twin.valve_features import trial_valve_features
 
 COUNTERFACTUAL = "counterfactual_inputs.npy"
 INPUT_SET = "sensors+valves"

@@ -58,7 +58,7 @@ from propanom_classify.model import HIDDEN, LSTMNet, channel_stats, predict_logi
 from propanom_classify.modelfile import build_header, save_model
 from propanom_classify.windows import WindowDraw, WindowSampler, WindowScheme
 from propanom_sim.catalog import INPUT_SETS, N_CLASSES, NOMINAL
-from propanom_sim.dataset import LABEL_SETS, Dataset
+from propanom_sim.data.dataset import LABEL_SETS, Dataset
 from propanom_sim.errors import UsageError
 
 CKPT_FORMAT = "propanom-train-checkpoint"

@@ -4,7 +4,7 @@ The console sees every sample of the graph: six per-sample topics at up to sever
 samples a second. Deserializing each message into a Python object (rclpy or rosbags) costs
 0.1-0.3 ms a message on these cores, more than the graph itself spends per sample, so the
 console learns each message layout once and decodes the rest vectorised, the way the project's
-bags are encoded and read (:class:`propanom_sim.telemetry.FixedLayout`).
+bags are encoded and read (:class:`propanom_sim.bag.telemetry.FixedLayout`).
 
 A layout is learned from one message: it is deserialized with the typestore (the slow path),
 and its strings and array lengths become a :class:`FixedLayout` for the numeric fields.
@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from propanom_sim import interfaces
-from propanom_sim.telemetry import FixedLayout
+from propanom_sim.bag.telemetry import FixedLayout
+from propanom_sim.ros import interfaces
 
 _HEADER: tuple[tuple[str, str], ...] = (
     ("header.stamp.sec", "<i4"),

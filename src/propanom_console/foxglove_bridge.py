@@ -2,7 +2,7 @@
 
 Each topic is advertised as a channel with its ROS 2 message definition as the schema
 (encoding ``ros2msg``, the text rosbag2 embeds in mcap bags, dependencies appended, from the
-project's typestore: :func:`propanom_sim.bagwriter.describe_type`) and message encoding
+project's typestore: :func:`propanom_sim.bag.bagwriter.describe_type`) and message encoding
 ``cdr``, and the CDR bytes the graph carries are forwarded as they are: nothing is decoded or
 re-encoded. Foxglove and Lichtblick connect to ``ws://127.0.0.1:8765`` and decode the
 messages themselves. The SDK's server sends from its own (Rust) threads and keeps at most a
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from propanom_sim import interfaces
+from propanom_sim.ros import interfaces
 
 
 class FoxgloveBridge:
@@ -33,7 +33,7 @@ class FoxgloveBridge:
         import foxglove
 
         from propanom_console.server import is_loopback
-        from propanom_sim.bagwriter import describe_type
+        from propanom_sim.bag.bagwriter import describe_type
 
         if not is_loopback(host):
             raise ValueError(f"the Foxglove bridge serves loopback addresses only, not {host}")

@@ -36,7 +36,8 @@ from typing import Any
 import numpy as np
 
 from propanom_console.codec import Batch, StreamDecoder
-from propanom_sim import catalog, interfaces
+from propanom_sim import catalog
+from propanom_sim.ros import interfaces
 
 #: The per-sample streams of the page, by topic.
 STREAMS: dict[str, str] = {

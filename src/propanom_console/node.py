@@ -33,8 +33,8 @@ from rclpy.node import Node
 from propanom_console.model import TOPICS as CONSOLE_TOPICS
 from propanom_console.model import ConsoleModel, load_messages
 from propanom_console.server import ConsoleServer, needs_token, new_token
-from propanom_sim import interfaces, rosnode
 from propanom_sim.cli import Parser, run_main
+from propanom_sim.ros import interfaces, rosnode
 
 
 class ConsoleNode(Node):
@@ -334,12 +334,12 @@ def bag_messages(path: Path, model: ConsoleModel):
     """(topic, CDR bytes, bag time ns) of the console's topics in a bag, in time order; a
     topic recorded with an older definition than the installed one decodes with the bag's.
 
-    Raises :class:`propanom_sim.bags.BagError` (a ValueError naming the bag) for a bag that
+    Raises :class:`propanom_sim.bag.bags.BagError` (a ValueError naming the bag) for a bag that
     cannot be opened or read.
     """
     from propanom_console.codec import StreamDecoder
     from propanom_console.model import STREAMS
-    from propanom_sim import bags
+    from propanom_sim.bag import bags
 
     path = Path(path)
     wanted = {t.name for t in CONSOLE_TOPICS}

@@ -21,7 +21,8 @@ from pathlib import Path
 from propanom_detect.detector import MDistanceDetector
 from propanom_detect.nominal import nominal_sensors
 from propanom_detect.relabel import relabel_dataset
-from propanom_sim import catalog, parallel
+from propanom_sim import catalog
+from propanom_sim.batch import parallel
 from propanom_sim.cli import Parser
 
 __all__ = ["fit_main", "nominal_sensors", "relabel_dataset", "relabel_main"]

@@ -4,7 +4,7 @@
   x start time, a few seeds per cell; :func:`min_detectable` the smallest fraction that is
   detected in at least ``level`` of the seeds at every larger fraction (log10-interpolated).
 * :func:`detectable_lower_table`: that curve plus a margin as the step table the generator's
-  "detectable" leak bounds use (``propanom_sim.settings.DETECTABLE_LEAK_LOG10_LOWER``).
+  "detectable" leak bounds use (``propanom_sim.twin.settings.DETECTABLE_LEAK_LOG10_LOWER``).
 * :func:`score_generated`: per class, the share of generated trials the detector finds in
   their window and the mean share of injected samples flagged.
 
@@ -354,7 +354,7 @@ def plot_sweeps(sweeps: Sequence[LeakSweep], path: str | Path, level: float = LE
     import matplotlib.pyplot as plt
 
     from propanom_sim import catalog
-    from propanom_sim import settings as st
+    from propanom_sim.twin import settings as st
 
     fig, axes = plt.subplots(
         1, len(sweeps), figsize=(5.0 * len(sweeps) + 1.0, 4.6), squeeze=False, layout="constrained"

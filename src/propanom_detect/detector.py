@@ -42,7 +42,7 @@ from propanom_detect.windows import (
 )
 
 if TYPE_CHECKING:
-    from propanom_sim.parallel import TaskPool
+    from propanom_sim.batch.parallel import TaskPool
 
 #: Smallest cutoff: where all nominal distances of a window are 0 (a sample that has no
 #: dispersion on every channel), F = d / 1e-12 flags any deviation.

@@ -8,7 +8,7 @@ import numpy as np
 
 from propanom_detect.kernels import lagged_sums, window_distances, window_moments_kernel
 from propanom_detect.windows import WindowSpec
-from propanom_sim.parallel import TaskPool, preload
+from propanom_sim.batch.parallel import TaskPool, preload
 
 preload(__name__)  # fold_sums and score_fold run as tasks
 

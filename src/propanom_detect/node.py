@@ -18,7 +18,7 @@ import numpy as np
 
 from propanom_detect import MDistanceDetector, errors
 from propanom_detect.stream import StreamFractions
-from propanom_sim import interfaces, rosnode
+from propanom_sim.ros import interfaces, rosnode
 
 
 class DetectorNode(rosnode.SensorNode):

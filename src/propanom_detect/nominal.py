@@ -4,7 +4,7 @@
 experiment); a dataset gives the nominal trials of one split, a bag (or a folder of bags)
 every nominal run in it. :func:`twin_nominal_sensors`: the nominal twin runs of a range of
 seeds (the detector's studies), simulated by :func:`simulate_sensors` on a
-:class:`~propanom_sim.parallel.TaskPool`.
+:class:`~propanom_sim.batch.parallel.TaskPool`.
 """
 
 from __future__ import annotations
@@ -14,13 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
-from propanom_sim import bags, catalog
-from propanom_sim.bag2data import expand_bag_paths
-from propanom_sim.dataset import Dataset
-from propanom_sim.parallel import TaskPool, preload
-from propanom_sim.sampling import sample_settings
-from propanom_sim.settings import TrialSettings
-from propanom_sim.simulate import simulate
+from propanom_sim import catalog
+from propanom_sim.bag import bags
+from propanom_sim.batch.parallel import TaskPool, preload
+from propanom_sim.data.bag2data import expand_bag_paths
+from propanom_sim.data.dataset import Dataset
+from propanom_sim.twin.sampling import sample_settings
+from propanom_sim.twin.settings import TrialSettings
+from propanom_sim.twin.simulate import simulate
 
 preload(__name__)  # _sensors runs as a task
 

@@ -6,10 +6,10 @@ nominal elsewhere; nominal trials stay nominal. Array in, array out, vectorized 
 
 Paired (counterfactual) relabeling, :func:`relabel_paired` (design.md, "What the operator
 sees"): the twin gives every anomalous trial a counterfactual, the same seed simulated without
-its fault (``propanom_sim.settings.nominal_settings(seed)``). A sample is labeled with the class
-where the detector flags the trial and not its counterfactual, at or after the anomaly's start,
-in a run of such samples connected to the injected window. Flags the counterfactual shares are
-the seed's own nominal outliers, not the fault's.
+its fault (``propanom_sim.twin.settings.nominal_settings(seed)``). A sample is labeled with the
+class where the detector flags the trial and not its counterfactual, at or after the anomaly's
+start, in a run of such samples connected to the injected window. Flags the counterfactual shares
+are the seed's own nominal outliers, not the fault's.
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from propanom_sim.batch.parallel import TaskPool, preload
 from propanom_sim.catalog import CLASSES, NOMINAL, SAMPLE_PERIOD
-from propanom_sim.dataset import Dataset
-from propanom_sim.parallel import TaskPool, preload
+from propanom_sim.data.dataset import Dataset
 
 if TYPE_CHECKING:
     from propanom_detect.detector import MDistanceDetector

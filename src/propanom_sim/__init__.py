@@ -3,8 +3,8 @@ the dataset, the node base, the task pool, the Monte Carlo generator and the sim
 (docs/architecture.md)."""
 
 from propanom_sim import catalog
-from propanom_sim.sampling import sample_settings
-from propanom_sim.settings import TrialSettings
-from propanom_sim.simulate import Trial, simulate
+from propanom_sim.twin.sampling import sample_settings
+from propanom_sim.twin.settings import TrialSettings
+from propanom_sim.twin.simulate import Trial, simulate
 
 __all__ = ["Trial", "TrialSettings", "catalog", "sample_settings", "simulate"]

@@ -428,7 +428,8 @@ def _valve_feature_names() -> tuple[tuple[str, str], ...]:
     return tuple(out)
 
 
-#: Features derived causally from the valve telemetry at every sample (propanom_sim.valve_features):
+#: Features derived causally from the valve telemetry at every sample
+#: (propanom_sim.twin.valve_features):
 #: stroke-time excesses over the design stroke, uncommanded excursions, LRV crack/reseat shifts.
 VALVE_FEATURES: tuple[str, ...] = tuple(n for n, _ in _valve_feature_names())
 VALVE_FEATURE_UNITS: tuple[str, ...] = tuple(u for _, u in _valve_feature_names())

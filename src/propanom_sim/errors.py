@@ -3,7 +3,7 @@
 Each is a ValueError (bad input: a file, a map, a bag, a dataset; a command-line tool exits 1
 with its message, see :mod:`propanom_sim.cli`) but :class:`SchedulerError`, a RuntimeError:
 the cluster, not the input, is at fault. The modules that raise them re-export them under
-their old names (``propanom_sim.bags.BagError`` and so on).
+their old names (``propanom_sim.bag.bags.BagError`` and so on).
 """
 
 from __future__ import annotations

@@ -25,8 +25,9 @@ from typing import Any
 
 import numpy as np
 
-from propanom_sim import catalog, interfaces
-from propanom_sim.instruments import ValveTelemetry
+from propanom_sim import catalog
+from propanom_sim.ros import interfaces
+from propanom_sim.twin.instruments import ValveTelemetry
 
 NS_PER_S = 1_000_000_000
 
@@ -366,13 +367,13 @@ class ValveFeatureStream:
     rosbags) and the ullage pressure of the same sample (Pa, the SensorFrame value as
     received, float64) returns the (26,) features of that sample, or None for a message
     without limit-switch telemetry. A new ``trial_id`` starts a new run. The same numbers as
-    the batch path (:func:`propanom_sim.valve_features.valve_features` of
+    the batch path (:func:`propanom_sim.twin.valve_features.valve_features` of
     :func:`valve_telemetry_of` the same messages), because both run
-    :class:`~propanom_sim.valve_features.ValveFeatureExtractor`.
+    :class:`~propanom_sim.twin.valve_features.ValveFeatureExtractor`.
     """
 
     def __init__(self) -> None:
-        from propanom_sim.valve_features import ValveFeatureExtractor
+        from propanom_sim.twin.valve_features import ValveFeatureExtractor
 
         self.extractor = ValveFeatureExtractor()
         self.trial_id: str | None = None
@@ -500,7 +501,7 @@ def encode_run(
     frame_id: str = "",
     instruments: ValveTelemetry | None = None,
 ) -> EncodedRun:
-    """Encode a simulated trial (``propanom_sim.simulate`` output) as the project's topics.
+    """Encode a simulated trial (``propanom_sim.twin.simulate`` output) as the project's topics.
 
     ``instruments``: the run's valve telemetry (``ValveTelemetry.from_trial(trial)``: what
     the generator and the sim node pass), carried by the ValveStates messages; None writes

@@ -26,7 +26,7 @@ from propanom_sim import catalog
 from propanom_sim.catalog import ValveEvent
 
 if TYPE_CHECKING:
-    from propanom_sim.simulate import Trial
+    from propanom_sim.twin.simulate import Trial
 
 #: 1-sigma of the limit switches' actuation jitter, s (added as its absolute value).
 SWITCH_JITTER_S: float = 0.5e-3

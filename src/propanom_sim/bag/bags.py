@@ -2,7 +2,7 @@
 
 The generator writes runs with :func:`write_runs`; the dataset converter and the player read
 them back with :func:`read_runs`, which decodes all samples of a run at once through the
-fixed-layout codec of :mod:`propanom_sim.telemetry` and falls back to per-message decoding for
+fixed-layout codec of :mod:`propanom_sim.bag.telemetry` and falls back to per-message decoding for
 bags whose messages do not share one layout (recorded by other tools, for example).
 """
 
@@ -20,9 +20,10 @@ import numpy as np
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
-from propanom_sim import interfaces, telemetry
+from propanom_sim.bag import telemetry
 from propanom_sim.errors import BagError
-from propanom_sim.instruments import ValveTelemetry
+from propanom_sim.ros import interfaces
+from propanom_sim.twin.instruments import ValveTelemetry
 
 #: The first and the last 8 bytes of a complete mcap file.
 MCAP_MAGIC = b"\x89MCAP0\r\n"

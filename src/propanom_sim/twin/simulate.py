@@ -7,11 +7,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from propanom_sim import catalog
-from propanom_sim import plant as pl
-from propanom_sim import plant_design as pd
 from propanom_sim.catalog import NovelMode
-from propanom_sim.kernel import build_params, decode_events, run_numba
-from propanom_sim.settings import TrialSettings
+from propanom_sim.twin import plant as pl
+from propanom_sim.twin import plant_design as pd
+from propanom_sim.twin.kernel import build_params, decode_events, run_numba
+from propanom_sim.twin.settings import TrialSettings
 
 #: 1-sigma transducer noise per channel (catalog.CHANNELS order, SI units): 0.02 % of a
 #: 50 MPa range for Tower and Bottle, 0.03 % of 700 kPa for the ullage, 0.2 K for the
@@ -164,7 +164,7 @@ def simulate(settings: TrialSettings, method: str = "numba", noise: bool = True)
     if method == "numba":
         raw, n_ev, n_st = run_numba(p)
     elif method == "reference":
-        from propanom_sim.reference import run_reference
+        from propanom_sim.twin.reference import run_reference
 
         raw, n_ev, n_st = run_reference(p)
     else:

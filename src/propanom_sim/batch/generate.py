@@ -26,7 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from propanom_sim import bags, catalog, cli, parallel
+from propanom_sim import catalog, cli
+from propanom_sim.bag import bags
+from propanom_sim.batch import parallel
 
 MANIFEST = "manifest.json"
 FORMAT = "propanom-generated-bags/1"
@@ -76,8 +78,9 @@ def shard_name(shard: int) -> str:
 
 def simulate_plan(plan: TrialPlan):
     """Settings, simulated trial and encoded messages of one planned trial."""
-    from propanom_sim import sample_settings, simulate, telemetry
-    from propanom_sim.instruments import ValveTelemetry
+    from propanom_sim import sample_settings, simulate
+    from propanom_sim.bag import telemetry
+    from propanom_sim.twin.instruments import ValveTelemetry
 
     settings = sample_settings(class_id=plan.class_id, seed=plan.seed)
     trial = simulate(settings)
@@ -181,7 +184,7 @@ def generate(
     """Generate a set into ``out`` (resuming if present); returns the manifest.
 
     Shards are simulated by ``pool`` (default: ``workers`` local processes; see
-    :mod:`propanom_sim.parallel` for a Dask cluster) and written here, each once.
+    :mod:`propanom_sim.batch.parallel` for a Dask cluster) and written here, each once.
     """
     from tqdm import tqdm
 

@@ -29,7 +29,7 @@ import math
 import numpy as np
 from numba import njit
 
-from propanom_sim import helium as he
+from propanom_sim.twin import helium as he
 
 G_ACCEL = 9.80665  # m/s^2
 

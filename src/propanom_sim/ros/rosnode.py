@@ -24,7 +24,7 @@ from rcl_interfaces.msg import (
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
-from propanom_sim import interfaces
+from propanom_sim.ros import interfaces
 
 # DiagnosticStatus levels are ROS `byte`s (bytes of length 1 in rclpy); nodes use ints.
 OK, WARN, ERROR, STALE = (

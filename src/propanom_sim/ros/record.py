@@ -21,7 +21,9 @@ from rosbags.interfaces import (
     QosReliability,
 )
 
-from propanom_sim import bagwriter, cli, interfaces, rosnode
+from propanom_sim import cli
+from propanom_sim.bag import bagwriter
+from propanom_sim.ros import interfaces, rosnode
 
 
 def _offered_qos(info) -> Qos:

@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from propanom_sim import plant as pl
-from propanom_sim import valves as vl
+from propanom_sim.twin import plant as pl
+from propanom_sim.twin import valves as vl
 
 #: Capacity of the event and stroke logs (a nominal run has a few hundred).
 MAX_EVENTS = 4000

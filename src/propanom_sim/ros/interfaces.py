@@ -91,7 +91,7 @@ class QosSpec:
     def subscription_profile(self) -> QoSProfile:
         """The profile a subscriber of this topic uses: keep-all where it is reliable and
         volatile (the per-sample streams), so a reader that acknowledged a sample keeps it
-        until its callback runs, however far behind it is (:mod:`propanom_sim.flow`).
+        until its callback runs, however far behind it is (:mod:`propanom_sim.ros.flow`).
         Keep-last elsewhere (latched run descriptions, best-effort /clock)."""
         from rclpy.qos import HistoryPolicy
 

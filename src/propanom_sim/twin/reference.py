@@ -11,10 +11,11 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from propanom_sim import catalog, integrator
-from propanom_sim import plant as pl
-from propanom_sim import valves as vl
-from propanom_sim.kernel import allocate_raw
+from propanom_sim import catalog
+from propanom_sim.twin import integrator
+from propanom_sim.twin import plant as pl
+from propanom_sim.twin import valves as vl
+from propanom_sim.twin.kernel import allocate_raw
 
 RTOL = 1.0e-9
 #: Absolute tolerance floor per state: kg, J, K, m^3 (and their running integrals).

@@ -1,6 +1,6 @@
 """Trial settings: Monte Carlo dispersions and anomaly draws (paper Table A.1), validated.
 
-``propanom_sim.sampling.sample_settings(class_id, seed)`` draws one trial (that module: it
+``propanom_sim.twin.sampling.sample_settings(class_id, seed)`` draws one trial (that module: it
 runs the fault-free plant, so it sits above the kernel, and this module, the value type the
 kernel reads, below it). Every random setting is a bounded normal
 at 3 sigma (mean = mid-range, sigma = half-range / 3, truncated to the range by rejection).
@@ -35,7 +35,7 @@ import numpy as np
 
 from propanom_sim import catalog
 from propanom_sim.catalog import Component, Duration, FailureMode, NovelMode
-from propanom_sim.plant_design import SENSOR_NOISE_SIGMA, TANK_VOLUME_M3
+from propanom_sim.twin.plant_design import SENSOR_NOISE_SIGMA, TANK_VOLUME_M3
 
 # --- Dispersion ranges: (low, high) of each bounded normal; also the validation range. -------
 DISPERSIONS: dict[str, tuple[float, float]] = {

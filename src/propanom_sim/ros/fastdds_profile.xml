@@ -1,7 +1,7 @@
 <?xml version="1.0" encoding="UTF-8" ?>
 <!-- The default profile of propanom's DDS writers under rmw_fastrtps_cpp (Fast DDS), used
      unless FASTRTPS_DEFAULT_PROFILES_FILE or FASTDDS_DEFAULT_PROFILES_FILE names another
-     (propanom_sim.interfaces.use_dds_profile). ROS QoS (history, depth, reliability,
+     (propanom_sim.ros.interfaces.use_dds_profile). ROS QoS (history, depth, reliability,
      durability) still come from each topic's QosSpec; this sets only what ROS QoS cannot:
      the reliable writer's heartbeat period, 5 ms instead of 3 s, so that readers in other
      processes acknowledge promptly and a rate-0 source is not paced by the heartbeat. -->

@@ -6,7 +6,7 @@ messages are published as the recorded CDR bytes, so the sensor values arrive bi
 (ValveStates of a bag recorded before it carried limit switches and events are re-encoded as
 the installed type with those arrays empty).
 With ``--map FILE.yaml`` a bag of other message types (test-stand telemetry) is replayed as
-the project's SensorFrame and TrialInfo (see :mod:`propanom_sim.channel_map`).
+the project's SensorFrame and TrialInfo (see :mod:`propanom_sim.bag.channel_map`).
 """
 
 from __future__ import annotations
@@ -23,8 +23,10 @@ from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from propanom_sim import bags, catalog, channel_map, cli, flow, interfaces, rosnode, telemetry
+from propanom_sim import catalog, cli
+from propanom_sim.bag import bags, channel_map, telemetry
 from propanom_sim.errors import ReplayError
+from propanom_sim.ros import flow, interfaces, rosnode
 
 
 def _rclpy_qos(offers: Sequence[Any], fallback: interfaces.QosSpec):

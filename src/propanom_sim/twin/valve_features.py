@@ -29,9 +29,9 @@ from collections.abc import Iterable
 import numpy as np
 
 from propanom_sim import catalog
-from propanom_sim import plant_design as pd
 from propanom_sim.catalog import ValveEvent
-from propanom_sim.instruments import ValveTelemetry
+from propanom_sim.twin import plant_design as pd
+from propanom_sim.twin.instruments import ValveTelemetry
 
 _SPAN = catalog.OPEN_SWITCH_POSITION - catalog.CLOSED_SWITCH_POSITION
 _LRV = catalog.VALVES.index("LRV")

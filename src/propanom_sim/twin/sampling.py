@@ -1,10 +1,11 @@
 """Drawing one trial's settings: ``sample_settings(class_id, seed)``.
 
-The dispersions are the nominal trial of the seed (:func:`~propanom_sim.settings.nominal_settings`);
+The dispersions are the nominal trial of the seed
+(:func:`~propanom_sim.twin.settings.nominal_settings`);
 the anomaly's fields are drawn from ``SeedSequence([seed, 1, class_id])`` on the ranges in
 ``settings`` (paper Table A.1, and the ``NOVEL_*`` constants for out-of-catalog faults).
 Start times are drawn where the fault is exercised: the dispersed plant is first run without
-its fault (:func:`~propanom_sim.kernel.fault_free_events`), and the draw uses that run's valve
+its fault (:func:`~propanom_sim.twin.kernel.fault_free_events`), and the draw uses that run's valve
 events (docs/plant.md). ``settings`` holds the value type and its ranges, ``kernel`` runs the
 plant, and this module sits above both.
 """
@@ -19,9 +20,9 @@ import numpy as np
 
 from propanom_sim import catalog
 from propanom_sim.catalog import Component, Duration, FailureMode, NovelMode
-from propanom_sim.kernel import fault_free_events
-from propanom_sim.plant_design import SENSOR_NOISE_SIGMA, T_UNLOCK_S
-from propanom_sim.settings import (
+from propanom_sim.twin.kernel import fault_free_events
+from propanom_sim.twin.plant_design import SENSOR_NOISE_SIGMA, T_UNLOCK_S
+from propanom_sim.twin.settings import (
     DEFAULT_LEAK_BOUNDS,
     FAIL_OPEN_FRACTION,
     HIGH_CRACK_SHIFT,

@@ -4,7 +4,7 @@ Simulates trials back to back and publishes each one on the project's telemetry 
 chosen real-time factor: TrialInfo (transient local) first, then per sample SensorFrame,
 ValveStates (with the limit switches and events of ``ValveTelemetry.from_trial``) and
 AnomalyTruth, and /clock. The per-sample messages are the same CDR bytes the generator writes
-into bags (:mod:`propanom_sim.telemetry`).
+into bags (:mod:`propanom_sim.bag.telemetry`).
 """
 
 from __future__ import annotations
@@ -18,8 +18,10 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
-from propanom_sim import catalog, flow, interfaces, rosnode, telemetry
-from propanom_sim.instruments import ValveTelemetry
+from propanom_sim import catalog
+from propanom_sim.bag import telemetry
+from propanom_sim.ros import flow, interfaces, rosnode
+from propanom_sim.twin.instruments import ValveTelemetry
 
 
 class SimNode(Node):

@@ -12,7 +12,7 @@ Layout (format ``propanom-dataset``, version 1; docs/classifier.md has the full 
       valve_command.npy     (N, T, 5) bool
       lrv_lockup.npy        (N, T) bool
       valve_features.npy    (N, T, 26) float32, optional: the causal valve-telemetry
-                            features (catalog.VALVE_FEATURES, propanom_sim.valve_features)
+                            features (catalog.VALVE_FEATURES, propanom_sim.twin.valve_features)
       times.npy             (T,) float64, elapsed time of each sample [s]
       trials.json           per trial: trial_id, class_id, seed, anomaly_start/end [s],
                             settings, source
@@ -321,7 +321,7 @@ class DatasetWriter:
                 settings = s
         features = None
         if "valve_features" in self._fields:
-            from propanom_sim.valve_features import trial_valve_features
+            from propanom_sim.twin.valve_features import trial_valve_features
 
             features = trial_valve_features(trial)
         return self.add(

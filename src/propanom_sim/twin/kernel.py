@@ -4,7 +4,7 @@
 (``plant.PARAM_NAMES``), :func:`run_numba` runs the fixed-step kernel (``integrator``) on it
 into a :class:`RawRun`, and :func:`fault_free_events` runs the plant of a trial without its
 fault: what ``sampling`` places anomaly start times with. ``simulate`` packages a raw run as a
-:class:`~propanom_sim.simulate.Trial`; ``reference`` fills the same :class:`RawRun` by SciPy.
+:class:`~propanom_sim.twin.simulate.Trial`; ``reference`` fills the same :class:`RawRun` by SciPy.
 """
 
 from __future__ import annotations
@@ -14,13 +14,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from propanom_sim import catalog, integrator
-from propanom_sim import helium as he
-from propanom_sim import plant as pl
-from propanom_sim import plant_design as pd
-from propanom_sim import valves as vl
+from propanom_sim import catalog
 from propanom_sim.catalog import Component, FailureMode, NovelMode
-from propanom_sim.settings import MODE_PARAMETER, TrialSettings
+from propanom_sim.twin import helium as he
+from propanom_sim.twin import integrator
+from propanom_sim.twin import plant as pl
+from propanom_sim.twin import plant_design as pd
+from propanom_sim.twin import valves as vl
+from propanom_sim.twin.settings import MODE_PARAMETER, TrialSettings
 
 _COMPONENT_CODE = {Component.SOV_TOW: 0, Component.SOV_HB: 1, Component.SOV_PT: 2, Component.LRV: 3}
 _MODE_CODE = {

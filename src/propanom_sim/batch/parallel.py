@@ -36,7 +36,7 @@ PINNED = ("propanom", "numpy", "numba", "scipy", "rosbags", "backports.zstd", "m
 #: Modules the local pool's fork server imports once (the tasks' own, and what they import).
 #: A module of a package above this one whose functions run as tasks adds itself with
 #: :func:`preload` when it is imported, so this ground-floor module names none of them.
-PRELOAD: list[str] = ["propanom_sim.generate", "propanom_sim.bag2data"]
+PRELOAD: list[str] = ["propanom_sim.batch.generate", "propanom_sim.data.bag2data"]
 #: Seconds a run waits for a cluster with no workers (at the start, or after losing them all).
 WORKER_TIMEOUT_S = 60.0
 #: Dask settings for the scheduler and workers that serve these tasks (seconds each). Dask's

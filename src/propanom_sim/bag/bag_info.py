@@ -20,7 +20,8 @@ from pathlib import Path
 from rosbags.interfaces import Qos, QosHistory, QosLiveliness, QosTime
 from ruamel.yaml import YAML
 
-from propanom_sim import bags, cli
+from propanom_sim import cli
+from propanom_sim.bag import bags
 
 #: Storage ids by file suffix, as rosbag2 names its plugins.
 STORAGE_IDS = {".mcap": "mcap", ".db3": "sqlite3"}

@@ -22,7 +22,7 @@ from rosbags.interfaces import Qos
 from rosbags.rosbag2.metadata import dump_qos_v9
 from ruamel.yaml import YAML
 
-from propanom_sim import interfaces
+from propanom_sim.ros import interfaces
 
 COMPRESSION = {
     None: CompressionType.NONE,

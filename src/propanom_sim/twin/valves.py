@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from propanom_sim import plant as pl
+from propanom_sim.twin import plant as pl
 
 # Kernel fault modes (settings.py maps catalog classes onto these).
 MODE_NONE = 0

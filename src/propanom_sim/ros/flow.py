@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from propanom_sim import rosnode
+from propanom_sim.ros import rosnode
 
 #: Default settle of the start gate, s: a few of the recorder's discovery periods (0.25 s).
 DEFAULT_SETTLE_S = 1.0

@@ -1,0 +1,1 @@
+"""The dataset: the on-disk format (read by detect and classify) and bags to a dataset."""
