@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from propanom_detect import MDistanceDetector
-from propanom_detect import detectability as dt
 from propanom_detect.nominal import twin_nominal_sensors
+from propanom_detect.studies import detectability as dt
 from propanom_sim import catalog, sample_settings
 from propanom_sim.catalog import Component
 from propanom_sim.twin import settings as st

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from propanom_detect import gp
-from propanom_detect.gp_figures import f1_table, fit_gp_detector, sided_fractions
+from propanom_detect.studies import gp
+from propanom_detect.studies.gp_figures import f1_table, fit_gp_detector, sided_fractions
 
 
 def test_nominal_kernel_is_rank_three_and_numerically_indefinite() -> None:

@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from propanom_detect.detector import MDistanceDetector
-from propanom_detect.false_alarm import nominal_false_alarms
 from propanom_detect.nominal import simulate_sensors, twin_nominal_sensors
+from propanom_detect.studies.false_alarm import nominal_false_alarms
 from propanom_sim import cli
 
 #: Leak classes and their component (catalog ids 3, 8, 13).

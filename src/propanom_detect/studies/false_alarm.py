@@ -1,6 +1,6 @@
 """Per-sample false-alarm rate on held-out nominal trials: cross-fitted vs in-sample cutoffs.
 
-``python -m propanom_detect.false_alarm [--twin-fit N --twin-held M]`` fits the detector on
+``python -m propanom_detect.studies.false_alarm [--twin-fit N --twin-held M]`` fits the detector on
 one set of nominal trials and counts ``F_ovr > 1`` (and ``F_FB > 1`` per window size, and
 the raw window fraction ``F > 1``) on another, for ``cutoff_folds = 5`` and ``0``. Data: the
 Table A.2 GP draws and, when ``--twin-fit`` is given, nominal runs of the digital twin.
@@ -87,7 +87,7 @@ def _print(name: str, rates: dict[int, dict[str, object]], n_fit: int, n_held: i
 
 def gp_nominal(n_trials: int, seed: int, n_points: int = 200) -> np.ndarray:
     """``(n_trials, n_points, 1)`` nominal GP draws."""
-    from propanom_detect import gp
+    from propanom_detect.studies import gp
 
     rng = np.random.default_rng(seed)
     return gp.nominal_trials(n_trials, gp.grid(n_points), rng)[:, :, None]

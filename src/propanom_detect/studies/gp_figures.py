@@ -1,6 +1,6 @@
 """Reproduce the paper's Fig. 5 and Fig. A.2 on the Table A.2 GP data.
 
-``python -m propanom_detect.gp_figures [--out docs/figures] [--quick]`` writes
+``python -m propanom_detect.studies.gp_figures [--out docs/figures] [--quick]`` writes
 ``gp_fig5.png`` (nominal vs anomaly draws and the anomaly's detection fractions: forward,
 backward, forward-backward) and ``gp_figA2.png`` (per-sample detection F1 of ``F_FB > 1``
 against window size, one line per anomaly duration; F1 from ``sklearn.metrics.f1_score``).
@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from propanom_detect import gp
 from propanom_detect.detector import MDistanceDetector
+from propanom_detect.studies import gp
 from propanom_detect.windows import forward_backward
 from propanom_sim import cli
 
