@@ -36,7 +36,7 @@ import torch.nn.functional as F
 
 from _table import Row, add_arguments, emit, row
 from propanom_classify.model import Classifier, LSTMNet, channel_stats
-from propanom_classify.train import scored_loss
+from propanom_classify.training.train import scored_loss
 from propanom_classify.windows import WindowScheme
 from propanom_sim.catalog import N_CLASSES, N_SAMPLES, SAMPLE_PERIOD
 

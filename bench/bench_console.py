@@ -66,7 +66,7 @@ def _run(detector: Path, model: Path, rate: float, samples: int, driver=None, co
     import rclpy
     from rclpy.context import Context
 
-    from propanom_classify.pipeline import Pipeline
+    from propanom_classify.app.pipeline import Pipeline
     from propanom_console import node as console
     from propanom_sim import catalog
     from propanom_sim.ros import interfaces

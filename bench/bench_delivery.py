@@ -139,7 +139,7 @@ def _finals_per_sample(bag: Path) -> bool:
 
 
 def recorded_runs(detector: Path, runs: int, tmp: Path, domain_id: int = 118) -> Row:
-    from propanom_classify import pipeline
+    from propanom_classify.app import pipeline
 
     # A private domain: a graph of another process on the default one would count as a
     # subscriber, and the source would start before this graph's nodes matched.

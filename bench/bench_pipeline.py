@@ -62,7 +62,7 @@ def _run(detector: Path, model: Path, rate: float, stop_after: int = 0):
     import rclpy
     from rclpy.context import Context
 
-    from propanom_classify.pipeline import Pipeline
+    from propanom_classify.app.pipeline import Pipeline
 
     context = Context()
     rclpy.init(context=context)

@@ -36,9 +36,9 @@ import numpy as np
 import torch
 
 from _table import Row, add_arguments, emit, row
-from propanom_classify import train
 from propanom_classify.dataset import Dataset
 from propanom_classify.model import LSTMNet, sample_stats
+from propanom_classify.training import train
 from propanom_classify.windows import WindowSampler, WindowScheme
 from propanom_sim.catalog import N_SAMPLES, NOMINAL
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import torch
 
-from propanom_classify import train
+from propanom_classify.training import train
 
 
 def main(argv: list[str]) -> int:

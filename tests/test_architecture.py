@@ -34,7 +34,7 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 FLOORS = ("propanom_sim", "propanom_detect", "propanom_classify")
 CONSOLE = "propanom_console"
 #: The modules that may import the console (its ``--console`` path).
-CONSOLE_IMPORTERS = frozenset({"propanom_classify.pipeline"})
+CONSOLE_IMPORTERS = frozenset({"propanom_classify.app.pipeline"})
 
 
 @dataclass(frozen=True)
@@ -221,7 +221,7 @@ def test_the_source_has_the_modules_it_is_checked_on(edges):
         assert package in modules
     # the parser sees imports inside functions and under TYPE_CHECKING (known ones)
     assert Edge("propanom_sim.twin.simulate", "propanom_sim.twin.reference", 0) in _unlined(edges)
-    assert Edge("propanom_classify.pipeline", "propanom_console.node", 0) in _unlined(edges)
+    assert Edge("propanom_classify.app.pipeline", "propanom_console.node", 0) in _unlined(edges)
 
 
 def test_no_import_cycle_between_modules(edges):

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from propanom_classify import evaluate, train
+from propanom_classify import evaluate
 from propanom_classify.modelfile import load_model, read_header
-from propanom_classify.train import LOG_FIELDS, TrainConfig, run_paths
+from propanom_classify.training import train
+from propanom_classify.training.train import LOG_FIELDS, TrainConfig, run_paths
 from synthetic import write_synthetic_dataset
 
 torch.set_num_threads(1)

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from propanom_classify.model import LSTMNet
-from propanom_classify.train import scored_loss
+from propanom_classify.training.train import scored_loss
 from propanom_classify.windows import WindowScheme, from_windows
 
 torch.set_num_threads(1)

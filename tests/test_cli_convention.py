@@ -49,7 +49,7 @@ def test_one_parser_class():
 
 def test_no_flag_names_in_library_errors():
     """The training library says which setting is wrong, not which flag (the CLI's word)."""
-    tree = ast.parse((SRC / "propanom_classify" / "train.py").read_text())
+    tree = ast.parse((SRC / "propanom_classify" / "training" / "train.py").read_text())
     bad = [
         f"line {node.lineno}"
         for node in ast.walk(tree)

@@ -229,7 +229,7 @@ def test_experiment_runs_its_per_trial_work_on_the_cluster(cluster, tmp_path, ca
     import json
     import shutil
 
-    from propanom_classify import experiment
+    from propanom_classify.app import experiment
     from propanom_classify.dataset import Dataset
     from propanom_detect import cli
 

@@ -812,7 +812,7 @@ def test_the_page_follows_a_live_graph_and_a_replayed_bag(
 
     from rclpy.parameter import Parameter
 
-    from propanom_classify import pipeline as pl
+    from propanom_classify.app import pipeline as pl
     from propanom_classify.monitor import card_detector_file
     from propanom_console import node as console
 
@@ -936,7 +936,7 @@ def test_pipeline_console_flag_serves_the_page_while_it_runs(
 ):
     """propanom-pipeline --console: the console in a process beside the graph, its URL printed
     (ports from --ros-args, as for every node of the graph)."""
-    from propanom_classify import pipeline
+    from propanom_classify.app import pipeline
     from stand_bags import STAND_MAP, write_stand_bag
 
     monkeypatch.setenv("ROS_DOMAIN_ID", str(ros_domain_id))

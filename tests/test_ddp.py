@@ -1,7 +1,8 @@
 """propanom-train under torchrun: 2 gloo ranks on CPU against the one-process run.
 
-Each run is ``python -m torch.distributed.run --nproc-per-node 2 -m propanom_classify.train``
-on the tiny synthetic set of test_classify_train.py (16 training trials, batch 5: every step
+Each run is
+``python -m torch.distributed.run --nproc-per-node 2 -m propanom_classify.training.train`` on
+the tiny synthetic set of test_classify_train.py (16 training trials, batch 5: every step
 splits 3 + 2 trials, and the last step's single trial leaves rank 1 a zero-weight dummy).
 Every wait has a deadline; a run that passes it is killed, torchrun and its workers.
 """
@@ -22,10 +23,10 @@ import psutil
 import pytest
 import torch
 
-from propanom_classify import train
-from propanom_classify.distributed import Ranks
 from propanom_classify.modelfile import read_header
-from propanom_classify.train import TrainConfig, run_paths
+from propanom_classify.training import train
+from propanom_classify.training.distributed import Ranks
+from propanom_classify.training.train import TrainConfig, run_paths
 from synthetic import write_synthetic_dataset
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
@@ -108,7 +109,11 @@ def _torchrun(dataset, out, *extra: str, dump=None) -> subprocess.Popen:
         "--master-port",
         str(_free_port()),
         # with dump: the tool, each rank also writing its final weights there
-        *(["-m", "propanom_classify.train"] if dump is None else [str(RANK_DUMP), str(dump)]),
+        *(
+            ["-m", "propanom_classify.training.train"]
+            if dump is None
+            else [str(RANK_DUMP), str(dump)]
+        ),
         *_args(dataset, out, *extra),
     ]
     return subprocess.Popen(

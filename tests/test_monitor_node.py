@@ -275,8 +275,8 @@ def test_a_card_that_does_not_load_keeps_the_node_in_error_until_one_is_set(
 def test_pipeline_summary_carries_the_operator_state(ros_context, card, tmp_path):
     import torch
 
+    from propanom_classify.app.pipeline import Pipeline, summarize, summary_lines
     from propanom_classify.monitor import load_monitor
-    from propanom_classify.pipeline import Pipeline, summarize, summary_lines
 
     pipeline = Pipeline(
         ros_context,

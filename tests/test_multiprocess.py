@@ -44,7 +44,7 @@ class Attempt:
 
 def _run_graph(context, domain_id, executor, spin_until, detector_file, model_file, log_path):
     """Start sim, detector and classifier as processes; collect until every output is in."""
-    from propanom_classify.pipeline import Collector
+    from propanom_classify.app.pipeline import Collector
 
     collector = Collector(catalog.N_SAMPLES, context=context)
     executor.add_node(collector)

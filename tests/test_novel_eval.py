@@ -1,4 +1,4 @@
-"""What the operator is told on out-of-catalog faults (propanom_classify.novel_eval), on
+"""What the operator is told on out-of-catalog faults (propanom_classify.studies.novel_eval), on
 hand-made assessments."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from propanom_classify.monitor import SENSOR_FAULT, UNKNOWN, Assessment
-from propanom_classify.novel_eval import outcome, summarize, table
+from propanom_classify.studies.novel_eval import outcome, summarize, table
 from propanom_sim import catalog
 
 T = catalog.N_SAMPLES

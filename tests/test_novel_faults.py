@@ -369,8 +369,8 @@ def test_trained_classes_bit_identical_to_before():
 
 
 def test_training_entry_points_refuse_novel_ids(tmp_path):
-    from propanom_classify import study_data
     from propanom_classify.dataset import DatasetError, DatasetWriter
+    from propanom_classify.studies import study_data
     from propanom_sim.batch import generate
 
     msg = "novel faults are for evaluation only"
@@ -398,8 +398,8 @@ def test_training_entry_points_refuse_novel_ids(tmp_path):
 
 
 def test_training_refuses_a_dataset_holding_a_novel_trial(tmp_path):
-    from propanom_classify import train
     from propanom_classify.dataset import Dataset, DatasetError
+    from propanom_classify.training import train
     from synthetic import write_synthetic_dataset
 
     path = tmp_path / "tiny"

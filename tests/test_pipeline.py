@@ -12,7 +12,7 @@ pytestmark = pytest.mark.ros
 
 
 def _run(ros_context, twin_detector_file, small_model_file, **kwargs):
-    from propanom_classify.pipeline import Pipeline
+    from propanom_classify.app.pipeline import Pipeline
 
     pipeline = Pipeline(
         ros_context,
@@ -77,7 +77,7 @@ def _first_report(pred: np.ndarray, debounce: int = 3) -> int | None:
 
 
 def test_summary_reports_alarm_report_and_scores(ros_context, twin_detector_file, small_model_file):
-    from propanom_classify.pipeline import summarize, summary_lines
+    from propanom_classify.app.pipeline import summarize, summary_lines
 
     result = _run(ros_context, twin_detector_file, small_model_file, anomaly_class=20, seed=5)
     summary = summarize(result)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from propanom_classify import pipeline
+from propanom_classify.app import pipeline
 from propanom_sim import catalog
 from propanom_sim.ros import interfaces
 from stand_bags import STAND_MAP, write_stand_bag

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from propanom_classify import redline_eval
+from propanom_classify.studies import redline_eval
 from propanom_detect import redlines as rl
 from propanom_detect.errors import NonFiniteError, NotFittedError, ShapeError
 from propanom_sim import catalog

@@ -1,13 +1,13 @@
-"""The monitor's study data and paired labels (propanom_classify.study_data, study)."""
+"""The monitor's study data and paired labels (propanom_classify.studies.study_data, study)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from propanom_classify import study_data
 from propanom_classify.monitor import ALL_INPUTS, Monitor, nominal_inputs, run_inputs
-from propanom_classify.study import paired_labels
+from propanom_classify.studies import study_data
+from propanom_classify.studies.study import paired_labels
 from propanom_detect import MDistanceDetector
 from propanom_detect.alarm import AlarmRule
 from propanom_sim import catalog

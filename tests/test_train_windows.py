@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from propanom_classify import train
 from propanom_classify.dataset import DatasetWriter
 from propanom_classify.model import LSTMNet
 from propanom_classify.modelfile import load_model, read_header
-from propanom_classify.train import TrainConfig, run_paths
+from propanom_classify.training import train
+from propanom_classify.training.train import TrainConfig, run_paths
 from propanom_sim.catalog import CHANNELS, INPUT_SETS, VALVE_FEATURES
 from synthetic import synthetic_trial, write_synthetic_dataset
 

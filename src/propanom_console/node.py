@@ -311,7 +311,7 @@ def ros_sections(argv: Sequence[str]) -> list[str]:
 
 
 def attach(pipeline: Any, ros_args: Sequence[str] = (), **parameters: Any) -> ConsoleProcess:
-    """Start a console process beside a :class:`propanom_classify.pipeline.Pipeline`, on its
+    """Start a console process beside a :class:`propanom_classify.app.pipeline.Pipeline`, on its
     ROS domain, which the graph's source waits for and which closes with the pipeline."""
     process = ConsoleProcess(pipeline.context.get_domain_id(), ros_args, **parameters)
     pipeline.expect_subscriber()

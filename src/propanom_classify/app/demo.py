@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from propanom_classify import pipeline
+from propanom_classify.app import pipeline
 from propanom_classify.monitor import DEFAULT_CARD, load_monitor
 from propanom_sim import catalog, cli
 

@@ -12,7 +12,7 @@
    to the injected window), with the paper's rule beside it for the report.
 5. ``train``: the LSTM on the paired labels, window sampler, sensors + valve features.
 6. ``card``: models/propanom-monitor.json (with ``--ship``).
-Evaluation on fresh seeds is :mod:`propanom_classify.operator_eval`.
+Evaluation on fresh seeds is :mod:`propanom_classify.studies.operator_eval`.
 """
 
 from __future__ import annotations
@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from propanom_classify import study_data
 from propanom_classify._cli import Parser, run_main
 from propanom_classify.monitor import ALL_INPUTS, Monitor, fitted_detector
+from propanom_classify.studies import study_data
 from propanom_detect.alarm import calibrate
 from propanom_detect.relabel import relabel, relabel_paired
 from propanom_detect.sensor_checks import SensorChecks

@@ -1,6 +1,6 @@
 """Training on several processes (``torchrun``): the process group and the few collectives.
 
-``torchrun --nproc-per-node K -m propanom_classify.train ...`` starts K processes with
+``torchrun --nproc-per-node K -m propanom_classify.training.train ...`` starts K processes with
 ``WORLD_SIZE``, ``RANK``, ``LOCAL_RANK``, ``LOCAL_WORLD_SIZE`` and ``MASTER_ADDR/PORT`` in the
 environment. :func:`process_group` turns that into a :class:`Ranks` and a process group
 (backend ``nccl`` for ``--device cuda``, ``gloo`` on CPU); without it (no ``WORLD_SIZE`` or

@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from propanom_classify import study_data
 from propanom_classify._cli import Parser, json_default, run_main
 from propanom_classify.metrics import correct_post_failure, operator_scores, timestep_scores
 from propanom_classify.monitor import Monitor, load_monitor
-from propanom_classify.study import paired_labels
+from propanom_classify.studies import study_data
+from propanom_classify.studies.study import paired_labels
 from propanom_sim import catalog
 from propanom_sim.data.dataset import Dataset
 

@@ -126,7 +126,7 @@ def _per_trial_steps(
 def run(args: argparse.Namespace) -> dict:
     from propanom_classify import evaluate
     from propanom_classify.modelfile import load_model
-    from propanom_classify.train import TrainConfig, train
+    from propanom_classify.training.train import TrainConfig, train
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -254,7 +254,7 @@ def ship(out: Path, models_dir: Path, log: dict) -> Path:
         "# propanom-lstm: the shipped classifier",
         "",
         f"Made by `{log['command']}`, the model trained on the",
-        "relabeled labels; `propanom_classify.experiment.ship` copied it here with this card.",
+        "relabeled labels; `propanom_classify.app.experiment.ship` copied it here with this card.",
         f"Source commit: `{log.get('commit', 'unknown')}`{_evaluated_at(log)}.",
         "",
         "## Data",

@@ -51,11 +51,11 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from propanom_classify._cli import Parser, run_main, setup_torch
-from propanom_classify.distributed import Ranks, process_group
 from propanom_classify.errors import TrainingError
 from propanom_classify.metrics import timestep_scores
 from propanom_classify.model import HIDDEN, LSTMNet, channel_stats, predict_logits, sample_stats
 from propanom_classify.modelfile import build_header, save_model
+from propanom_classify.training.distributed import Ranks, process_group
 from propanom_classify.windows import WindowDraw, WindowSampler, WindowScheme
 from propanom_sim.catalog import INPUT_SETS, N_CLASSES, NOMINAL
 from propanom_sim.data.dataset import LABEL_SETS, Dataset

@@ -1,0 +1,1 @@
+"""End to end: the graph in one process (propanom-pipeline), the demo, the experiment."""

@@ -1,0 +1,1 @@
+"""Training the classifier: the loop, its checkpoints and resume, torchrun / DDP."""
