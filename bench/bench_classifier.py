@@ -36,7 +36,7 @@ import torch.nn.functional as F
 
 from _table import Row, add_arguments, emit, row
 from propanom_classify.model import Classifier, LSTMNet, channel_stats
-from propanom_classify.training.train import scored_loss
+from propanom_classify.training.train import bf16_supported, scored_loss
 from propanom_classify.windows import WindowScheme
 from propanom_sim.catalog import N_CLASSES, N_SAMPLES, SAMPLE_PERIOD
 
@@ -128,6 +128,7 @@ def rows(quick: bool = True, threads: int | None = None, batch: int = 8) -> list
     steps = 6 if quick else 12
     n_lat = 60 if quick else 300
     x, y = _batch(batch)
+    native_bf16 = bf16_supported("cpu")
     configs = [
         ("bf16", "bf16", n),
         ("fp32", "window", n),
@@ -135,6 +136,8 @@ def rows(quick: bool = True, threads: int | None = None, batch: int = 8) -> list
         ("bf16-1", "bf16", 1),
         ("fp32-1", "window", 1),
     ]
+    if not native_bf16:  # oneDNN cannot build a bf16 LSTM here (train.bf16_supported)
+        configs = [c for c in configs if c[1] != "bf16"]
     r = train_rates(x, y, configs, steps)
     torch.set_num_threads(1)  # the node runs one sample at a time; one thread is its setting
     xs = x[0].numpy()
@@ -145,6 +148,13 @@ def rows(quick: bool = True, threads: int | None = None, batch: int = 8) -> list
     setup = f"batch {batch}, median of {steps} steps"
 
     def train(key: str, base: str, threads: int, what: str, target: str) -> Row:
+        if key not in r:
+            return row(
+                f"classifier: training {what}, {threads} thread{'s' * (threads > 1)}",
+                "skipped: no native bf16 on this CPU (fp32 is the default here)",
+                "—",
+                None,
+            )
         met = r[key] > r[base] if target.startswith(">") else None
         return row(
             f"classifier: training {what}, {threads} thread{'s' * (threads > 1)} ({setup})",
