@@ -200,6 +200,8 @@ class ConsoleNode(Node):
 #: The console process runs at a lower CPU priority than the graph it shows (``nice``): on a
 #: machine whose cores the graph fills, the view falls behind and skips, the graph does not.
 VIEWER_NICE = ("nice", "-n", "10")
+#: After the page's URL, how long the start waits for the Foxglove bridge's line, s.
+FOXGLOVE_LINE_S = 2.0
 
 
 class ConsoleProcess:
@@ -239,7 +241,7 @@ class ConsoleProcess:
         self._reader = threading.Thread(target=self._read, name="console-stderr", daemon=True)
         self._reader.start()
         try:
-            self._wait_started(start_timeout_s, foxglove=parameters.get("foxglove", True))
+            self._wait_started(start_timeout_s)
         except BaseException:
             self.close()
             raise
@@ -250,21 +252,27 @@ class ConsoleProcess:
             self._lines.put(line)
         self._lines.put(None)
 
-    def _wait_started(self, timeout_s: float, foxglove: bool) -> None:
-        """Read the child's start lines (:func:`say`) until the page's URL or an error, and
-        the Foxglove bridge's URL where one was asked for; forward what it prints."""
+    def _wait_started(self, timeout_s: float) -> None:
+        """Read the child's start lines (:func:`say`) until the page's URL or an error, then
+        for a moment more the Foxglove bridge's (none comes with ``foxglove:=false``, which
+        ``--ros-args`` may set); forward what it prints."""
         deadline = time.monotonic() + timeout_s
-        while self.url is None or (foxglove and self.foxglove_url is None and not self.errors):
+        while self.foxglove_url is None:
             try:
                 line = self._lines.get(timeout=max(deadline - time.monotonic(), 0.0))
             except queue.Empty:
-                raise TimeoutError(f"propanom-console did not start in {timeout_s:.0f} s") from None
+                if self.url is None:
+                    raise TimeoutError(
+                        f"propanom-console did not start in {timeout_s:.0f} s"
+                    ) from None
+                break
             if line is None:
                 code = self._process.wait()
                 raise RuntimeError(f"propanom-console exited ({code}) before serving the page")
             print(line, end="", file=sys.stderr, flush=True)
             if line.startswith("console: http"):
                 self.url = line.split(" ", 1)[1].strip()
+                deadline = min(deadline, time.monotonic() + FOXGLOVE_LINE_S)
             elif line.startswith("foxglove: "):
                 self.foxglove_url = line.split(" ", 1)[1].strip()
             elif line.startswith("console: error: "):
