@@ -5,6 +5,11 @@ split and moved between packages), and every move since keeps them: a change of 
 not change one byte of what the tools write. A change that means to change an output (new
 physics, another file layout) updates the digests here and says why in its commit.
 
+Changed on purpose since: 2026-12-18 (issue 13) the settings (SOV-TOW fail-closed windows may
+start before the run's first open command; LRV fail closed covers the relief at unlock) and
+the valve features (signed uncommanded strokes, the LRV unlock delay, isolated-volume
+slopes: 31 features, so dataset.json's shapes too).
+
 Versions matter: the pinned numpy, numba, rosbags and mcap of constraints.txt.
 """
 
@@ -20,7 +25,7 @@ from propanom_sim.batch import generate
 
 pytestmark = pytest.mark.slow
 
-SETTINGS = "a4a298f6e91f77bd"  # sample_settings(class, seed) of every class, seeds 0-2
+SETTINGS = "a71a4a213fa8bc40"  # sample_settings(class, seed) of every class, seeds 0-2
 SIMULATED = {  # sensors, valve positions, labels and events of simulate(sample_settings(c, 7))
     0: "ee4ed0abce760f5f",
     2: "e49d1f2793592207",
@@ -31,7 +36,7 @@ SIMULATED = {  # sensors, valve positions, labels and events of simulate(sample_
 }
 BAGS = {"shard-00000": "009ce2f8ac7eaf32", "shard-00001": "306557cb51aec3bb"}
 DATASET = {  # after relabeling; trials.json with the set's folder written TMP
-    "dataset.json": "995faa43ad085c2e",
+    "dataset.json": "e6980e3f923c0ee8",
     "labels_relabeled.npy": "173269af8bae9f3d",
     "labels_truth.npy": "92a4619518248cde",
     "lrv_lockup.npy": "f5fd6fe872c500db",
@@ -40,7 +45,7 @@ DATASET = {  # after relabeling; trials.json with the set's folder written TMP
     "times.npy": "ef1869eab9c506a6",
     "trials.json": "7bc0318671eb8c63",
     "valve_command.npy": "a5045e91e1dc5951",
-    "valve_features.npy": "a5a7998f22ddf066",
+    "valve_features.npy": "8d6c89417d56b7f5",
     "valve_position.npy": "b4adac0e378497ce",
 }
 DETECTOR = "88637c1f96c00932"  # fitted by propanom-fit-detector, and the same once re-saved

@@ -26,7 +26,6 @@ from propanom_sim.ros import interfaces
 from propanom_sim.twin.instruments import ValveTelemetry
 from propanom_sim.twin.valve_features import trial_valve_features
 
-ULLAGE = catalog.CHANNELS.index("ullage_pressure")
 #: Anomalous classes whose valve telemetry differs most from nominal (fail open/closed,
 #: slow strokes, LRV crack/reseat shifts, lockup failure), plus nominal.
 CLASSES = [0, 1, 5, 14, 18, 21, 24]
@@ -108,7 +107,7 @@ def test_messages_without_telemetry_have_empty_arrays(trial_21):
     msg = interfaces.typestore().deserialize_cdr(run.valves[5], interfaces.VALVES.msgtype)
     assert len(msg.open_switch) == len(msg.closed_switch) == len(msg.event_kind) == 0
     assert not telemetry.has_switches(msg) and telemetry.events_of(msg) == []
-    assert telemetry.ValveFeatureStream().push(msg, 1.8e5) is None
+    assert telemetry.ValveFeatureStream().push(msg, [1.8e5] * len(catalog.CHANNELS)) is None
 
 
 def test_generated_bag_reads_back_the_instruments_exactly(generated):
@@ -128,7 +127,11 @@ def test_dataset_from_bags_has_the_trials_valve_features(generated, tmp_path, ca
     assert problems == [] and "valve" not in capsys.readouterr().err
     reopened = Dataset.open(tmp_path / "ds")
     assert reopened.valve_features is not None
-    assert reopened.valve_features.shape == (len(CLASSES), catalog.N_SAMPLES, 26)
+    assert reopened.valve_features.shape == (
+        len(CLASSES),
+        catalog.N_SAMPLES,
+        len(catalog.VALVE_FEATURES),
+    )
     by_id = {t["trial_id"]: i for i, t in enumerate(reopened.trials)}
     for entry in manifest["trials"]:
         trial = simulate(sample_settings(class_id=entry["class_id"], seed=entry["seed"]))
@@ -138,7 +141,7 @@ def test_dataset_from_bags_has_the_trials_valve_features(generated, tmp_path, ca
         np.testing.assert_array_equal(reopened.valve_features[by_id[entry["trial_id"]]], want)
     assert any(np.abs(reopened.valve_features).max(axis=(1, 2)) > 0.1)
     view = reopened.inputs("sensors+valves")
-    assert view[0].shape == (catalog.N_SAMPLES, len(catalog.CHANNELS) + 26)
+    assert view[0].shape == (catalog.N_SAMPLES, len(catalog.CHANNELS) + len(catalog.VALVE_FEATURES))
 
 
 def test_per_message_features_equal_the_batch_path(generated):
@@ -163,12 +166,12 @@ def test_per_message_features_equal_the_batch_path(generated):
     )
     store = interfaces.typestore()
     rb = [store.deserialize_cdr(b, interfaces.VALVES.msgtype) for b in enc.valves]
-    np.testing.assert_array_equal(telemetry.valve_features_of(rb, trial.sensors[:, ULLAGE]), want)
+    np.testing.assert_array_equal(telemetry.valve_features_of(rb, trial.sensors), want)
     stream = telemetry.ValveFeatureStream()
     got = []
     for i, raw in enumerate(enc.valves):
         frame = deserialize_message(enc.sensors[i].tobytes(), SensorFrame)
-        got.append(stream.push(deserialize_message(raw, ValveStates), frame.values[ULLAGE]))
+        got.append(stream.push(deserialize_message(raw, ValveStates), frame.values))
     np.testing.assert_array_equal(np.array(got), want)
     _assert_same_telemetry(telemetry.valve_telemetry_of(rb), ValveTelemetry.from_trial(trial))
 
@@ -306,9 +309,7 @@ def _listen(node, topic: interfaces.Topic, sink: list) -> None:
 
 def _live_features(valves: list, sensors: list) -> np.ndarray:
     stream = telemetry.ValveFeatureStream()
-    return np.array(
-        [stream.push(v, s.values[ULLAGE]) for v, s in zip(valves, sensors, strict=True)]
-    )
+    return np.array([stream.push(v, s.values) for v, s in zip(valves, sensors, strict=True)])
 
 
 @pytest.mark.ros
@@ -407,5 +408,5 @@ def test_replay_carries_valve_telemetry_and_upgrades_old_bags(
             )
         else:
             assert not any(telemetry.has_switches(m) for m in valves)
-            assert telemetry.valve_features_of(valves, [0.0] * n) is None
+            assert telemetry.valve_features_of(valves, np.zeros((n, len(catalog.CHANNELS)))) is None
             assert [m.sample_index for m in valves] == list(range(n))

@@ -99,8 +99,14 @@ def _read(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[str, torch
         raise ModelFileError(f"{path}: channels or classes differ from propanom_sim.catalog")
     # Files written before input sets existed take the 7 sensor channels.
     header.setdefault("inputs", list(CHANNELS))
-    if tuple(header["inputs"]) not in {tuple(v) for v in INPUT_SETS.values()}:
+    # A model may be older than the newest valve features: it takes the inputs it names.
+    known = INPUT_SETS["sensors+valves"]
+    unknown = [n for n in header["inputs"] if n not in known]
+    if unknown or len(set(header["inputs"])) != len(header["inputs"]):
         raise ModelFileError(
-            f"{path}: inputs are none of catalog.INPUT_SETS ({', '.join(INPUT_SETS)})"
+            f"{path}: inputs must be distinct names of catalog.INPUT_SETS['sensors+valves'],"
+            f" got unknown {unknown}"
+            if unknown
+            else f"{path}: inputs repeat a name"
         )
     return header, blob["state_dict"]

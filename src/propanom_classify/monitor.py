@@ -171,6 +171,7 @@ class Monitor:
         rule: AlarmRule,
         *,
         shift_bounds: list[list[float]] | None = None,
+        slope_bounds: list | None = None,
         classifier_rule: AlarmRule | None = None,
         debounce: int = 3,
         sensor_checks: SensorChecks | None = None,
@@ -184,6 +185,8 @@ class Monitor:
         self.classifier_rule = classifier_rule
         #: None: no valve limit checks (the paper's mode: 7 channels only).
         self.shift_bounds = shift_bounds
+        #: None: no isolated-volume slope limits (a card made before them).
+        self.slope_bounds = slope_bounds
         self.debounce = int(debounce)
         self.card = card or {}
         assert detector.channels is not None
@@ -203,9 +206,11 @@ class Monitor:
         return f
 
     def limit_fractions(self, x: np.ndarray) -> np.ndarray:
-        """(..., 26) valve-telemetry limit fractions of inputs ``x (..., len(ALL_INPUTS))``."""
+        """(..., 31) valve-telemetry limit fractions of inputs ``x (..., len(ALL_INPUTS))``."""
         assert self.shift_bounds is not None
-        return limit_fractions(x[..., len(catalog.CHANNELS) :], self.shift_bounds)
+        return limit_fractions(
+            x[..., len(catalog.CHANNELS) :], self.shift_bounds, self.slope_bounds
+        )
 
     def sensor_faults(self, x: np.ndarray) -> np.ndarray:
         """(M, T) the channel failing its sensor checks at each sample (the lowest index when
@@ -374,6 +379,7 @@ def load_monitor(card: str | os.PathLike[str] | None = None, *, say=print) -> Mo
         detector,
         rule,
         shift_bounds=c.get("shift_bounds"),
+        slope_bounds=c.get("slope_bounds"),
         classifier_rule=AlarmRule.from_dict(c["classifier_alarm"])
         if "classifier_alarm" in c
         else None,

@@ -224,7 +224,7 @@ class MonitorNode(rosnode.SensorNode):
         return f"{self._next}..{i - 1} missing ({', '.join(parts)})"
 
     def _inputs(self, frame, valves) -> np.ndarray:
-        """The (33,) monitor inputs of a sample; ValueError saying why there are none."""
+        """The monitor inputs of a sample (ALL_INPUTS); ValueError saying why there are none."""
         order = self._order(frame.channel_names)
         values = np.asarray(frame.values, dtype=np.float64)
         if len(values) != len(order):
@@ -242,7 +242,9 @@ class MonitorNode(rosnode.SensorNode):
         ullage = float(sensors[_ULLAGE]) if finite[_ULLAGE] else self._last_ullage
         if not np.isfinite(ullage):
             raise ValueError("no ullage pressure yet for the LRV shifts; no state")
-        features = self._features.push(valves, ullage)
+        held = sensors.copy()
+        held[_ULLAGE] = ullage
+        features = self._features.push(valves, held)
         if features is None:
             raise ValueError("valve states without limit-switch telemetry; no state")
         self._last_ullage = ullage

@@ -420,17 +420,23 @@ def _valve_feature_names() -> tuple[tuple[str, str], ...]:
     out += [
         ("lrv_open_travel_excess", "s"),
         ("lrv_close_travel_excess", "s"),
+        ("lrv_unlock_delay_excess", "s"),
         ("lrv_uncommanded", "s"),
         ("lrv_partial_stroke", "s"),
         ("lrv_crack_shift", "Pa"),
         ("lrv_reseat_shift", "Pa"),
+        ("tower_isolated_slope", "Pa/s"),
+        ("tower_isolated_age", "s"),
+        ("bottle_isolated_slope", "Pa/s"),
+        ("bottle_isolated_age", "s"),
     ]
     return tuple(out)
 
 
 #: Features derived causally from the valve telemetry at every sample
 #: (propanom_sim.twin.valve_features):
-#: stroke-time excesses over the design stroke, uncommanded excursions, LRV crack/reseat shifts.
+#: stroke-time excesses over the design stroke, uncommanded excursions, LRV crack/reseat shifts,
+#: the pressure slopes of the volumes the valves hold closed.
 VALVE_FEATURES: tuple[str, ...] = tuple(n for n, _ in _valve_feature_names())
 VALVE_FEATURE_UNITS: tuple[str, ...] = tuple(u for _, u in _valve_feature_names())
 

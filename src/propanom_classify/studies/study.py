@@ -33,7 +33,7 @@ from propanom_detect.relabel import relabel, relabel_paired
 from propanom_detect.sensor_checks import SensorChecks
 from propanom_sim import catalog
 from propanom_sim.data.dataset import Dataset
-from propanom_sim.twin.valve_features import fit_shift_bounds
+from propanom_sim.twin.valve_features import fit_shift_bounds, fit_slope_bounds
 
 DETECTOR_CHANNELS: tuple[str, ...] = catalog.CHANNELS
 DETECTOR_SETTINGS = {"cutoff": "per-channel", "cutoff_folds": 5}
@@ -86,10 +86,19 @@ def paired_labels(monitor: Monitor, ds: Dataset) -> tuple[np.ndarray, np.ndarray
     return labels, det_run | lim_run
 
 
+def _nominal_train_features(ds: Dataset) -> np.ndarray:
+    idx = [i for i in ds.split["train"] if ds.trials[i]["class_id"] == 0]
+    return np.asarray(ds.valve_features[np.sort(idx)])
+
+
 def shift_bounds(ds: Dataset) -> list[list[float]]:
     """The LRV crack/reseat shift limits from the training split's nominal runs."""
-    idx = [i for i in ds.split["train"] if ds.trials[i]["class_id"] == 0]
-    return fit_shift_bounds(np.asarray(ds.valve_features[np.sort(idx)]))
+    return fit_shift_bounds(_nominal_train_features(ds))
+
+
+def slope_bounds(ds: Dataset) -> list:
+    """The isolated-volume slope limits (per isolation age) from the same runs."""
+    return fit_slope_bounds(_nominal_train_features(ds))
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -128,8 +137,13 @@ def run(args: argparse.Namespace) -> dict:
     xc = calib.inputs("sensors+valves")
     bounds = shift_bounds(ds)
     log["shift_bounds"] = bounds
+    log["slope_bounds"] = slope_bounds(ds)
     probe = Monitor(
-        _Dummy() if placeholder is None else placeholder, det, _rule(1.0), shift_bounds=bounds
+        _Dummy() if placeholder is None else placeholder,
+        det,
+        _rule(1.0),
+        shift_bounds=bounds,
+        slope_bounds=log["slope_bounds"],
     )
     fc = probe.causal_fraction(np.asarray(xc[:], dtype=np.float64))
     rule = calibrate(fc, ALARM_BUDGET, PERSISTENCE)
@@ -166,6 +180,7 @@ def write_card(
     alarm: dict,
     *,
     shift_bounds: list | None,
+    slope_bounds: list | None = None,
     classifier_alarm: dict | None,
     made_by: str,
     debounce: int = 3,
@@ -181,6 +196,8 @@ def write_card(
     }
     if shift_bounds is not None:
         card["shift_bounds"] = shift_bounds
+    if slope_bounds is not None:
+        card["slope_bounds"] = slope_bounds
     if classifier_alarm is not None:
         card["classifier_alarm"] = classifier_alarm
     path.write_text(json.dumps(card, indent=1) + "\n")
@@ -226,7 +243,7 @@ propanom-study --out runs/study          # twin data with counterfactuals, detec
   150 per anomaly class, 600 nominal) for training and validation ({t["n_train_trials"]} /
   {t["n_val_trials"]}); 400 further nominal runs (seed 4242) for the alarm calibration only.
 - Labels: paired with each trial's fault-free twin (docs/monitor.md, "Labels").
-- Inputs: the 7 sensor channels and the 26 valve-telemetry features.
+- Inputs: the 7 sensor channels and the 27 valve-telemetry features.
 - Training: {t["config"]["sampler"]} sampler, {t["config"]["windows_per_epoch"]} windows per epoch,
   batch {t["config"]["batch_size"]}, lr {t["config"]["lr"]}, {t["config"]["precision"]};
   best epoch {m["best_epoch"]} by validation macro F1, reached after {t["seconds"] / 60:.0f} min
@@ -376,8 +393,11 @@ def _main(args: argparse.Namespace) -> int:
             detector_recipe(ds),
             log["alarm"],
             shift_bounds=log["shift_bounds"],
+            slope_bounds=log["slope_bounds"],
             classifier_alarm=log["classifier_alarm"],
-            made_by=f"propanom-study --out {args.out} --model {args.model} --ship {args.ship}",
+            made_by=f"propanom-study --out {args.out} --model {args.model} --ship {args.ship}"
+            f" --debounce {args.debounce}",
+            debounce=args.debounce,
         )
         (out / "study.json").write_text(json.dumps(log, indent=1))
         from propanom_classify.modelfile import read_header

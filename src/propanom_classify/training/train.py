@@ -23,7 +23,7 @@ Two samplers (``--sampler``):
 Randomness uses ``numpy.random.default_rng([seed, epoch])``, so an epoch's order does not
 depend on the epochs before it and ``--resume`` continues exactly; on CPU, a run is
 deterministic given the seed and the thread count. ``--inputs`` picks the input columns
-(catalog.INPUT_SETS: the 7 sensors, or those and the 26 valve-telemetry features).
+(catalog.INPUT_SETS: the 7 sensors, or those and the 27 valve-telemetry features).
 
 Under ``torchrun --nproc-per-node K`` (distributed.py) the K processes train one model with
 DistributedDataParallel: every step's batch is the same ``--batch-size`` trials as in one

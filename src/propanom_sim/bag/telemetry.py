@@ -363,9 +363,9 @@ def valve_telemetry_of(msgs: Sequence[Any]) -> ValveTelemetry | None:
 class ValveFeatureStream:
     """Valve features (catalog.VALVE_FEATURES) from ValveStates messages, one at a time.
 
-    For a node: ``push(msg, ullage_pressure_pa)`` with each decoded ValveStates (rclpy or
-    rosbags) and the ullage pressure of the same sample (Pa, the SensorFrame value as
-    received, float64) returns the (26,) features of that sample, or None for a message
+    For a node: ``push(msg, sensors)`` with each decoded ValveStates (rclpy or rosbags) and
+    the sensor values of the same sample (catalog.CHANNELS order, SI, the SensorFrame values
+    as received, float64) returns the (31,) features of that sample, or None for a message
     without limit-switch telemetry. A new ``trial_id`` starts a new run. The same numbers as
     the batch path (:func:`propanom_sim.twin.valve_features.valve_features` of
     :func:`valve_telemetry_of` the same messages), because both run
@@ -382,7 +382,7 @@ class ValveFeatureStream:
         self.extractor.reset()
         self.trial_id = None
 
-    def push(self, msg: Any, ullage_pressure_pa: float) -> np.ndarray | None:
+    def push(self, msg: Any, sensors: Sequence[float]) -> np.ndarray | None:
         if not has_switches(msg):
             return None
         if msg.trial_id != self.trial_id:
@@ -390,7 +390,7 @@ class ValveFeatureStream:
             self.trial_id = msg.trial_id
         return self.extractor.push(
             float(msg.elapsed),
-            float(ullage_pressure_pa),
+            np.asarray(sensors, dtype=np.float64),
             np.asarray(msg.open_switch, dtype=bool),
             np.asarray(msg.closed_switch, dtype=bool),
             np.asarray(msg.commanded_open, dtype=bool),
@@ -399,19 +399,22 @@ class ValveFeatureStream:
         )
 
 
-def valve_features_of(
-    msgs: Sequence[Any], ullage_pressure_pa: Sequence[float]
-) -> np.ndarray | None:
-    """(T, 26) valve features of one run's ValveStates messages and ullage pressures (Pa).
+def valve_features_of(msgs: Sequence[Any], sensors: np.ndarray) -> np.ndarray | None:
+    """(T, 31) valve features of one run's ValveStates messages and its (T, 7) sensor values
+    (catalog.CHANNELS order, SI).
 
     :class:`ValveFeatureStream` over the messages; None if any lacks the telemetry.
     """
     if not msgs or not all(has_switches(m) for m in msgs):
         return None
-    if len(ullage_pressure_pa) != len(msgs):
-        raise ValueError(f"{len(msgs)} messages but {len(ullage_pressure_pa)} ullage pressures")
+    sensors = np.asarray(sensors, dtype=np.float64)
+    if sensors.shape != (len(msgs), len(catalog.CHANNELS)):
+        raise ValueError(
+            f"{len(msgs)} messages need ({len(msgs)}, {len(catalog.CHANNELS)}) sensor values, "
+            f"got {sensors.shape}"
+        )
     stream = ValveFeatureStream()
-    rows = [stream.push(m, p) for m, p in zip(msgs, ullage_pressure_pa, strict=True)]
+    rows = [stream.push(m, p) for m, p in zip(msgs, sensors, strict=True)]
     return np.array(rows, dtype=np.float64)
 
 

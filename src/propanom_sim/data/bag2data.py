@@ -12,15 +12,15 @@ order: the same dataset bytes either way.
 Valve features: when every run carries the valve telemetry (ValveStates with limit switches
 and events, as generated, simulated live, recorded or replayed since they exist), the dataset
 gets ``valve_features`` (catalog.VALVE_FEATURES), computed per run with
-``valve_features(run.valve_telemetry, ullage)``. ``ullage`` is the bag's own ullage-pressure
-channel as the messages carry it, float64: the values the dataset's ``sensors`` are made from
-before its float32 rounding, the values a live node receives, and for a generated run
-``trial.sensors`` exactly, so the features equal ``trial_valve_features(trial)`` (what
-``DatasetWriter.add_trial`` writes) and a monitor node's per-message features bit for bit
-before the float32 store. (Recomputing them from the float32 ``Dataset.sensors`` would move
-the crack/reseat shifts by up to ~0.02 Pa.) Otherwise (a bag written before ValveStates had
-them, a source without them) the dataset is written without valve features, and one line
-says so.
+``valve_features(run.valve_telemetry, sensors)``. ``sensors`` are the bag's own channels
+(in catalog.CHANNELS order) as the messages carry them, float64: the values the dataset's
+``sensors`` are made from before its float32 rounding, the values a live node receives, and
+for a generated run ``trial.sensors`` exactly, so the features equal
+``trial_valve_features(trial)`` (what ``DatasetWriter.add_trial`` writes) and a monitor
+node's per-message features bit for bit before the float32 store. (Recomputing them from
+the float32 ``Dataset.sensors`` would move the crack/reseat shifts by up to ~0.02 Pa.)
+Otherwise (a bag written before ValveStates had them, a source without them) the dataset is
+written without valve features, and one line says so.
 """
 
 from __future__ import annotations
@@ -32,13 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-from propanom_sim import cli
+from propanom_sim import catalog, cli
 from propanom_sim.bag import bags, telemetry
 from propanom_sim.batch import parallel
 from propanom_sim.data.dataset import Dataset, DatasetError, DatasetWriter
 from propanom_sim.ros import interfaces
-
-_ULLAGE = "ullage_pressure"
 
 
 def expand_bag_paths(paths: Iterable[Path]) -> list[Path]:
@@ -115,11 +113,12 @@ def decode_bag(path: str, files: dict[str, bytes] | None = None) -> tuple[list[d
             continue
         info = run.info
         features = None
-        if run.valve_telemetry is not None and _ULLAGE in run.channel_names:
+        if run.valve_telemetry is not None and set(catalog.CHANNELS) <= set(run.channel_names):
             from propanom_sim.twin.valve_features import valve_features
 
-            ullage = run.sensors[:, run.channel_names.index(_ULLAGE)]
-            features = valve_features(run.valve_telemetry, ullage).astype(np.float32)
+            order = [run.channel_names.index(c) for c in catalog.CHANNELS]
+            features = valve_features(run.valve_telemetry, run.sensors[:, order])
+            features = features.astype(np.float32)
         records.append(
             {
                 "trial_id": run.trial_id,

@@ -11,7 +11,7 @@ Layout (format ``propanom-dataset``, version 1; docs/classifier.md has the full 
       valve_position.npy    (N, T, 5) float32, columns = catalog.VALVES
       valve_command.npy     (N, T, 5) bool
       lrv_lockup.npy        (N, T) bool
-      valve_features.npy    (N, T, 26) float32, optional: the causal valve-telemetry
+      valve_features.npy    (N, T, 27) float32, optional: the causal valve-telemetry
                             features (catalog.VALVE_FEATURES, propanom_sim.twin.valve_features)
       times.npy             (T,) float64, elapsed time of each sample [s]
       trials.json           per trial: trial_id, class_id, seed, anomaly_start/end [s],

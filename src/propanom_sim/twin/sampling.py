@@ -95,10 +95,19 @@ def _draw_start(rng, cls: catalog.AnomalyClass, events, duration: float) -> floa
     t_max = catalog.DURATION - START_MARGIN_S
     intervals = _open_intervals(events, valve)
     if mode is FailureMode.FAIL_CLOSED and intervals:
-        # The window covers an open command: the valve fails to open when commanded.
+        # The window covers an open command: the valve fails to open when commanded. A
+        # command in the run's first second (SOV-TOW's first top-up, ~0.5 s) may be covered
+        # from the run's start; a floor above the command would put the window over an open
+        # valve, a fault that then looks like a closing (an uncommanded stroke) instead.
+        if valve == "LRV":
+            # The LRV's relief at unlock is its one high-flow opening: the tank stands far
+            # above the crack pressure, so a relief held shut shows in the ullage pressure and
+            # the seat switch. Shut at an ordinary crack it opens a second late at a pressure
+            # inside the crack's own dispersion, invisible (docs/monitor.md).
+            intervals = [iv for iv in intervals if iv[0] == T_UNLOCK_S] or intervals
         t_open, _ = intervals[int(rng.integers(len(intervals)))]
         start = t_open - rng.uniform(0.05, 0.35 * duration)
-        return float(min(max(start, 1.0), catalog.DURATION - duration - 1.0))
+        return float(min(max(start, 0.0), catalog.DURATION - duration - 1.0))
     if mode is FailureMode.FAIL_OPEN:
         start = 0.0
         for _ in range(200):
