@@ -20,6 +20,12 @@ sample is the same by design; what the windows sampler changes is which samples 
 (windows of different starts need a gather of the per-sample normalization statistics and
 random reads of the memory-mapped set).
 
+A second row checks issue 13's limit, that the shipped monitor model trains in <= 60 minutes
+on this machine: the recipe in ``models/propanom-monitor-lstm.pt``'s header (batch size,
+windows per epoch, inputs, validation trials) timed here on synthetic data of the same shape
+(optimizer steps, and validation per trial), times the epochs it took to reach the shipped
+(selected) epoch. Beside it, the time the header recorded when the model was trained.
+
 Usage: ``.venv/bin/python bench/bench_train.py [--quick] [--json PATH] [--threads N]``
 """
 
@@ -43,7 +49,7 @@ from propanom_classify.windows import WindowSampler, WindowScheme
 from propanom_sim.catalog import N_SAMPLES, NOMINAL
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # test support
-from synthetic import write_synthetic_dataset
+from synthetic import write_synthetic_dataset, write_synthetic_valve_dataset
 
 
 def _net(ds: Dataset) -> LSTMNet:
@@ -85,6 +91,60 @@ def rates(ds: Dataset, rounds: int, bf16: bool) -> dict[str, float]:
     return {name: float(np.median(s[2])) for name, s in states.items()}
 
 
+SHIPPED_MODEL = Path(__file__).resolve().parents[1] / "models" / "propanom-monitor-lstm.pt"
+
+
+def shipped_recipe_row(quick: bool) -> Row:
+    """Projected wall time of the shipped monitor model's training on this machine."""
+    from propanom_classify.modelfile import read_header
+
+    header = read_header(SHIPPED_MODEL)
+    tr, cfg = header["training"], header["training"]["config"]
+    best, n_val = int(header["metrics"]["best_epoch"]), int(tr["n_val_trials"])
+    batch, n_windows = int(cfg["batch_size"]), int(cfg["windows_per_epoch"])
+    rounds = 5 if quick else 15
+    with tempfile.TemporaryDirectory(prefix="bench-train-") as tmp:
+        ds = write_synthetic_valve_dataset(f"{tmp}/ds", trials_per_class=2)
+        inputs = ds.inputs(cfg["inputs"])
+        labels = ds.labels("truth")
+        torch.manual_seed(0)
+        net = LSTMNet(len(inputs.names), cfg["hidden"], norm_samples=ds.n_samples)
+        nominal = np.flatnonzero(ds.class_ids == NOMINAL)
+        net.set_normalization(*sample_stats(inputs, nominal))
+        opt = torch.optim.Adam(net.parameters(), lr=float(cfg["lr"]))
+        sampler = WindowSampler(labels, np.arange(ds.n_trials))
+        draw = sampler.draw(batch * (rounds + 1), np.random.default_rng(0))
+        steps = []
+        for r in range(rounds + 1):
+            t0 = time.perf_counter()
+            wb = draw[batch * r : batch * (r + 1)].sorted()
+            x, y, st = train.load_windows(inputs, labels, wb, sampler.length, "cpu")
+            loss, _ = train.window_loss(net, x, y, st)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            if r:
+                steps.append(time.perf_counter() - t0)
+        k = 8 if quick else 25
+        t0 = time.perf_counter()
+        train.validate(
+            net, ds, labels, np.arange(k), WindowScheme(), batch_size=8, device="cpu", inputs=inputs
+        )
+        val_per_trial = (time.perf_counter() - t0) / k
+    epoch_s = n_windows / batch * float(np.median(steps)) + n_val * val_per_trial
+    projected = best * epoch_s
+    return row(
+        f"classifier: the shipped monitor model's training recipe ({n_windows} windows of "
+        f"{batch} per epoch, {len(header['inputs'])} inputs, {n_val} validation trials) to its "
+        f"selected epoch {best}, projected",
+        f"{projected / 60:.1f} min ({epoch_s:.1f} s per epoch here)",
+        f"{tr['seconds'] / 60:.1f} min recorded when it was trained",
+        None,
+        "<= 60 min on this machine",
+        projected <= 3600.0,
+    )
+
+
 def rows(quick: bool = True, threads: int | None = None) -> list[Row]:
     """Windows-sampler vs whole-trial training throughput, on all cores and on 1 thread."""
     n = threads or os.cpu_count() or 1
@@ -107,6 +167,8 @@ def rows(quick: bool = True, threads: int | None = None) -> list[Row]:
                     r["windows"] >= 0.9 * r["trials"],
                 )
             )
+    torch.set_num_threads(n)
+    out.append(shipped_recipe_row(quick))
     return out
 
 

@@ -100,3 +100,38 @@ def write_small_model(path: str | os.PathLike[str], seed: int = 0) -> None:
     net = LSTMNet(len(CHANNELS), (8, 6), N_CLASSES)
     net.set_normalization(np.full(len(CHANNELS), 1e5), np.full(len(CHANNELS), 1e5))
     save_model(path, net, build_header(net, WindowScheme(length=20, stride=10)))
+
+
+def write_synthetic_valve_dataset(
+    path: str | os.PathLike[str],
+    trials_per_class: int = 4,
+    n_samples: int = 2721,
+    classes: tuple[int, ...] | None = None,
+) -> Dataset:
+    """A synthetic dataset with valve features (catalog.VALVE_FEATURES): small noise, and
+    column 3 carrying the class inside the anomaly (0.1 x class id), so a model can use it."""
+    from propanom_sim.catalog import VALVE_FEATURES
+
+    classes = tuple(range(N_CLASSES)) if classes is None else classes
+    n = trials_per_class * len(classes)
+    times = np.linspace(0.0, 1250.0, n_samples)
+    with DatasetWriter(path, n, n_samples, times=times, valve_features=True, overwrite=True) as w:
+        for j in range(trials_per_class):
+            for c in classes:
+                tr = synthetic_trial(c, j, n_samples)
+                f = np.random.default_rng([j, c]).normal(size=(n_samples, len(VALVE_FEATURES)))
+                f *= 0.01
+                f[:, 3] += 0.1 * (tr.labels != 0) * c
+                w.add(
+                    trial_id=f"v-{c}-{j}",
+                    sensors=tr.sensors,
+                    labels=tr.labels,
+                    valve_position=tr.valve_position,
+                    valve_command=tr.valve_command,
+                    lrv_lockup=tr.lrv_lockup,
+                    valve_features=f.astype(np.float32),
+                    class_id=c,
+                    anomaly_start=tr.anomaly_start,
+                    anomaly_end=tr.anomaly_end,
+                )
+        return w.close()

@@ -8,13 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from propanom_classify.dataset import DatasetWriter
 from propanom_classify.model import LSTMNet
 from propanom_classify.modelfile import load_model, read_header
 from propanom_classify.training import train
 from propanom_classify.training.train import TrainConfig, run_paths
 from propanom_sim.catalog import CHANNELS, INPUT_SETS, VALVE_FEATURES
-from synthetic import synthetic_trial, write_synthetic_dataset
+from synthetic import write_synthetic_dataset, write_synthetic_valve_dataset
 
 torch.set_num_threads(1)
 N = 200
@@ -32,27 +31,7 @@ def dataset(tmp_path_factory):
 def valve_dataset(tmp_path_factory):
     """Synthetic trials plus valve features that carry the class (column 3 * class)."""
     path = tmp_path_factory.mktemp("ds") / "valves"
-    classes, per = (0, 2, 3, 17), 5
-    times = np.linspace(0.0, 1250.0, N)
-    with DatasetWriter(path, per * len(classes), N, times=times, valve_features=True) as w:
-        for j in range(per):
-            for c in classes:
-                tr = synthetic_trial(c, j, N)
-                f = np.random.default_rng([j, c]).normal(size=(N, len(VALVE_FEATURES))) * 0.01
-                f[:, 3] += 0.1 * (tr.labels != 0) * c
-                w.add(
-                    trial_id=f"v-{c}-{j}",
-                    sensors=tr.sensors,
-                    labels=tr.labels,
-                    valve_position=tr.valve_position,
-                    valve_command=tr.valve_command,
-                    lrv_lockup=tr.lrv_lockup,
-                    valve_features=f.astype(np.float32),
-                    class_id=c,
-                    anomaly_start=tr.anomaly_start,
-                    anomaly_end=tr.anomaly_end,
-                )
-        w.close()
+    write_synthetic_valve_dataset(path, trials_per_class=5, n_samples=N, classes=(0, 2, 3, 17))
     return path
 
 

@@ -237,13 +237,16 @@ def model_card(models: Path, card: Path, log: dict, header: dict) -> Path:
 propanom-study --out runs/study          # twin data with counterfactuals, detector, alarm, labels
 {header["command"]}
 {json.loads(card.read_text())["made_by"]}
+propanom-study --out runs/study --sensor-checks {card}    # the sensor validation checks
 ```
 
 - Data: {t["n_train_trials"] + t["n_val_trials"]} of the study's 4200 twin trials (study seed 1301,
   150 per anomaly class, 600 nominal) for training and validation ({t["n_train_trials"]} /
   {t["n_val_trials"]}); 400 further nominal runs (seed 4242) for the alarm calibration only.
 - Labels: paired with each trial's fault-free twin (docs/monitor.md, "Labels").
-- Inputs: the 7 sensor channels and the 27 valve-telemetry features.
+- Inputs: the {len(catalog.CHANNELS)} sensor channels and the \
+{len(header["inputs"]) - len(catalog.CHANNELS)} valve-telemetry features; valve limit checks
+  on them (isolated-volume slopes and LRV shifts against the nominal family's range).
 - Training: {t["config"]["sampler"]} sampler, {t["config"]["windows_per_epoch"]} windows per epoch,
   batch {t["config"]["batch_size"]}, lr {t["config"]["lr"]}, {t["config"]["precision"]};
   best epoch {m["best_epoch"]} by validation macro F1, reached after {t["seconds"] / 60:.0f} min
