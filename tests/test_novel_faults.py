@@ -322,17 +322,19 @@ def test_plant_faults_match_the_reference_integrator():
 #: sha256 (first 16 hex) over sensors, sensors_true, valve_position, valve_flow, labels,
 #: valve_command, lrv_lockup, event_pressure, events and strokes of simulate(sample_settings(c,
 #: seed)) for c = 0..24, computed from commit d073859 (before out-of-catalog faults) with numba
-#: 0.68.1, numpy 2.4.6 on x86_64 (/tmp/helperF/hashes.py in that session).
+#: 0.68.1, numpy 2.4.6 on x86_64 (/tmp/helperF/hashes.py in that session). Class 19 changed on
+#: purpose on 2026-12-18 (its window now covers the relief at unlock; issue 13): its two
+#: digests are from that commit; the other 24 per seed are still d073859's.
 HEAD_DIGESTS = {
     3: "3166606992d3900e 66bef1ca37b45c1b ee18eafeaec3f4a8 5508fc9871e5f029 b27d5ab3f32aa779 "
     "68d733b07ffecd70 bb90f1916478a3dc 3b86470c3c651ff1 511bda39f0fcb4fd bec2c0cb01da5742 "
     "1286648296cff150 7078044bcac7061d 3880d4380a77fd78 897e8e18fb58f1ad a556e4d938a351d9 "
-    "1ff53463ac9bd5f1 21d02cd4c2e7ac22 94246a6d08d01a3d 88a6be572462f53d ad9bcadd191b97e2 "
+    "1ff53463ac9bd5f1 21d02cd4c2e7ac22 94246a6d08d01a3d 88a6be572462f53d 4ea2adfc8e771923 "
     "d334e03380e554ef c14178fa66a64573 eeec042ece3f934b 972e26f25d57ac75 68f56f1864a5d485",
     11: "8c866ffd0b4e9e3c 006fff58680017d3 89437a651180d4e6 2eabbccedf6b0cc6 305f2184c5f4614a "
     "b9e1a830ad1d088d af67f7d9da8b0065 739750e7dc113147 21223da721246d44 6aba2ce162cd8c51 "
     "0d64d19ff1b5e7ef 2a80095d8b498199 3b8fb4f37028bfe3 d33eaead4c025cf4 337e35fab3b2a948 "
-    "9a4f325459c8bf2c 9a793d3a9c57ecc2 eb7ba3e4990d041c 963b74129784ac99 8449ea9e89aaea4e "
+    "9a4f325459c8bf2c 9a793d3a9c57ecc2 eb7ba3e4990d041c 963b74129784ac99 cd44b09c840aa8f4 "
     "9444dc2373f380b0 b4a385d74ca7bcb3 f9a246c309b37ff6 2c668f4952643109 d476fa90ba049a76",
 }
 

@@ -127,7 +127,7 @@ def test_sensors_and_valves_inputs(valve_dataset, tmp_path):
 
     x = Dataset.open(valve_dataset).inputs("sensors+valves")[np.array([0, 1])]
     assert m.predict_proba(x).shape == (2, N, 25)
-    with pytest.raises(ValueError, match=r"\(M, T, 33\).*'sensors\+valves'"):
+    with pytest.raises(ValueError, match=rf"\(M, T, {c}\).*'sensors\+valves'"):
         m.predict_proba(x[..., :7])
     with pytest.raises(ValueError, match="'sensors\\+valves'"):
         m.live().push(x[0, 0, :7])
