@@ -24,7 +24,7 @@ What an engineer reads off discrete valve telemetry, as numbers a detector and a
   the *isolation age* (s since its valves' last event), both 0 until the whole window lies
   :data:`SLOPE_SETTLE_S` past that event. A closed volume's pressure only relaxes thermally
   (a few kPa/s, fading over minutes); an internal leak of a valve into or out of it moves it
-  by 10-70 kPa/s (docs/monitor.md, "Internal leaks").
+  by 10-70 kPa/s (docs/plant.md, "Valve telemetry").
 
 Each value holds until the next measurement of its kind; while a stroke or excursion is
 still in progress past the design stroke plus a tolerance, the running value is shown
