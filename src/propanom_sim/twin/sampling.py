@@ -96,7 +96,7 @@ def _draw_start(rng, cls: catalog.AnomalyClass, events, duration: float) -> floa
     intervals = _open_intervals(events, valve)
     if mode is FailureMode.FAIL_CLOSED and intervals:
         # The window covers an open command: the valve fails to open when commanded. A
-        # command in the run's first second (SOV-TOW's first top-up, ~0.5 s) may be covered
+        # command in the run's first second (the first SOV-TOW/HB top-ups, ~0.5 s) may be covered
         # from the run's start; a floor above the command would put the window over an open
         # valve, a fault that then looks like a closing (an uncommanded stroke) instead.
         if valve == "LRV":
