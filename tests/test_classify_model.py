@@ -10,7 +10,7 @@ from propanom_classify import load_model
 from propanom_classify.model import Classifier, LSTMNet, channel_stats
 from propanom_classify.modelfile import ModelFileError, build_header, read_header, save_model
 from propanom_classify.windows import WindowScheme
-from propanom_sim.catalog import CLASSES, N_CLASSES
+from propanom_sim.catalog import CHANNELS, CLASSES, N_CLASSES, VALVE_FEATURES
 from synthetic import synthetic_trial
 
 torch.set_num_threads(1)
@@ -130,6 +130,26 @@ def test_model_file_errors(tmp_path):
     torch.save({"format": "other"}, tmp_path / "other.pt")
     with pytest.raises(ModelFileError, match="not a propanom-lstm file"):
         load_model(tmp_path / "other.pt")
+
+
+def _model_with_inputs(path, inputs) -> None:
+    net = LSTMNet(len(inputs), (8, 6), N_CLASSES)
+    net.set_normalization(np.ones(len(inputs)), np.ones(len(inputs)))
+    save_model(path, net, build_header(net, WindowScheme(length=20, stride=10), inputs=inputs))
+
+
+def test_a_model_of_older_valve_features_loads_and_names_its_inputs(tmp_path):
+    """A model trained before the newest valve features takes the inputs it names."""
+    older = list(CHANNELS) + [n for n in VALVE_FEATURES if "isolated" not in n]
+    _model_with_inputs(tmp_path / "old.pt", older)
+    m = load_model(tmp_path / "old.pt")
+    assert m.inputs == tuple(older) and m.input_set == "custom"
+    _model_with_inputs(tmp_path / "bad.pt", [*CHANNELS, "sov_tow_flux_capacitor"])
+    with pytest.raises(ModelFileError, match=r"\['sov_tow_flux_capacitor'\] are not in"):
+        load_model(tmp_path / "bad.pt")
+    _model_with_inputs(tmp_path / "twice.pt", [*CHANNELS, CHANNELS[0]])
+    with pytest.raises(ModelFileError, match="repeat a name"):
+        load_model(tmp_path / "twice.pt")
 
 
 @pytest.fixture(scope="module")

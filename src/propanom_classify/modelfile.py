@@ -100,13 +100,10 @@ def _read(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[str, torch
     # Files written before input sets existed take the 7 sensor channels.
     header.setdefault("inputs", list(CHANNELS))
     # A model may be older than the newest valve features: it takes the inputs it names.
-    known = INPUT_SETS["sensors+valves"]
-    unknown = [n for n in header["inputs"] if n not in known]
-    if unknown or len(set(header["inputs"])) != len(header["inputs"]):
-        raise ModelFileError(
-            f"{path}: inputs must be distinct names of catalog.INPUT_SETS['sensors+valves'],"
-            f" got unknown {unknown}"
-            if unknown
-            else f"{path}: inputs repeat a name"
-        )
+    names = header["inputs"]
+    unknown = [n for n in names if n not in INPUT_SETS["sensors+valves"]]
+    if unknown:
+        raise ModelFileError(f"{path}: inputs {unknown} are not in catalog.INPUT_SETS")
+    if len(set(names)) != len(names):
+        raise ModelFileError(f"{path}: inputs repeat a name")
     return header, blob["state_dict"]
