@@ -15,7 +15,8 @@ The alarm is causal and latched (``propanom_detect.alarm``): the detector's caus
 (backward windows only, per-channel cutoffs in product mode) together with the valve
 telemetry's limit checks (``propanom_sim.twin.valve_features.limit_fractions``: any stroke outside
 its acceptance band, any uncommanded or partial stroke, an LRV crack or reseat outside the
-nominal family's range), held above the calibrated threshold
+nominal family's range, the pressure slope of a volume its valves hold closed outside the
+nominal family's at the same isolation age), held above the calibrated threshold
 for the rule's persistence. The classifier sees the inputs it was trained on.
 
 Batch and live share :class:`StateMachine`; the batch detector and classifier paths equal the
