@@ -9,7 +9,6 @@ from propanom_sim import catalog, sample_settings, simulate
 from propanom_sim.catalog import VALVE_FEATURES, ValveEvent
 from propanom_sim.twin.instruments import ValveTelemetry
 from propanom_sim.twin.valve_features import (
-    ISOLATED_VOLUMES,
     SLOPE_AGE_EDGES_S,
     SLOPE_FEATURES,
     ValveFeatureExtractor,
@@ -161,7 +160,7 @@ def test_isolated_slopes_are_taken_only_while_the_volume_is_closed(nominal_runs)
     trial = nominal_runs[0]
     f = trial_valve_features(trial)
     tel = ValveTelemetry.from_trial(trial)
-    for (_, valves), name in zip(ISOLATED_VOLUMES, SLOPE_FEATURES, strict=True):
+    for (_, _, valves), name in zip(catalog.ISOLATED_VOLUMES, SLOPE_FEATURES, strict=True):
         armed = f[:, col(name.replace("slope", "age"))] > 0
         closed = tel.closed_switch[:, [catalog.VALVES.index(v) for v in valves]].all(axis=1)
         assert 0.5 < armed.mean() and np.all(closed[armed])

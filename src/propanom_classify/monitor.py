@@ -39,7 +39,7 @@ from propanom_detect.alarm import AlarmRule, AlarmTracker
 from propanom_detect.detector import MDistanceDetector
 from propanom_detect.sensor_checks import SensorChecks
 from propanom_sim import catalog
-from propanom_sim.twin.valve_features import limit_fractions, trial_valve_features
+from propanom_sim.twin.valve_features import limit_fractions, slope_table, trial_valve_features
 
 #: Every input a monitor may use, in column order: the sensors, then the valve features.
 ALL_INPUTS: tuple[str, ...] = catalog.INPUT_SETS["sensors+valves"]
@@ -188,6 +188,7 @@ class Monitor:
         self.shift_bounds = shift_bounds
         #: None: no isolated-volume slope limits (a card made before them).
         self.slope_bounds = slope_bounds
+        self._slope_table = None if slope_bounds is None else slope_table(slope_bounds)
         self.debounce = int(debounce)
         self.card = card or {}
         assert detector.channels is not None
@@ -210,7 +211,7 @@ class Monitor:
         """(..., 31) valve-telemetry limit fractions of inputs ``x (..., len(ALL_INPUTS))``."""
         assert self.shift_bounds is not None
         return limit_fractions(
-            x[..., len(catalog.CHANNELS) :], self.shift_bounds, self.slope_bounds
+            x[..., len(catalog.CHANNELS) :], self.shift_bounds, self._slope_table
         )
 
     def sensor_faults(self, x: np.ndarray) -> np.ndarray:

@@ -406,6 +406,14 @@ class ValveEvent(IntEnum):
     OPEN_SWITCH_BREAK = 7
 
 
+#: Gas volumes that valves can hold closed: (name, pressure channel, the valves that close it).
+#: Their pressure slopes while closed are valve features (propanom_sim.twin.valve_features).
+ISOLATED_VOLUMES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+    ("tower", "tower_pressure", ("SOV-TOW", "SOV-HB")),
+    ("bottle", "bottle_pressure", ("SOV-HB", "SOV-PT1", "SOV-PT2")),
+)
+
+
 def _valve_feature_names() -> tuple[tuple[str, str], ...]:
     out: list[tuple[str, str]] = []
     for v in COMMANDED_VALVES:
@@ -425,11 +433,9 @@ def _valve_feature_names() -> tuple[tuple[str, str], ...]:
         ("lrv_partial_stroke", "s"),
         ("lrv_crack_shift", "Pa"),
         ("lrv_reseat_shift", "Pa"),
-        ("tower_isolated_slope", "Pa/s"),
-        ("tower_isolated_age", "s"),
-        ("bottle_isolated_slope", "Pa/s"),
-        ("bottle_isolated_age", "s"),
     ]
+    for name, _, _ in ISOLATED_VOLUMES:
+        out += [(f"{name}_isolated_slope", "Pa/s"), (f"{name}_isolated_age", "s")]
     return tuple(out)
 
 

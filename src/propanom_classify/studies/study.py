@@ -86,19 +86,12 @@ def paired_labels(monitor: Monitor, ds: Dataset) -> tuple[np.ndarray, np.ndarray
     return labels, det_run | lim_run
 
 
-def _nominal_train_features(ds: Dataset) -> np.ndarray:
+def valve_limits(ds: Dataset) -> tuple[list, list]:
+    """The LRV crack/reseat shift limits and the isolated-volume slope limits (per isolation
+    age), both from the training split's nominal runs (read once)."""
     idx = [i for i in ds.split["train"] if ds.trials[i]["class_id"] == 0]
-    return np.asarray(ds.valve_features[np.sort(idx)])
-
-
-def shift_bounds(ds: Dataset) -> list[list[float]]:
-    """The LRV crack/reseat shift limits from the training split's nominal runs."""
-    return fit_shift_bounds(_nominal_train_features(ds))
-
-
-def slope_bounds(ds: Dataset) -> list:
-    """The isolated-volume slope limits (per isolation age) from the same runs."""
-    return fit_slope_bounds(_nominal_train_features(ds))
+    nominal = np.asarray(ds.valve_features[np.sort(idx)])
+    return fit_shift_bounds(nominal), fit_slope_bounds(nominal)
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -135,9 +128,8 @@ def run(args: argparse.Namespace) -> dict:
 
     placeholder = load_model(args.model) if args.model else None
     xc = calib.inputs("sensors+valves")
-    bounds = shift_bounds(ds)
+    bounds, log["slope_bounds"] = valve_limits(ds)
     log["shift_bounds"] = bounds
-    log["slope_bounds"] = slope_bounds(ds)
     probe = Monitor(
         _Dummy() if placeholder is None else placeholder,
         det,

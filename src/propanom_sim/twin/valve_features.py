@@ -65,11 +65,6 @@ TIMING_DEADBAND_S = 0.005
 SLOPE_SAMPLES = 20
 #: Settling after a valve event before a volume's slope is taken (s).
 SLOPE_SETTLE_S = 5.0
-#: Isolated volumes: (pressure channel, the valves that close it).
-ISOLATED_VOLUMES: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("tower_pressure", ("SOV-TOW", "SOV-HB")),
-    ("bottle_pressure", ("SOV-HB", "SOV-PT1", "SOV-PT2")),
-)
 
 
 def _tolerance(v: int) -> float:
@@ -234,7 +229,7 @@ class ValveFeatureExtractor:
         self._crack_shift = 0.0
         self._reseat_shift = 0.0
         self._skip_reseat = False
-        self._volumes = [_IsolatedVolume(c, v) for c, v in ISOLATED_VOLUMES]
+        self._volumes = [_IsolatedVolume(c, v) for _, c, v in catalog.ISOLATED_VOLUMES]
 
     def push(
         self,
@@ -376,11 +371,9 @@ SHIFT_FEATURES: tuple[str, ...] = ("lrv_crack_shift", "lrv_reseat_shift")
 #: (:func:`fit_slope_bounds`: thermal relaxation after a stroke is larger the more recent the
 #: stroke); their ages carry no limit.
 SLOPE_FEATURES: tuple[str, ...] = tuple(
-    f"{c.split('_')[0]}_isolated_slope" for c, _ in ISOLATED_VOLUMES
+    f"{n}_isolated_slope" for n, _, _ in catalog.ISOLATED_VOLUMES
 )
-AGE_FEATURES: tuple[str, ...] = tuple(
-    f"{c.split('_')[0]}_isolated_age" for c, _ in ISOLATED_VOLUMES
-)
+AGE_FEATURES: tuple[str, ...] = tuple(f"{n}_isolated_age" for n, _, _ in catalog.ISOLATED_VOLUMES)
 #: Isolation-age bins of the slope limits (s): [edge, next edge), the last one open.
 SLOPE_AGE_EDGES_S: tuple[float, ...] = (0.0, 30.0, 60.0, 120.0, 240.0, 480.0)
 #: A bin with fewer nominal samples than this gets no slope limit.
@@ -439,7 +432,7 @@ def fit_slope_bounds(
 def limit_fractions(
     features: np.ndarray,
     shift_bounds: list[list[float]],
-    slope_bounds: list[list[list[float] | None]] | None = None,
+    slope_bounds: list[list[list[float] | None]] | np.ndarray | None = None,
 ) -> np.ndarray:
     """(..., 31) each feature over its limit: above 1 exactly where a limit is exceeded.
 
@@ -459,7 +452,7 @@ def limit_fractions(
     x = f[..., _SHIFT_INDEX]
     out[..., _SHIFT_INDEX] = np.where(x >= 0, x / bounds[:, 1], x / bounds[:, 0])
     if slope_bounds is not None:
-        table = _slope_table(slope_bounds)  # (n_slopes, n_bins, 2), NaN: no limit
+        table = slope_table(slope_bounds)
         for j, (i_slope, i_age) in enumerate(zip(_SLOPE_INDEX, _AGE_INDEX, strict=True)):
             age = f[..., i_age]
             b = np.clip(_age_bin(age), 0, len(SLOPE_AGE_EDGES_S) - 1)
@@ -469,8 +462,17 @@ def limit_fractions(
     return out
 
 
-def _slope_table(slope_bounds) -> np.ndarray:
+def slope_table(slope_bounds) -> np.ndarray:
+    """``slope_bounds`` validated, as the (slopes, age bins, 2) array :func:`limit_fractions`
+    uses (NaN: no limit); an array from here passes through, so a caller checking every
+    sample builds it once."""
     n_bins = len(SLOPE_AGE_EDGES_S)
+    if isinstance(slope_bounds, np.ndarray) and slope_bounds.shape == (
+        len(SLOPE_FEATURES),
+        n_bins,
+        2,
+    ):
+        return slope_bounds
     if len(slope_bounds) != len(SLOPE_FEATURES) or any(len(r) != n_bins for r in slope_bounds):
         raise ValueError(
             f"slope_bounds must be {len(SLOPE_FEATURES)} rows of {n_bins} age bins "
