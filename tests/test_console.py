@@ -243,6 +243,35 @@ def test_a_new_trial_info_of_the_same_run_starts_a_new_page_run(encoded_run):
     assert sorted(r[0] for r in snap["streams"]["sensors"]) == list(range(5))
 
 
+def test_frames_that_arrive_before_their_trial_info_stay_in_the_run(encoded_run):
+    """The TrialInfo is latched on its own topic, so a live console can get a run's first
+    frames before it: the late description must not restart the run (it did, and the page
+    lost the first samples: CI, stop 18)."""
+    model = ConsoleModel()
+    messages = _telemetry(encoded_run)
+    info, frames = messages[:1], messages[1:]
+    load_messages(model, frames[:4])  # samples 0 and 1 (sensors and valves), no TrialInfo yet
+    load_messages(model, info)
+    load_messages(model, frames[4:])
+    snap = _strict(model.message(None)[0])
+    assert snap["meta"]["n_samples"] == catalog.N_SAMPLES
+    assert snap["meta"]["class_id"] == 21, "the late TrialInfo still describes the run"
+    assert sorted(r[0] for r in snap["streams"]["sensors"]) == list(range(catalog.N_SAMPLES))
+    # ... a replay of that run, described again, is a new run of the page,
+    load_messages(model, _telemetry(encoded_run, upto=5))
+    snap = _strict(model.message(None)[0])
+    assert sorted(r[0] for r in snap["streams"]["sensors"]) == list(range(5))
+    # ... and so is one whose frames come before its TrialInfo: none of them is lost.
+    serial = snap["serial"]
+    load_messages(model, frames)  # the whole run again
+    load_messages(model, frames[:4])  # and again, its TrialInfo late
+    load_messages(model, info)
+    load_messages(model, frames[4:])
+    snap = _strict(model.message(None)[0])
+    assert snap["serial"] == serial + 2 and snap["meta"]["class_id"] == 21
+    assert sorted(r[0] for r in snap["streams"]["sensors"]) == list(range(catalog.N_SAMPLES))
+
+
 def _outputs(trial_id: str, n: int, *, nan_at: int = 30):
     """(topic, CDR, time) of sensors with a NaN channel, detections and operator states."""
     store = interfaces.typestore()

@@ -97,10 +97,12 @@ class Run:
     serial: int  # increases with every new run, so a client sees a change of run
     meta: dict[str, Any] = field(default_factory=dict)
     meta_version: int = 0  # increases when meta changes: clients get it again
+    described: bool = False  # its meta came from a TrialInfo (not the default grid)
     chunks: dict[str, list[tuple[int, str]]] = field(
         default_factory=lambda: {name: [] for name in STREAM_NAMES}
     )
     rows: dict[str, int] = field(default_factory=lambda: dict.fromkeys(STREAM_NAMES, 0))
+    first_sample: int | None = None
     last_sample: int = -1
     last_elapsed: float = float("nan")
     first_detector_alarm: float | None = None
@@ -116,6 +118,12 @@ class Run:
         rows = rows[:room]
         self.chunks[stream].append((self.rows[stream], _json_rows(rows)))
         self.rows[stream] += len(rows)
+
+    def starts_over(self, first_index: int) -> bool:
+        """Whether sensor frames from ``first_index`` on are this run played again: a run that
+        already went past its first sample is back at it (a replay whose frames came before
+        its TrialInfo, or one without a TrialInfo)."""
+        return self.first_sample is not None and first_index <= self.first_sample < self.last_sample
 
     def log(self, elapsed: float, sample: int, level: int, text: str) -> None:
         self.add("log", [[_finite(elapsed), int(sample), level, text]])
@@ -274,6 +282,8 @@ class ConsoleModel:
                 self._error(f"{topic}: a message without a valid trial id")
                 continue
             run = self._run(trial_id)
+            if stream == "sensors" and run.starts_over(int(batch.columns["sample_index"][0])):
+                run = self._run_again(run)
             getattr(self, f"_on_{stream}")(run, batch, recv[batch.index])
 
     def _run(self, trial_id: str) -> Run:
@@ -281,12 +291,22 @@ class ConsoleModel:
         if run is None:
             self._serial += 1
             run = Run(trial_id, self._serial)
-            run.meta = self._info.pop(trial_id, None) or default_meta(trial_id)
+            info = self._info.pop(trial_id, None)
+            run.meta = info or default_meta(trial_id)
+            run.described = info is not None
             self.runs[trial_id] = run
             while len(self.runs) > _RUNS_KEPT:
                 del self.runs[next(iter(self.runs))]
             self.current = run
         return run
+
+    def _run_again(self, run: Run) -> Run:
+        """A new run of the page for ``run`` played again, described as before until its own
+        TrialInfo arrives."""
+        del self.runs[run.trial_id]
+        again = self._run(run.trial_id)
+        again.meta = dict(run.meta)
+        return again
 
     def _on_trial(self, raw: bytes) -> None:
         try:
@@ -300,11 +320,14 @@ class ConsoleModel:
             self._error(f"{interfaces.TRIAL.name}: TrialInfo ignored (bad id or n_samples)")
             return
         run = self.runs.get(trial_id)
-        if run is not None and not run.rows["sensors"]:
+        if run is not None and (not run.described or not run.rows["sensors"]):
+            # The run's own description, late: the TrialInfo is latched on a topic of its
+            # own, so its first frames can arrive before it. Those frames stay.
             run.meta = {**run.meta, **meta}
             run.meta_version += 1
+            run.described = True
             return
-        if run is not None:  # the same run again (a replay of it): a new run of the page
+        if run is not None:  # the same run described again (a replay): a new run of the page
             del self.runs[trial_id]
         self._info[trial_id] = meta
         run = self._run(trial_id)
@@ -348,6 +371,8 @@ class ConsoleModel:
         stamp = c["header.stamp.sec"] + c["header.stamp.nanosec"] / 1e9
         rows = np.column_stack([idx, c["elapsed"], stamp, c["values"]])
         run.add("sensors", rows.tolist())
+        if run.first_sample is None:
+            run.first_sample = int(idx[0])
         run.last_sample = int(idx[-1])
         run.last_elapsed = float(c["elapsed"][-1])
         run.recent.extend(zip(recv.tolist(), c["elapsed"].tolist(), strict=True))
