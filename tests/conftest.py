@@ -155,6 +155,8 @@ def small_card(tmp_path, monkeypatch):
     (tests/test_pipeline_cli.py has its own, which also sets ROS_DOMAIN_ID)."""
     card = json.loads(SHIPPED_CARD.read_text())
     card["model"] = str(REPO / "models" / card["model"])
+    if "band" in card:  # the band redline's file lies beside the shipped card
+        card["band"]["file"] = str(REPO / "models" / card["band"]["file"])
     card["detector"]["nominal_seeds"] = list(range(900, 912))
     path = tmp_path / "card.json"
     path.write_text(json.dumps(card))

@@ -151,3 +151,47 @@ def test_a_failing_transducer_is_a_sensor_fault_in_batch_and_live(monitor):
             state, _proba, _fraction, alarm = live.push(k, run[k])
             assert state == a.state[k] and alarm == a.alarm[k], (a.trial_id, k)
         assert live.sensor_channel == a.sensor_channel[-1]
+
+
+def test_the_band_redline_raises_the_alarm_in_batch_and_live(monitor):
+    """A monitor with the sensors' band redline: fast LO2 loading (an out-of-catalog fault no
+    other part sees here) leaves the band and raises the alarm, a nominal run stays inside;
+    the live path equals the batch one, and a run longer than the band is not refused."""
+    from propanom_detect.redlines import BandRedlines
+
+    LOX_FAST = catalog.NOVEL_PLANT_BASE + catalog.PLANT_FAULT_MODES.index(
+        catalog.NovelMode.LOX_FAST
+    )
+    band = BandRedlines(persistence=1).fit(nominal_inputs(range(900, 908), catalog.CHANNELS))
+    runs = [simulate(sample_settings(class_id=c, seed=41)) for c in (0, LOX_FAST)]
+    x = np.stack([run_inputs(t)[1] for t in runs])
+    e = band.excess(x[0, :, : len(catalog.CHANNELS)]).max(axis=-1)[0]
+    band.margin = float(np.sort(e)[-4]) + 0.05  # the nominal run inside, with room
+    mon = Monitor(
+        monitor.classifier,
+        monitor.detector,
+        monitor.rule,
+        shift_bounds=monitor.shift_bounds,
+        classifier_rule=monitor.classifier_rule,
+        band=band,
+    )
+    nominal, fast = mon.assess_inputs(["nominal", "lox-fast"], x)
+    without = monitor.assess_inputs(["nominal", "lox-fast"], x)
+    assert not nominal.alarm.any() and not without[1].alarm.any()
+    assert fast.alarm[-1] and (fast.state[fast.alarm] != 0).all()  # (the net is untrained)
+    first = int(np.argmax(fast.alarm))
+    assert runs[1].time[first] >= runs[1].anomaly_start
+    np.testing.assert_array_equal(
+        mon.band_fraction(x) > 1.0,
+        band.excess(x[..., : len(catalog.CHANNELS)]).max(-1) > band.margin,
+    )
+    torch.set_num_threads(1)
+    live = mon.live()
+    for k in range(first + 5):
+        state, _proba, fraction, alarm = live.push(k, x[1, k])
+        assert state == fast.state[k] and alarm == fast.alarm[k], k
+        assert fraction == fast.overall[k] or (np.isnan(fraction) and np.isnan(fast.overall[k]))
+    # Past the band's samples (a longer foreign run) the band says nothing, in both paths.
+    longer = np.concatenate([x[:1], x[:1, -20:]], axis=1)
+    assert np.isnan(mon.band_fraction(longer)[0, -20:]).all()
+    assert np.isnan(mon.band_fraction_at(len(x[0]) + 3, x[0, 0]))

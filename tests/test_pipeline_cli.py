@@ -23,6 +23,8 @@ def small_card(tmp_path, monkeypatch, ros_domain_id):
     """The shipped monitor card with a 12-run detector recipe, and a private detector cache."""
     card = json.loads(SHIPPED_CARD.read_text())
     card["model"] = str(REPO / "models" / card["model"])
+    if "band" in card:  # the band redline's file lies beside the shipped card
+        card["band"]["file"] = str(REPO / "models" / card["band"]["file"])
     card["detector"]["nominal_seeds"] = list(range(900, 912))
     path = tmp_path / "card.json"
     path.write_text(json.dumps(card))

@@ -147,6 +147,36 @@ def test_calibration_hits_the_per_run_budget(method):
     assert red.calibrate(calib, 0.01).margin > margin
 
 
+@pytest.mark.parametrize("method", rl.METHODS)
+def test_a_saved_redline_loads_with_the_same_limits_and_decisions(method, tmp_path):
+    red = fitted(method).calibrate(nominal(100, seed=21), 0.05)
+    back = rl.Redlines.load(red.save(tmp_path / "red.npz"))
+    assert type(back) is type(red) and back.method == red.method
+    assert back.margin == red.margin and back.to_dict() == red.to_dict()
+    runs = nominal(20, seed=22, noise=0.3)
+    np.testing.assert_array_equal(back.held_excess(runs), red.held_excess(runs))
+    # One sample at a time (the live monitor's path) is the batch excess, bit for bit.
+    for t in (0, 29, 30, T - 1):
+        np.testing.assert_array_equal(back.excess_at(t, runs[3, t]), red.excess(runs)[3, t])
+    if method == "static":  # one limit for every sample, however long the run
+        np.testing.assert_array_equal(back.excess_at(10 * T, runs[3, 0]), red.excess(runs)[3, 0])
+    else:
+        with pytest.raises(IndexError, match="sample 60"):
+            back.excess_at(T, runs[3, 0])
+
+
+def test_a_file_that_is_no_redline_is_refused_naming_it(tmp_path):
+    from propanom_detect.errors import DetectorFileError
+
+    path = tmp_path / "x.npz"
+    np.savez(path, meta=np.array('{"format": "something else"}'))
+    with pytest.raises(DetectorFileError, match=r"x\.npz: not a redline file"):
+        rl.Redlines.load(path)
+    (tmp_path / "y.npz").write_bytes(b"not numpy")
+    with pytest.raises(DetectorFileError, match=r"y\.npz: not a redline file"):
+        rl.Redlines.load(tmp_path / "y.npz")
+
+
 def test_calibration_never_sets_limits_inside_the_nominal_range():
     red = rl.StaticRedlines().fit(nominal(50, seed=4))
     red.calibrate(nominal(10, seed=5, noise=0.01), 0.5)  # quieter runs: no margin needed

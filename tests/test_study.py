@@ -9,7 +9,7 @@ from propanom_classify.monitor import ALL_INPUTS, Monitor, nominal_inputs, run_i
 from propanom_classify.studies import study_data
 from propanom_classify.studies.study import paired_labels
 from propanom_detect import MDistanceDetector
-from propanom_detect.alarm import AlarmRule
+from propanom_detect.alarm import AlarmRule, run_scores
 from propanom_sim import catalog
 from propanom_sim.twin.settings import nominal_settings
 from propanom_sim.twin.simulate import simulate
@@ -55,3 +55,51 @@ def test_paired_labels_keep_what_only_the_fault_explains(study):
     assert (labels[1, first:] == 12).all()
     assert (labels[1, :start] == 0).all()
     assert set(np.unique(labels[2])) <= {0, 4} and (labels[2] == 4).any()
+
+
+def test_the_band_gets_what_the_other_parts_leave_of_the_budget(tmp_path):
+    """fit_band: the margin is the smallest at which the whole alarm (the monitor's parts and
+    the band) alarms at most the budget of the calibration runs, exactly on them."""
+    import torch
+
+    from propanom_classify.model import Classifier, LSTMNet
+    from propanom_classify.studies.study import fit_band, monitor_alarmed
+    from propanom_classify.windows import WindowScheme
+
+    fit = study_data.build(tmp_path / "fit", [(f"n{s}", 0, s) for s in range(600, 612)])
+    calib = study_data.build(tmp_path / "calib", [(f"c{s}", 0, s) for s in range(700, 710)])
+    det = MDistanceDetector(windows=(1,), strides=(1,), cutoff="per-channel", cutoff_folds=0)
+    det.fit(nominal_inputs(range(500, 506), catalog.CHANNELS), channels=catalog.CHANNELS)
+    torch.manual_seed(0)
+    net = LSTMNet(n_channels=len(ALL_INPUTS), hidden=(6,))
+    x = nominal_inputs(range(500, 502), ALL_INPUTS).reshape(-1, len(ALL_INPUTS))
+    net.set_normalization(x.mean(0), x.std(0))
+    clf = Classifier(net, WindowScheme(), header={"inputs": list(ALL_INPUTS)})
+
+    def monitor(threshold: float, band=None) -> Monitor:
+        return Monitor(
+            clf,
+            det,
+            AlarmRule(threshold, 3),
+            classifier_rule=AlarmRule(1.99, 3),  # above an untrained net
+            band=band,
+        )
+
+    xc = calib.inputs("sensors+valves")[:]
+    quiet = monitor(1e9)  # nothing but the band can alarm
+    band = fit_band(quiet, fit, calib, budget=0.2)
+    assert band.n_nominal_ == sum(fit.trials[i]["class_id"] == 0 for i in fit.split["train"])
+    assert band.calibration_.calibration_run_rate == 0.2 and band.margin > 0
+    assert monitor_alarmed(monitor(1e9, band), xc).sum() == 2
+    band.margin = float(np.nextafter(band.margin, 0.0))  # any narrower: one run more
+    assert monitor_alarmed(monitor(1e9, band), xc).sum() == 3
+    # Runs the other parts alarm already spend the budget first.
+    scores = np.sort(run_scores(monitor(1.0).causal_fraction(np.asarray(xc, np.float64)), 3))
+    noisy = monitor(float(scores[-2] + scores[-1]) / 2)  # its detector alarms one run
+    assert monitor_alarmed(noisy, xc).sum() == 1
+    assert (
+        monitor_alarmed(monitor(noisy.rule.threshold, fit_band(noisy, fit, calib, 0.2)), xc).sum()
+        == 2
+    )
+    with pytest.raises(ValueError, match="other parts alarm 1 of 10"):
+        fit_band(noisy, fit, calib, budget=0.05)

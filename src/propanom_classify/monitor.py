@@ -16,8 +16,11 @@ The alarm is causal and latched (``propanom_detect.alarm``): the detector's caus
 telemetry's limit checks (``propanom_sim.twin.valve_features.limit_fractions``: any stroke outside
 its acceptance band, any uncommanded or partial stroke, an LRV crack or reseat outside the
 nominal family's range, the pressure slope of a volume its valves hold closed outside the
-nominal family's at the same isolation age), held above the calibrated threshold
-for the rule's persistence. The classifier sees the inputs it was trained on.
+nominal family's at the same isolation age) and, where the card has one, the sensors' band
+redline (``propanom_detect.redlines.BandRedlines``: each channel against the nominal family's
+envelope at the same sample, its margin calibrated so that the whole alarm keeps its nominal
+budget), held above the calibrated threshold for the rule's persistence. The classifier sees
+the inputs it was trained on.
 
 Batch and live share :class:`StateMachine`; the batch detector and classifier paths equal the
 streaming ones bit for bit (tests/test_monitor.py), so ``assess`` is what the graph publishes.
@@ -37,6 +40,7 @@ import numpy as np
 from propanom_classify.metrics import SENSOR_FAULT, UNKNOWN
 from propanom_detect.alarm import AlarmRule, AlarmTracker
 from propanom_detect.detector import MDistanceDetector
+from propanom_detect.redlines import Redlines
 from propanom_detect.sensor_checks import SensorChecks
 from propanom_sim import catalog
 from propanom_sim.twin.valve_features import limit_fractions, slope_table, trial_valve_features
@@ -176,6 +180,7 @@ class Monitor:
         classifier_rule: AlarmRule | None = None,
         debounce: int = 3,
         sensor_checks: SensorChecks | None = None,
+        band: Redlines | None = None,
         card: dict | None = None,
     ) -> None:
         self.classifier = classifier
@@ -189,6 +194,10 @@ class Monitor:
         #: None: no isolated-volume slope limits (a card made before them).
         self.slope_bounds = slope_bounds
         self._slope_table = None if slope_bounds is None else slope_table(slope_bounds)
+        #: None: no band redline on the sensors (the paper's mode, and cards before it).
+        self.band = band
+        if band is not None and tuple(band.channels_) != catalog.CHANNELS:
+            raise ValueError(f"the band redline is on {band.channels_}, not {catalog.CHANNELS}")
         self.debounce = int(debounce)
         self.card = card or {}
         assert detector.channels is not None
@@ -199,13 +208,41 @@ class Monitor:
     def causal_fraction(self, x: np.ndarray) -> np.ndarray:
         """(M, T) causal alarm fraction of inputs ``x (M, T, len(ALL_INPUTS))``, 1 = alarm level.
 
-        The larger of the detector's causal fraction over the rule's calibrated threshold
-        and the valve limit fractions (whose limits need no calibration).
+        The largest of the detector's causal fraction over the rule's calibrated threshold,
+        the valve limit fractions (whose limits need no calibration) and the band redline's
+        fraction (:meth:`band_fraction`).
         """
         f = self.detector.causal_fractions(x[..., self._det_cols]) / self.rule.threshold
         if self.shift_bounds is not None:
             f = np.fmax(f, self.limit_fractions(x).max(axis=-1))
+        if self.band is not None:
+            f = np.fmax(f, self.band_fraction(x))
         return f
+
+    def band_fraction(self, x: np.ndarray) -> np.ndarray:
+        """(M, T) the band redline's fraction of inputs ``x (M, T, len(ALL_INPUTS))``:
+        ``(1 + e) / (1 + margin)``, ``e`` the largest excess of a sensor over its band at the
+        sample (in units of the band's width), so 1 is the widened band's edge. NaN past the
+        samples the band covers."""
+        assert self.band is not None
+        band_n = self.band.n_samples_
+        n = min(x.shape[1], band_n)
+        sensors = x[:, :n, : len(catalog.CHANNELS)]
+        if n < band_n:  # excess() takes whole runs: pad a shorter one to the band's length
+            pad = np.zeros((x.shape[0], band_n - n, sensors.shape[2]))
+            sensors = np.concatenate([sensors, pad], axis=1)
+        out = np.full(x.shape[:2], np.nan)
+        e = self.band.excess(sensors)[:, :n].max(axis=-1)
+        out[:, :n] = (1.0 + e) / (1.0 + self.band.margin)
+        return out
+
+    def band_fraction_at(self, index: int, x: np.ndarray) -> float:
+        """:meth:`band_fraction` of one sample ``x (len(ALL_INPUTS),)``, the run's ``index``."""
+        assert self.band is not None
+        if index >= self.band.n_samples_:
+            return float("nan")
+        e = self.band.excess_at(index, x[: len(catalog.CHANNELS)]).max()
+        return float((1.0 + e) / (1.0 + self.band.margin))
 
     def limit_fractions(self, x: np.ndarray) -> np.ndarray:
         """(..., 31) valve-telemetry limit fractions of inputs ``x (..., len(ALL_INPUTS))``."""
@@ -339,6 +376,8 @@ class LiveMonitor:
         fraction = float(provisional.overall[-1]) / m.rule.threshold
         if m.shift_bounds is not None:
             fraction = float(np.fmax(fraction, m.limit_fractions(x).max()))
+        if m.band is not None:
+            fraction = float(np.fmax(fraction, m.band_fraction_at(i, x)))
         proba = self._classifier.push(clf, i)
         state, alarm = self._states.step(fraction, proba, sensor)
         return state, proba, fraction, alarm
@@ -367,7 +406,8 @@ def load_monitor(card: str | os.PathLike[str] | None = None, *, say=print) -> Mo
     The detector is too large for git (hundreds of MB): the card names the nominal twin
     seeds and settings it was fitted with, and it is refitted from the twin on first use
     (about a minute) and cached under :func:`cache_dir`, keyed by its recipe. A card may
-    instead name a fitted detector file (``"detector_file"``, relative to the card).
+    instead name a fitted detector file (``"detector_file"``, relative to the card). Its band
+    redline (``"band"``) is a file beside it.
     """
     from propanom_classify.modelfile import load_model
 
@@ -387,6 +427,7 @@ def load_monitor(card: str | os.PathLike[str] | None = None, *, say=print) -> Mo
         else None,
         debounce=int(c.get("debounce", 3)),
         sensor_checks=SensorChecks.from_dict(c["sensor_checks"]) if "sensor_checks" in c else None,
+        band=Redlines.load(path.parent / c["band"]["file"]) if "band" in c else None,
         card=c,
     )
 

@@ -37,16 +37,22 @@ Plain numpy, no ROS; fitted like a scikit-learn estimator.
 
 from __future__ import annotations
 
+import json
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from propanom_detect.alarm import AlarmRule, calibrate, first_true
-from propanom_detect.errors import NonFiniteError, NotFittedError, ShapeError
+from propanom_detect.errors import DetectorFileError, NonFiniteError, NotFittedError, ShapeError
 from propanom_sim import catalog
 
 INVALID_MODES = ("alarm", "ignore")
+#: The ``format`` of a redline file (:meth:`Redlines.save`).
+FORMAT = "propanom-redlines"
+FORMAT_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -167,6 +173,22 @@ class Redlines:
             e[bad] = np.inf if self.invalid == "alarm" else -np.inf
         return e
 
+    def excess_at(self, index: int, values: np.ndarray) -> np.ndarray:
+        """``(P,)``: :meth:`excess` of one sample, the run's sample ``index`` (live use)."""
+        self._fitted()
+        x = np.asarray(values, dtype=np.float64)
+        if x.shape != (len(self.channels_),):
+            raise ShapeError("values", f"({len(self.channels_)},)", x.shape)
+        row = 0 if self.lower_.shape[0] == 1 else int(index)
+        if not 0 <= row < self.lower_.shape[0]:
+            raise IndexError(f"sample {index}: the limits cover samples 0..{self.n_samples_ - 1}")
+        with np.errstate(invalid="ignore"):
+            e = np.maximum(x - self.upper_[row], self.lower_[row] - x) / self.scale_[row]
+        bad = ~np.isfinite(x)
+        if bad.any():
+            e[bad] = np.inf if self.invalid == "alarm" else -np.inf
+        return e
+
     def held_excess(self, runs: np.ndarray, per_channel: bool = False) -> np.ndarray:
         """``(M, T)``: the largest margin some channel exceeds on ``persistence`` samples
         ending at t (``-inf`` before ``persistence - 1``); ``(M, T, P)`` per channel."""
@@ -255,6 +277,73 @@ class Redlines:
             }
         return d
 
+    # ------------------------------------------------------------------ files
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the fitted limits, the margin and the settings to ``path`` (.npz)."""
+        self._fitted()
+        meta = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "method": self.method,
+            "params": self._params(),
+            "channels": list(self.channels_),
+            "n_samples": int(self.n_samples_),
+            "n_nominal": int(self.n_nominal_),
+            "calibration": None if self.calibration_ is None else self.calibration_.to_dict(),
+        }
+        arrays = {
+            k: v for k, v in vars(self).items() if k.endswith("_") and isinstance(v, np.ndarray)
+        }
+        path = Path(path)
+        with path.open("wb") as f:
+            np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Redlines:
+        """Read a file written by :meth:`save`; DetectorFileError (naming the file) if it is
+        not one."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                arrays = {k: z[k] for k in z.files if k != "meta"}
+        except (OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
+            raise DetectorFileError(f"{path}: not a redline file ({exc})") from exc
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            raise DetectorFileError(f"{path}: not a redline file (format {FORMAT!r} expected)")
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise DetectorFileError(
+                f"{path}: redline format version {meta.get('format_version')}, "
+                f"this code reads {FORMAT_VERSION}"
+            )
+        try:
+            red = make(meta["method"], **meta["params"])
+            for name in ("lower_", "upper_", "scale_", "channel_range_"):
+                setattr(red, name, arrays.pop(name))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DetectorFileError(f"{path}: bad redline file ({exc})") from exc
+        for name, value in arrays.items():
+            setattr(red, name, value)
+        red.channels_ = tuple(meta["channels"])
+        red.n_samples_ = int(meta["n_samples"])
+        red.n_nominal_ = int(meta["n_nominal"])
+        cal = meta.get("calibration")
+        red.calibration_ = None if cal is None else AlarmRule.from_dict(cal)
+        if red.lower_.shape[-1] != len(red.channels_):
+            raise DetectorFileError(
+                f"{path}: limits for {red.lower_.shape[-1]} channels, {len(red.channels_)} named"
+            )
+        return red
+
+    def _params(self) -> dict:
+        """The constructor's settings (what :func:`make` takes besides the method)."""
+        return {
+            "margin": float(self.margin),
+            "persistence": int(self.persistence),
+            "invalid": self.invalid,
+            "floor": float(self.floor),
+        }
+
     def _fitted(self) -> None:
         if not hasattr(self, "lower_"):
             raise NotFittedError(f"{type(self).__name__} is not fitted: call fit() first")
@@ -319,6 +408,9 @@ class PhaseRedlines(Redlines):
         self.phase_lower_, self.phase_upper_ = lo, hi
         self.phase_of_sample_ = idx
         return lo[idx], hi[idx], hi[idx] - lo[idx]
+
+    def _params(self) -> dict:
+        return {**super()._params(), "phases": [list(p) for p in self.phases]}
 
     def phase_limits(self) -> dict[str, dict[str, list[float]]]:
         """Widened limits per phase and channel: ``{phase: {channel: [lower, upper]}}``."""

@@ -44,7 +44,7 @@ from propanom_sim.errors import UsageError
 SET_OFFSETS = {"faults": 0, "nominal": 1, "calib": 2, "fit": 3}
 #: The monitor and its parts, as scored here.
 MONITOR = "propanom"
-PARTS = ("detector", "valve checks", "sensor checks", "classifier alarm")
+PARTS = ("detector", "valve checks", "band check", "sensor checks", "classifier alarm")
 METHOD_LABELS = {
     "static": "static redlines",
     "phase": "phase redlines",
@@ -203,18 +203,20 @@ def false_alarm_rate(first: np.ndarray) -> float | None:
 
 
 def parts_first_alarms(monitor, x: np.ndarray, chunk: int = 64) -> dict[str, np.ndarray]:
-    """First alarm of the monitor's detector, valve limit checks and sensor checks, alone.
+    """First alarm of the monitor's detector, valve limit checks, band check (its own band
+    redline, at the margin its card calibrated) and sensor checks, alone.
 
-    The detector's causal fraction over the alarm rule's threshold and the valve limit
-    fractions, each held for the rule's persistence, and the first sample failing the
-    sensor checks (if the monitor has them); ``x (M, T, 33)``: the monitor's inputs. The
-    detector sees what the monitor gives it: a dropped sensor's last good value.
+    The detector's causal fraction over the alarm rule's threshold, the valve limit
+    fractions and the band's fraction, each held for the rule's persistence, and the first
+    sample failing the sensor checks (a part the monitor lacks: -1, never);
+    ``x (M, T, len(ALL_INPUTS))``: the monitor's inputs. The detector and the band see what
+    the monitor gives them: a dropped sensor's last good value.
     """
     from propanom_classify.monitor import ALL_INPUTS, NO_CHANNEL, hold_last_good
 
     level = AlarmRule(1.0, monitor.rule.persistence)
     det_cols = np.array([ALL_INPUTS.index(c) for c in monitor.detector.channels])
-    keys = ("detector", "valve checks", "sensor checks")
+    keys = ("detector", "valve checks", "band check", "sensor checks")
     out = {k: np.full(len(x), -1, dtype=np.int64) for k in keys}
     for lo in range(0, len(x), chunk):
         raw = np.asarray(x[lo : lo + chunk], dtype=np.float64)
@@ -228,6 +230,8 @@ def parts_first_alarms(monitor, x: np.ndarray, chunk: int = 64) -> dict[str, np.
         if monitor.shift_bounds is not None:
             v = monitor.limit_fractions(xc).max(-1)
             out["valve checks"][lo : lo + chunk] = level.first_alarm(v)
+        if getattr(monitor, "band", None) is not None:
+            out["band check"][lo : lo + chunk] = level.first_alarm(monitor.band_fraction(xc))
     return out
 
 

@@ -26,9 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from propanom_classify._cli import Parser, run_main
-from propanom_classify.monitor import ALL_INPUTS, Monitor, fitted_detector
+from propanom_classify.monitor import ALL_INPUTS, Monitor, fitted_detector, hold_last_good
 from propanom_classify.studies import study_data
-from propanom_detect.alarm import calibrate
+from propanom_detect.alarm import AlarmRule, calibrate, run_scores
+from propanom_detect.redlines import BandRedlines
 from propanom_detect.relabel import relabel, relabel_paired
 from propanom_detect.sensor_checks import SensorChecks
 from propanom_sim import catalog
@@ -40,6 +41,12 @@ DETECTOR_SETTINGS = {"cutoff": "per-channel", "cutoff_folds": 5}
 #: Per-run nominal alarm budget the threshold is calibrated to (the target is <= 2 %).
 ALARM_BUDGET = 0.01
 PERSISTENCE = 3
+#: The whole operator alarm's per-run budget on the calibration runs once the band redline
+#: joins it: the band gets what the other parts leave (they spend about 1 %; the target on
+#: fresh runs is <= 2 %, and a share measured on 400 runs is good to about +-0.6 points).
+BAND_BUDGET = 0.015
+#: The band redline's file, beside the card.
+BAND_FILE = "propanom-monitor-band.npz"
 
 
 def nominal_train_seeds(ds: Dataset) -> list[int]:
@@ -216,6 +223,78 @@ def add_sensor_checks(card: Path, checks: SensorChecks, made_by: str) -> Path:
     return card
 
 
+def monitor_alarmed(monitor: Monitor, x, chunk: int = 32) -> np.ndarray:
+    """(M,) bool: the runs ``x (M, T, len(ALL_INPUTS))`` the monitor alarms on, any part."""
+    out = []
+    for lo in range(0, len(x), chunk):
+        xb = np.asarray(x[lo : lo + chunk], dtype=np.float64)
+        out.extend(bool(a.alarm[-1]) for a in monitor.assess_inputs(["run"] * len(xb), xb))
+    return np.array(out, dtype=bool)
+
+
+def fit_band(
+    monitor: Monitor, ds: Dataset, calib: Dataset, budget: float = BAND_BUDGET
+) -> BandRedlines:
+    """The sensors' band redline for ``monitor`` (which has none yet): the per-sample min/max
+    of the detector's nominal training runs, its margin the smallest >= 0 at which the whole
+    alarm, the monitor's parts and the band together, alarms at most ``budget`` of the
+    calibration runs (exactly, on them: the band gets what the other parts leave).
+
+    ValueError if the other parts alone already spend more than ``budget``.
+    """
+    if monitor.band is not None:
+        raise ValueError("the monitor has a band redline already: fit on one without it")
+    train = np.sort(ds.split["train"])
+    nominal = [i for i in train if ds.trials[i]["class_id"] == 0]
+    band = BandRedlines(persistence=1).fit(np.asarray(ds.sensors[nominal]), catalog.CHANNELS)
+    xc = np.asarray(calib.inputs("sensors+valves")[:], dtype=np.float64)
+    alarmed = monitor_alarmed(monitor, xc)
+    held = hold_last_good(xc)
+    f = monitor.causal_fraction(held)
+    e = band.excess(held[..., : len(catalog.CHANNELS)]).max(axis=-1)
+    # A run the other parts leave quiet alarms once the band's excess tops the margin on
+    # every sample of a persistence window where the rest of the alarm fraction is below 1.
+    critical = run_scores(np.where(f > 1.0, np.inf, e), monitor.rule.persistence)
+    critical[alarmed] = np.inf
+    allowed = int(np.floor(budget * len(xc) + 1e-9))
+    if alarmed.sum() > allowed:
+        raise ValueError(
+            f"the monitor's other parts alarm {alarmed.sum()} of {len(xc)} calibration runs, "
+            f"more than the budget {budget:g} allows ({allowed})"
+        )
+    ranked = np.sort(critical)[::-1]
+    band.margin = max(0.0, float(ranked[allowed])) if allowed < len(ranked) else 0.0
+    with_band = Monitor(
+        monitor.classifier,
+        monitor.detector,
+        monitor.rule,
+        shift_bounds=monitor.shift_bounds,
+        slope_bounds=monitor.slope_bounds,
+        classifier_rule=monitor.classifier_rule,
+        debounce=monitor.debounce,
+        sensor_checks=monitor.sensor_checks,
+        band=band,
+    )
+    achieved = float(monitor_alarmed(with_band, xc).mean())
+    band.calibration_ = AlarmRule(
+        threshold=1.0 + band.margin,
+        persistence=monitor.rule.persistence,
+        target_run_rate=float(budget),
+        n_calibration_runs=len(xc),
+        calibration_run_rate=achieved,
+    )
+    return band
+
+
+def add_band(card: Path, band: BandRedlines, made_by: str) -> Path:
+    """Write ``band`` beside the monitor card ``card`` and name it there."""
+    c = json.loads(card.read_text())
+    band.save(card.parent / BAND_FILE)
+    c["band"] = {"file": BAND_FILE, "made_by": made_by}
+    card.write_text(json.dumps(c, indent=1) + "\n")
+    return card
+
+
 def model_card(models: Path, card: Path, log: dict, header: dict) -> Path:
     """models/propanom-monitor.md: what the shipped monitor is and the commands that made it."""
     t = header["training"]
@@ -347,6 +426,19 @@ def build_parser() -> argparse.ArgumentParser:
         "into the monitor card CARD",
     )
     p.add_argument(
+        "--band",
+        metavar="CARD",
+        help="fit the sensors' band redline on the built study's datasets, calibrate it with "
+        "the rest of CARD's alarm (after --sensor-checks) and write it beside CARD",
+    )
+    p.add_argument(
+        "--band-budget",
+        type=float,
+        default=BAND_BUDGET,
+        help="with --band: the whole alarm's per-run budget on the calibration runs "
+        "(default %(default)s)",
+    )
+    p.add_argument(
         "--paper-card",
         metavar="CARD",
         help="also write the paper-mode monitor card CARD (for --model, the paper-mode model)",
@@ -366,6 +458,24 @@ def _main(args: argparse.Namespace) -> int:
         made_by = f"propanom-study --out {args.out} --sensor-checks {args.sensor_checks}"
         card = add_sensor_checks(Path(args.sensor_checks), fit_sensor_checks(ds, calib), made_by)
         print(f"wrote the sensor checks into {card}")
+        return 0
+    if args.band:
+        from propanom_classify.monitor import load_monitor
+
+        ds, calib = Dataset.open(out / "train"), Dataset.open(out / "calib")
+        monitor = load_monitor(args.band)
+        monitor.band = None  # refitted from scratch
+        band = fit_band(monitor, ds, calib, args.band_budget)
+        made_by = (
+            f"propanom-study --out {args.out} --band {args.band} --band-budget {args.band_budget}"
+        )
+        card = add_band(Path(args.band), band, made_by)
+        cal = band.calibration_
+        print(
+            f"wrote the band redline beside {card}: margin {band.margin:.4f} of the per-sample "
+            f"range; the whole alarm on {cal.n_calibration_runs} calibration runs: "
+            f"{100 * cal.calibration_run_rate:.2f} % (budget {100 * args.band_budget:g} %)"
+        )
         return 0
     log = run(args)
     ds, calib = Dataset.open(out / "train"), Dataset.open(out / "calib")
