@@ -125,14 +125,7 @@ def test_a_failing_transducer_is_a_sensor_fault_in_batch_and_live(monitor):
 
     nominal = nominal_inputs(range(900, 908), catalog.CHANNELS)
     checks = SensorChecks().fit(nominal).calibrate(nominal)
-    mon = Monitor(
-        monitor.classifier,
-        monitor.detector,
-        monitor.rule,
-        shift_bounds=monitor.shift_bounds,
-        classifier_rule=monitor.classifier_rule,
-        sensor_checks=checks,
-    )
+    mon = monitor.replace(sensor_checks=checks)
     _, x = run_inputs(simulate(sample_settings(class_id=0, seed=40)))
     stuck, dropped = x.copy(), x.copy()
     stuck[300:, 4] = stuck[300, 4]
@@ -167,14 +160,9 @@ def test_the_band_redline_raises_the_alarm_in_batch_and_live(monitor):
     x = np.stack([run_inputs(t)[1] for t in runs])
     e = band.excess(x[0, :, : len(catalog.CHANNELS)]).max(axis=-1)[0]
     band.margin = float(np.sort(e)[-4]) + 0.05  # the nominal run inside, with room
-    mon = Monitor(
-        monitor.classifier,
-        monitor.detector,
-        monitor.rule,
-        shift_bounds=monitor.shift_bounds,
-        classifier_rule=monitor.classifier_rule,
-        band=band,
-    )
+    mon = monitor.replace(band=band)
+    with pytest.raises(TypeError, match="no part"):
+        monitor.replace(bands=band)
     nominal, fast = mon.assess_inputs(["nominal", "lox-fast"], x)
     without = monitor.assess_inputs(["nominal", "lox-fast"], x)
     assert not nominal.alarm.any() and not without[1].alarm.any()

@@ -39,6 +39,10 @@ def card(tmp_path_factory):
     net.set_normalization(x.mean(0), x.std(0))
     header = build_header(net, WindowScheme(length=20, stride=10), inputs=ALL_INPUTS)
     save_model(folder / "model.pt", net, header)
+    from propanom_detect.redlines import BandRedlines
+
+    band = BandRedlines(margin=0.5).fit(nominal_inputs(range(900, 906), channels))
+    band.save(folder / "band.npz")  # the largest alarm fraction on most samples here
     path = folder / "monitor.json"
     path.write_text(
         json.dumps(
@@ -50,6 +54,7 @@ def card(tmp_path_factory):
                 "classifier_alarm": AlarmRule(threshold=1.99, persistence=3).to_dict(),
                 "shift_bounds": [[-5000.0, 5000.0], [-15000.0, 15000.0]],
                 "debounce": 3,
+                "band": {"file": "band.npz"},
             }
         )
     )
@@ -330,6 +335,7 @@ def test_a_sensor_dropout_is_published_as_a_sensor_fault_equal_to_assess(
         str(card.parent / c["model"]),
         str(card.parent / c["detector_file"]),
     )
+    c["band"]["file"] = str(card.parent / c["band"]["file"])
     checked = tmp_path / "checked.json"
     checked.write_text(json.dumps(c))
     dropout = catalog.sensor_fault_id("tower_temperature", catalog.NovelMode.DROPOUT)

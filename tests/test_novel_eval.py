@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from propanom_classify.monitor import SENSOR_FAULT, UNKNOWN, Assessment
-from propanom_classify.studies.novel_eval import outcome, summarize, table
+from propanom_classify.studies.novel_eval import outcome, plan, summarize, table
 from propanom_sim import catalog
 
 T = catalog.N_SAMPLES
@@ -80,3 +80,13 @@ def test_summary_shares_are_of_the_alarmed_runs():
     assert g["not_a_trained_class_share"] == 0.5 and g["right_channel_share"] == 0.5
     assert s["groups"]["trained classes"]["unknown_share"] == 1.0
     assert "| sensor faults |" in table(s)
+
+
+def test_every_run_gets_a_seed_of_its_own():
+    """Runs sharing a seed share its nominal dispersion: one nominal false alarm would make
+    every fault with that seed "early"."""
+    jobs = plan(29411, per_fault=2, per_class=3)
+    assert len(jobs) == 2 * len(catalog.NOVEL) + 3 * (catalog.N_CLASSES - 1)
+    assert len({s for _, s in jobs}) == len(jobs)
+    assert jobs == plan(29411, per_fault=2, per_class=3)
+    assert [c for c, _ in jobs[:2]] == [catalog.NOVEL[0].id] * 2 and jobs[-1][0] == 24

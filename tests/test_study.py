@@ -91,7 +91,7 @@ def test_the_band_gets_what_the_other_parts_leave_of_the_budget(tmp_path):
     assert band.n_nominal_ == sum(fit.trials[i]["class_id"] == 0 for i in fit.split["train"])
     assert band.calibration_.calibration_run_rate == 0.2 and band.margin > 0
     assert monitor_alarmed(monitor(1e9, band), xc).sum() == 2
-    band.margin = float(np.nextafter(band.margin, 0.0))  # any narrower: one run more
+    band.margin *= 1 - 1e-9  # any narrower: one run more
     assert monitor_alarmed(monitor(1e9, band), xc).sum() == 3
     # Runs the other parts alarm already spend the budget first.
     scores = np.sort(run_scores(monitor(1.0).causal_fraction(np.asarray(xc, np.float64)), 3))
@@ -101,5 +101,6 @@ def test_the_band_gets_what_the_other_parts_leave_of_the_budget(tmp_path):
         monitor_alarmed(monitor(noisy.rule.threshold, fit_band(noisy, fit, calib, 0.2)), xc).sum()
         == 2
     )
-    with pytest.raises(ValueError, match="other parts alarm 1 of 10"):
-        fit_band(noisy, fit, calib, budget=0.05)
+    # A budget the other parts spend already: the band adds no run.
+    spent = monitor(noisy.rule.threshold, fit_band(noisy, fit, calib, budget=0.05))
+    assert monitor_alarmed(spent, xc).sum() == 1

@@ -16,11 +16,11 @@ The alarm is causal and latched (``propanom_detect.alarm``): the detector's caus
 telemetry's limit checks (``propanom_sim.twin.valve_features.limit_fractions``: any stroke outside
 its acceptance band, any uncommanded or partial stroke, an LRV crack or reseat outside the
 nominal family's range, the pressure slope of a volume its valves hold closed outside the
-nominal family's at the same isolation age) and, where the card has one, the sensors' band
-redline (``propanom_detect.redlines.BandRedlines``: each channel against the nominal family's
-envelope at the same sample, its margin calibrated so that the whole alarm keeps its nominal
-budget), held above the calibrated threshold for the rule's persistence. The classifier sees
-the inputs it was trained on.
+nominal family's at the same isolation age) and, where the card has one, the band check
+(``propanom_detect.redlines.BandRedlines``: the channels whose nominal trajectory the loading
+schedule sets, against the nominal family's envelope at the same sample; its margin
+calibrated so that the whole alarm keeps its nominal budget), held above the calibrated
+threshold for the rule's persistence. The classifier sees the inputs it was trained on.
 
 Batch and live share :class:`StateMachine`; the batch detector and classifier paths equal the
 streaming ones bit for bit (tests/test_monitor.py), so ``assess`` is what the graph publishes.
@@ -196,13 +196,31 @@ class Monitor:
         self._slope_table = None if slope_bounds is None else slope_table(slope_bounds)
         #: None: no band redline on the sensors (the paper's mode, and cards before it).
         self.band = band
-        if band is not None and tuple(band.channels_) != catalog.CHANNELS:
-            raise ValueError(f"the band redline is on {band.channels_}, not {catalog.CHANNELS}")
+        self._band_cols = None if band is None else _columns(band.channels_)
         self.debounce = int(debounce)
         self.card = card or {}
         assert detector.channels is not None
         self._det_cols = _columns(detector.channels)
         self._clf_cols = _columns(classifier.inputs)
+
+    def replace(self, **changes: Any) -> Monitor:
+        """A monitor with these parts (the constructor's keywords) and this one's others."""
+        parts = {
+            "classifier": self.classifier,
+            "detector": self.detector,
+            "rule": self.rule,
+            "shift_bounds": self.shift_bounds,
+            "slope_bounds": self.slope_bounds,
+            "classifier_rule": self.classifier_rule,
+            "debounce": self.debounce,
+            "sensor_checks": self.sensor_checks,
+            "band": self.band,
+            "card": self.card,
+        }
+        unknown = sorted(set(changes) - set(parts))
+        if unknown:
+            raise TypeError(f"a monitor has no part {unknown}; its parts: {sorted(parts)}")
+        return Monitor(**(parts | changes))
 
     # ------------------------------------------------------------------ batch
     def causal_fraction(self, x: np.ndarray) -> np.ndarray:
@@ -221,13 +239,13 @@ class Monitor:
 
     def band_fraction(self, x: np.ndarray) -> np.ndarray:
         """(M, T) the band redline's fraction of inputs ``x (M, T, len(ALL_INPUTS))``:
-        ``(1 + e) / (1 + margin)``, ``e`` the largest excess of a sensor over its band at the
-        sample (in units of the band's width), so 1 is the widened band's edge. NaN past the
-        samples the band covers."""
+        ``(1 + e) / (1 + margin)``, ``e`` the largest excess of a band's channel over its band
+        at the sample (in units of the band's width), so 1 is the widened band's edge. NaN past
+        the samples the band covers."""
         assert self.band is not None
         band_n = self.band.n_samples_
         n = min(x.shape[1], band_n)
-        sensors = x[:, :n, : len(catalog.CHANNELS)]
+        sensors = x[:, :n][..., self._band_cols]
         if n < band_n:  # excess() takes whole runs: pad a shorter one to the band's length
             pad = np.zeros((x.shape[0], band_n - n, sensors.shape[2]))
             sensors = np.concatenate([sensors, pad], axis=1)
@@ -241,7 +259,7 @@ class Monitor:
         assert self.band is not None
         if index >= self.band.n_samples_:
             return float("nan")
-        e = self.band.excess_at(index, x[: len(catalog.CHANNELS)]).max()
+        e = self.band.excess_at(index, x[self._band_cols]).max()
         return float((1.0 + e) / (1.0 + self.band.margin))
 
     def limit_fractions(self, x: np.ndarray) -> np.ndarray:

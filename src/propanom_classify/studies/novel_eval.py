@@ -28,6 +28,19 @@ from propanom_classify.monitor import SENSOR_FAULT, UNKNOWN, Assessment, load_mo
 from propanom_sim import catalog
 
 
+def plan(seed: int, per_fault: int, per_class: int) -> list[tuple[int, int]]:
+    """(class id, seed) of every run: ``per_fault`` of each out-of-catalog fault, then
+    ``per_class`` of each trained class, each run with a seed of its own
+    (``generate.trial_seed(seed, i)``). A seed fixes a run's nominal dispersion, so runs
+    sharing seeds would share it too, and one nominal run that alarms would make every fault
+    with its seed "early" (it did: 44 of 236 runs with seeds ``seed + k``)."""
+    from propanom_sim.batch.generate import trial_seed
+
+    ids = [f.id for f in catalog.NOVEL for _ in range(per_fault)]
+    ids += [c for c in range(1, catalog.N_CLASSES) for _ in range(per_class)]
+    return [(c, trial_seed(seed, i)) for i, c in enumerate(ids)]
+
+
 def _simulate(job: tuple[int, int]) -> tuple[int, int, np.ndarray, float]:
     """(class id, seed, (T, inputs) monitor inputs, fault start s) of one fresh run."""
     from propanom_sim import sample_settings, simulate
@@ -137,7 +150,9 @@ def table(summary: dict) -> str:
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="propanom-novel-eval", description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="folder for novel-eval.json and novel-eval.md")
-    p.add_argument("--seed", type=int, required=True, help="first seed (fresh: never tuned on)")
+    p.add_argument(
+        "--seed", type=int, required=True, help="seed of the run seeds (fresh: never tuned on)"
+    )
     p.add_argument("--per-fault", type=int, default=3, help="runs per out-of-catalog fault")
     p.add_argument("--per-class", type=int, default=3, help="runs per trained anomaly class")
     p.add_argument("--monitor", default=None, help="monitor card (default: the shipped one)")
@@ -154,8 +169,7 @@ def _main(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     monitor = load_monitor(args.monitor)
-    jobs = [(f.id, args.seed + k) for f in catalog.NOVEL for k in range(args.per_fault)]
-    jobs += [(c, args.seed + k) for c in range(1, catalog.N_CLASSES) for k in range(args.per_class)]
+    jobs = plan(args.seed, args.per_fault, args.per_class)
     rows = []
     with ProcessPoolExecutor(args.workers) as pool:
         for class_id, seed, x, start in tqdm(

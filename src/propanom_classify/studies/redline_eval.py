@@ -4,8 +4,9 @@
 ``S`` (none shares a seed with the monitor card's detector):
 
 - ``fit``: nominal runs the redlines are fitted on (``--fit``, as many as the detector's);
-- ``calib``: nominal runs each redline's margin is calibrated on, to the monitor's per-run
-  budget (``--budget``, default the card's ``alarm.target_run_rate``);
+- ``calib``: nominal runs each redline's margin is calibrated on, to a per-run budget
+  (``--budget``, default :data:`BUDGET`: about the share of fresh nominal runs the shipped
+  monitor's whole alarm spends, so that each redline and the monitor alarm as often);
 - ``nominal``: fresh nominal runs, the false-alarm rate of every method;
 - ``faults``: ``--per-class`` trials of every anomaly class 1..24 and, where the twin has
   them (``catalog.NOVEL``), of every out-of-catalog fault.
@@ -42,6 +43,10 @@ from propanom_sim.errors import UsageError
 
 #: Seed offsets of the four sets (trial seeds are ``generate.trial_seed(seed + offset, i)``).
 SET_OFFSETS = {"faults": 0, "nominal": 1, "calib": 2, "fit": 3}
+#: Each redline's default per-run nominal budget on its calibration runs: the shipped
+#: monitor's whole alarm (its rules at 0.5 % each, the valve checks, the band and sensor
+#: checks) alarms 1.0 % of fresh nominal runs (docs/monitor.md, seed 86143).
+BUDGET = 0.01
 #: The monitor and its parts, as scored here.
 MONITOR = "propanom"
 PARTS = ("detector", "valve checks", "band check", "sensor checks", "classifier alarm")
@@ -490,7 +495,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calib", type=int, default=400, help="calibration nominal runs (400)")
     p.add_argument("--fit", type=int, default=480, help="nominal runs the redlines fit (480)")
     p.add_argument(
-        "--budget", type=float, default=None, help="per-run budget (default: the card's)"
+        "--budget",
+        type=float,
+        default=None,
+        help=f"each redline's per-run nominal budget (default {BUDGET})",
     )
     p.add_argument(
         "--persistence", type=int, default=None, help="samples (default: the card's alarm rule)"
@@ -556,9 +564,7 @@ def _main(args: argparse.Namespace) -> int:
         rule = AlarmRule.from_dict(card["alarm"])
     except (json.JSONDecodeError, KeyError, TypeError, UnicodeDecodeError) as exc:
         raise MonitorCardError(f"{card_path}: not a monitor card ({exc})") from None
-    budget = args.budget if args.budget is not None else rule.target_run_rate
-    if budget is None:
-        raise UsageError(f"{card_path}: the alarm rule states no budget; give --budget")
+    budget = args.budget if args.budget is not None else BUDGET
     persistence = args.persistence if args.persistence is not None else rule.persistence
     faults = select_faults(args.classes, not args.no_novel)
     out = Path(args.out)

@@ -38,13 +38,31 @@ from propanom_sim.twin.valve_features import fit_shift_bounds, fit_slope_bounds
 
 DETECTOR_CHANNELS: tuple[str, ...] = catalog.CHANNELS
 DETECTOR_SETTINGS = {"cutoff": "per-channel", "cutoff_folds": 5}
-#: Per-run nominal alarm budget the threshold is calibrated to (the target is <= 2 %).
-ALARM_BUDGET = 0.01
+#: Per-run nominal alarm budget each of the product's two calibrated rules (the detector's
+#: and the classifier's) is calibrated to; the whole alarm's target is <= 2 % of nominal runs.
+#: At 1 % each (the first shipped cards), fresh nominal runs alarmed 1.0-2.5 % of the time
+#: (seeds 38917, 52871, 64219, 71377 and a tuning set: 2000 runs, 1.7 %): a rule
+#: calibrated on 400 runs spends about 1.2 % on fresh ones, the valve checks add about
+#: 0.3 % (nominal LRV partial strokes) and the overlaps are small.
+ALARM_BUDGET = 0.005
+#: The paper mode's budget for its one rule (its detector).
+PAPER_ALARM_BUDGET = 0.01
 PERSISTENCE = 3
-#: The whole operator alarm's per-run budget on the calibration runs once the band redline
-#: joins it: the band gets what the other parts leave (they spend about 1 %; the target on
-#: fresh runs is <= 2 %, and a share measured on 400 runs is good to about +-0.6 points).
-BAND_BUDGET = 0.015
+#: The whole operator alarm's per-run budget on the calibration runs once the band check
+#: joins it: the band gets what the other parts leave (if they leave nothing, its margin is
+#: the smallest at which it alarms no further calibration run). Below the 2 % target by as
+#: much as a rule calibrated on 400 runs overspends on fresh ones (ALARM_BUDGET).
+BAND_BUDGET = 0.0125
+#: The channels of the band check: those whose nominal trajectory the loading schedule sets
+#: (the LO2 level and the ullage gas temperature that follows it), so that a run outside the
+#: nominal family's envelope at the same sample is off-nominal. The Tower, Bottle and ullage
+#: pressures are held in bands by bang-bang control, and the Tower and Bottle temperatures
+#: follow their gas: where a refill falls moves them by most of their band from run to run,
+#: so their per-sample envelope has heavy tails (on 300 nominal runs of seeds
+#: 3100000-3100299, 9 runs went beyond the calibration runs' largest excess on the Tower and
+#: Bottle channels, up to 1.6 times it; none on these two). The detector and the valve
+#: checks watch the controlled pressures.
+BAND_CHANNELS: tuple[str, ...] = ("ullage_temperature", "lox_level")
 #: The band redline's file, beside the card.
 BAND_FILE = "propanom-monitor-band.npz"
 
@@ -233,49 +251,39 @@ def monitor_alarmed(monitor: Monitor, x, chunk: int = 32) -> np.ndarray:
 
 
 def fit_band(
-    monitor: Monitor, ds: Dataset, calib: Dataset, budget: float = BAND_BUDGET
+    monitor: Monitor,
+    ds: Dataset,
+    calib: Dataset,
+    budget: float = BAND_BUDGET,
+    channels: Sequence[str] = BAND_CHANNELS,
 ) -> BandRedlines:
-    """The sensors' band redline for ``monitor`` (which has none yet): the per-sample min/max
-    of the detector's nominal training runs, its margin the smallest >= 0 at which the whole
+    """The band redline on ``channels`` for ``monitor`` (which has none yet): the per-sample
+    min/max of the detector's nominal training runs, its margin the smallest >= 0 at which the whole
     alarm, the monitor's parts and the band together, alarms at most ``budget`` of the
-    calibration runs (exactly, on them: the band gets what the other parts leave).
-
-    ValueError if the other parts alone already spend more than ``budget``.
+    calibration runs (exactly, on them: the band gets what the other parts leave; if they
+    spend more than ``budget`` already, the smallest at which the band alarms none of the
+    runs they leave quiet).
     """
     if monitor.band is not None:
         raise ValueError("the monitor has a band redline already: fit on one without it")
     train = np.sort(ds.split["train"])
     nominal = [i for i in train if ds.trials[i]["class_id"] == 0]
-    band = BandRedlines(persistence=1).fit(np.asarray(ds.sensors[nominal]), catalog.CHANNELS)
+    cols = [catalog.CHANNELS.index(c) for c in channels]
+    band = BandRedlines(persistence=1).fit(np.asarray(ds.sensors[nominal])[..., cols], channels)
     xc = np.asarray(calib.inputs("sensors+valves")[:], dtype=np.float64)
     alarmed = monitor_alarmed(monitor, xc)
     held = hold_last_good(xc)
     f = monitor.causal_fraction(held)
-    e = band.excess(held[..., : len(catalog.CHANNELS)]).max(axis=-1)
+    e = band.excess(held[..., cols]).max(axis=-1)
     # A run the other parts leave quiet alarms once the band's excess tops the margin on
     # every sample of a persistence window where the rest of the alarm fraction is below 1.
     critical = run_scores(np.where(f > 1.0, np.inf, e), monitor.rule.persistence)
     critical[alarmed] = np.inf
-    allowed = int(np.floor(budget * len(xc) + 1e-9))
-    if alarmed.sum() > allowed:
-        raise ValueError(
-            f"the monitor's other parts alarm {alarmed.sum()} of {len(xc)} calibration runs, "
-            f"more than the budget {budget:g} allows ({allowed})"
-        )
+    # The runs the budget allows; if the other parts spend more, the band adds none.
+    allowed = max(int(np.floor(budget * len(xc) + 1e-9)), int(alarmed.sum()))
     ranked = np.sort(critical)[::-1]
     band.margin = max(0.0, float(ranked[allowed])) if allowed < len(ranked) else 0.0
-    with_band = Monitor(
-        monitor.classifier,
-        monitor.detector,
-        monitor.rule,
-        shift_bounds=monitor.shift_bounds,
-        slope_bounds=monitor.slope_bounds,
-        classifier_rule=monitor.classifier_rule,
-        debounce=monitor.debounce,
-        sensor_checks=monitor.sensor_checks,
-        band=band,
-    )
-    achieved = float(monitor_alarmed(with_band, xc).mean())
+    achieved = float(monitor_alarmed(monitor.replace(band=band), xc).mean())
     band.calibration_ = AlarmRule(
         threshold=1.0 + band.margin,
         persistence=monitor.rule.persistence,
@@ -309,6 +317,7 @@ propanom-study --out runs/study          # twin data with counterfactuals, detec
 {header["command"]}
 {json.loads(card.read_text())["made_by"]}
 propanom-study --out runs/study --sensor-checks {card}    # the sensor validation checks
+propanom-study --out runs/study --band {card}    # the band check ({BAND_FILE})
 ```
 
 - Data: {t["n_train_trials"] + t["n_val_trials"]} of the study's 4200 twin trials (study seed 1301,
@@ -325,7 +334,10 @@ propanom-study --out runs/study --sensor-checks {card}    # the sensor validatio
 - Detector: per-channel cutoffs on the 7 sensors, refitted from the card's 480 nominal seeds
   on first use. Alarm: detector threshold {a["threshold"]:.1f}, classifier threshold
   {c["threshold"]:.3f} (on 2 (1 - P(nominal))), persistence {a["persistence"]} samples, each
-  calibrated to {100 * a["target_run_rate"]:.0f} % of the calibration runs.
+  calibrated to {100 * a["target_run_rate"]:g} % of the calibration runs. Band check (added
+  by `--band`): {" and ".join(BAND_CHANNELS)} against the per-sample min/max of the same
+  nominal runs, its margin the smallest at which the whole alarm stays within
+  {100 * BAND_BUDGET:g} % of the calibration runs (or adds none to what the other parts spend).
 
 Figures on fresh seeds, per class, beside the paper's mode: docs/monitor.md, "Results".
 """
@@ -345,7 +357,7 @@ def paper_card(out: Path, ds: Dataset, calib: Dataset, model_file: Path) -> Path
     det = fitted_detector(recipe)
     probe = Monitor(_Dummy(), det, _rule(1.0))
     fc = probe.causal_fraction(np.asarray(calib.inputs("sensors+valves")[:], dtype=np.float64))
-    alarm = calibrate(fc, ALARM_BUDGET, PERSISTENCE).to_dict()
+    alarm = calibrate(fc, PAPER_ALARM_BUDGET, PERSISTENCE).to_dict()
     rel = Path(_relative(model_file, out.parent))
     return write_card(
         out,
@@ -463,8 +475,7 @@ def _main(args: argparse.Namespace) -> int:
         from propanom_classify.monitor import load_monitor
 
         ds, calib = Dataset.open(out / "train"), Dataset.open(out / "calib")
-        monitor = load_monitor(args.band)
-        monitor.band = None  # refitted from scratch
+        monitor = load_monitor(args.band).replace(band=None)  # a band is refitted from scratch
         band = fit_band(monitor, ds, calib, args.band_budget)
         made_by = (
             f"propanom-study --out {args.out} --band {args.band} --band-budget {args.band_budget}"
@@ -474,7 +485,8 @@ def _main(args: argparse.Namespace) -> int:
         print(
             f"wrote the band redline beside {card}: margin {band.margin:.4f} of the per-sample "
             f"range; the whole alarm on {cal.n_calibration_runs} calibration runs: "
-            f"{100 * cal.calibration_run_rate:.2f} % (budget {100 * args.band_budget:g} %)"
+            f"{100 * cal.calibration_run_rate:.2f} % (budget {100 * args.band_budget:g} %; "
+            "the band adds no run where the other parts spend it already)"
         )
         return 0
     log = run(args)
