@@ -320,15 +320,15 @@ class Redlines:
             red = make(meta["method"], **meta["params"])
             for name in ("lower_", "upper_", "scale_", "channel_range_"):
                 setattr(red, name, arrays.pop(name))
+            red.channels_ = tuple(str(c) for c in meta["channels"])
+            red.n_samples_ = int(meta["n_samples"])
+            red.n_nominal_ = int(meta["n_nominal"])
+            cal = meta.get("calibration")
+            red.calibration_ = None if cal is None else AlarmRule.from_dict(cal)
         except (KeyError, TypeError, ValueError) as exc:
             raise DetectorFileError(f"{path}: bad redline file ({exc})") from exc
         for name, value in arrays.items():
             setattr(red, name, value)
-        red.channels_ = tuple(meta["channels"])
-        red.n_samples_ = int(meta["n_samples"])
-        red.n_nominal_ = int(meta["n_nominal"])
-        cal = meta.get("calibration")
-        red.calibration_ = None if cal is None else AlarmRule.from_dict(cal)
         if red.lower_.shape[-1] != len(red.channels_):
             raise DetectorFileError(
                 f"{path}: limits for {red.lower_.shape[-1]} channels, {len(red.channels_)} named"
