@@ -42,8 +42,8 @@ DETECTOR_SETTINGS = {"cutoff": "per-channel", "cutoff_folds": 5}
 #: and the classifier's) is calibrated to; the whole alarm's target is <= 2 % of nominal runs.
 #: At 1 % each (the first shipped cards), fresh nominal runs alarmed 1.0-2.5 % of the time
 #: (seeds 38917, 52871, 64219, 71377 and a tuning set: 2000 runs, 1.7 %): a rule
-#: calibrated on 400 runs spends about 1.2 % on fresh ones, the valve checks add about
-#: 0.3 % (nominal LRV partial strokes) and the overlaps are small.
+#: calibrated to 1 % of 400 runs spent up to 1.3 % of fresh ones (seed 71377), the valve
+#: checks add about 0.3 % (nominal LRV partial strokes) and the overlaps are small.
 ALARM_BUDGET = 0.005
 #: The paper mode's budget for its one rule (its detector).
 PAPER_ALARM_BUDGET = 0.01
@@ -258,9 +258,9 @@ def fit_band(
     channels: Sequence[str] = BAND_CHANNELS,
 ) -> BandRedlines:
     """The band redline on ``channels`` for ``monitor`` (which has none yet): the per-sample
-    min/max of the detector's nominal training runs, its margin the smallest >= 0 at which the whole
-    alarm, the monitor's parts and the band together, alarms at most ``budget`` of the
-    calibration runs (exactly, on them: the band gets what the other parts leave; if they
+    min/max of the detector's nominal training runs, its margin the smallest >= 0 at which
+    the whole alarm, the monitor's parts and the band together, alarms at most ``budget`` of
+    the calibration runs (exactly, on them: the band gets what the other parts leave; if they
     spend more than ``budget`` already, the smallest at which the band alarms none of the
     runs they leave quiet).
     """
