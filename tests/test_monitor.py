@@ -58,6 +58,22 @@ def test_classifier_rule_raises_the_alarm_too():
     assert sm.step(0.0, proba_of(3)) == (3, True)
 
 
+def test_an_alarm_of_the_band_check_alone_names_no_class():
+    """Every trained class is a valve fault: a run only the band check finds off-nominal
+    stays "unknown anomaly" until another part alarms too."""
+    sm = StateMachine(AlarmRule(threshold=1.0, persistence=1), debounce=1)
+    assert sm.step(0.2, proba_of(5), band_fraction=0.5) == (0, False)
+    assert sm.step(0.2, proba_of(5), band_fraction=3.0) == (UNKNOWN, True)
+    assert sm.step(0.2, proba_of(5), band_fraction=0.1) == (UNKNOWN, True)  # latched, unnamed
+    assert sm.step(2.0, proba_of(5), band_fraction=0.1) == (5, True)  # the rest alarms: named
+    # The classifier's own rule is evidence too.
+    sm = StateMachine(
+        AlarmRule(threshold=1.0, persistence=1), debounce=1, classifier_rule=AlarmRule(1.5, 2)
+    )
+    assert sm.step(0.2, proba_of(5), band_fraction=3.0) == (UNKNOWN, True)
+    assert sm.step(0.2, proba_of(5), band_fraction=3.0) == (5, True)
+
+
 @pytest.fixture(scope="module")
 def monitor() -> Monitor:
     channels = catalog.CHANNELS
@@ -166,7 +182,8 @@ def test_the_band_redline_raises_the_alarm_in_batch_and_live(monitor):
     nominal, fast = mon.assess_inputs(["nominal", "lox-fast"], x)
     without = monitor.assess_inputs(["nominal", "lox-fast"], x)
     assert not nominal.alarm.any() and not without[1].alarm.any()
-    assert fast.alarm[-1] and (fast.state[fast.alarm] != 0).all()  # (the net is untrained)
+    # Only the band check is out, so the (untrained) classifier's classes are not reported.
+    assert fast.alarm[-1] and (fast.state[fast.alarm] == UNKNOWN).all()
     first = int(np.argmax(fast.alarm))
     assert runs[1].time[first] >= runs[1].anomaly_start
     np.testing.assert_array_equal(

@@ -4,7 +4,9 @@ What a control room acts on is not the class probabilities but one state per sam
 
 - ``0``: nominal (no alarm);
 - ``1..24``: an anomaly class, reported once the alarm is up and the classifier has named
-  the same class on ``debounce`` consecutive samples (the latest such class is shown);
+  the same class on ``debounce`` consecutive samples (the latest such class is shown), and
+  some part other than the band check has alarmed (every trained class is a valve fault: a
+  run only the band check finds off-nominal is no evidence for one);
 - ``-1``: alarmed, but no class reported yet ("unknown anomaly");
 - ``-2``: a sensor fault: one transducer fails its validation checks
   (``propanom_detect.sensor_checks``: dropout, stuck, excess noise, an isolated step), the
@@ -83,8 +85,10 @@ def classifier_score(proba: np.ndarray) -> np.ndarray:
 class StateMachine:
     """Latched alarm + debounced class -> operator state, one sample at a time.
 
-    The alarm is raised by the detector's rule on the causal fraction, or by the classifier's
-    rule on :func:`classifier_score` (each calibrated to its share of the nominal budget).
+    The alarm is raised by the rule on the causal fraction (the detector and valve checks,
+    and the band check where there is one), or by the classifier's rule on
+    :func:`classifier_score` (each calibrated to its share of the nominal budget). A class is
+    reported only once the alarm stands without the band check too.
     """
 
     def __init__(
@@ -93,12 +97,15 @@ class StateMachine:
         if debounce < 1:
             raise ValueError(f"debounce must be >= 1, got {debounce}")
         self.tracker = AlarmTracker(rule)
+        #: The same rule on the fraction without the band check: the evidence a class needs.
+        self.evidence_tracker = AlarmTracker(rule)
         self.classifier_tracker = AlarmTracker(classifier_rule) if classifier_rule else None
         self.debounce = int(debounce)
         self.reset()
 
     def reset(self) -> None:
         self.tracker.reset()
+        self.evidence_tracker.reset()
         if self.classifier_tracker is not None:
             self.classifier_tracker.reset()
         self._run_class = -1
@@ -108,14 +115,21 @@ class StateMachine:
         self.sensor_channel = NO_CHANNEL
 
     def step(
-        self, fraction: float, proba: np.ndarray, sensor_channel: int = NO_CHANNEL
+        self,
+        fraction: float,
+        proba: np.ndarray,
+        sensor_channel: int = NO_CHANNEL,
+        band_fraction: float = float("nan"),
     ) -> tuple[int, bool]:
-        """(state, alarm) after one sample with causal fraction ``fraction``, ``proba`` and
-        the channel failing its sensor checks at this sample (NO_CHANNEL: none)."""
-        alarm = self.tracker.update(float(fraction))
+        """(state, alarm) after one sample with causal fraction ``fraction`` (without the band
+        check), ``proba``, the channel failing its sensor checks at this sample (NO_CHANNEL:
+        none) and the band check's fraction (NaN: none)."""
+        alarm = self.tracker.update(float(np.fmax(fraction, band_fraction)))
+        evidence = self.evidence_tracker.update(float(fraction))
         if self.classifier_tracker is not None:
             score = float(classifier_score(proba))
-            alarm = self.classifier_tracker.update(score) or alarm
+            by_classifier = self.classifier_tracker.update(score)
+            alarm, evidence = alarm or by_classifier, evidence or by_classifier
         if self.sensor_channel == NO_CHANNEL and sensor_channel != NO_CHANNEL:
             self.sensor_channel = int(sensor_channel)
         if self.sensor_channel != NO_CHANNEL:
@@ -127,7 +141,7 @@ class StateMachine:
             self._run_class, self._run_length = cls, 1
         if not alarm:
             return catalog.NOMINAL, False
-        if cls != catalog.NOMINAL and self._run_length >= self.debounce:
+        if evidence and cls != catalog.NOMINAL and self._run_length >= self.debounce:
             self._reported = cls
         return (self._reported if self._reported else UNKNOWN), True
 
@@ -226,15 +240,18 @@ class Monitor:
     def causal_fraction(self, x: np.ndarray) -> np.ndarray:
         """(M, T) causal alarm fraction of inputs ``x (M, T, len(ALL_INPUTS))``, 1 = alarm level.
 
-        The largest of the detector's causal fraction over the rule's calibrated threshold,
-        the valve limit fractions (whose limits need no calibration) and the band redline's
-        fraction (:meth:`band_fraction`).
+        The larger of :meth:`fraction_without_band` and the band check's fraction
+        (:meth:`band_fraction`).
         """
+        f = self.fraction_without_band(x)
+        return f if self.band is None else np.fmax(f, self.band_fraction(x))
+
+    def fraction_without_band(self, x: np.ndarray) -> np.ndarray:
+        """(M, T) the larger of the detector's causal fraction over the rule's calibrated
+        threshold and the valve limit fractions (whose limits need no calibration)."""
         f = self.detector.causal_fractions(x[..., self._det_cols]) / self.rule.threshold
         if self.shift_bounds is not None:
             f = np.fmax(f, self.limit_fractions(x).max(axis=-1))
-        if self.band is not None:
-            f = np.fmax(f, self.band_fraction(x))
         return f
 
     def band_fraction(self, x: np.ndarray) -> np.ndarray:
@@ -285,15 +302,18 @@ class Monitor:
         and classifier see the channel's last good value in their place."""
         sensor = self.sensor_faults(x)
         x = hold_last_good(x)
-        overall = self.causal_fraction(x)
+        rest = self.fraction_without_band(x)
+        band = np.full(rest.shape, np.nan) if self.band is None else self.band_fraction(x)
+        overall = np.fmax(rest, band)
         proba = self.classifier.predict_proba(x[..., self._clf_cols])
         out = []
         for i, trial_id in enumerate(trial_ids):
             sm = self.state_machine()
             steps = []
             channel = np.empty(x.shape[1], dtype=np.int64)
-            for t, (f, p, c) in enumerate(zip(overall[i], proba[i], sensor[i], strict=True)):
-                steps.append(sm.step(f, p, int(c)))
+            parts = zip(rest[i], proba[i], sensor[i], band[i], strict=True)
+            for t, (f, p, c, b) in enumerate(parts):
+                steps.append(sm.step(f, p, int(c), b))
                 channel[t] = sm.sensor_channel
             state = np.array([s for s, _ in steps], dtype=np.int64)
             alarm = np.array([a for _, a in steps], dtype=bool)
@@ -394,11 +414,10 @@ class LiveMonitor:
         fraction = float(provisional.overall[-1]) / m.rule.threshold
         if m.shift_bounds is not None:
             fraction = float(np.fmax(fraction, m.limit_fractions(x).max()))
-        if m.band is not None:
-            fraction = float(np.fmax(fraction, m.band_fraction_at(i, x)))
+        band = m.band_fraction_at(i, x) if m.band is not None else float("nan")
         proba = self._classifier.push(clf, i)
-        state, alarm = self._states.step(fraction, proba, sensor)
-        return state, proba, fraction, alarm
+        state, alarm = self._states.step(fraction, proba, sensor, band)
+        return state, proba, float(np.fmax(fraction, band)), alarm
 
 
 def _columns(names: Sequence[str]) -> np.ndarray:
