@@ -45,7 +45,7 @@ from propanom_sim.errors import UsageError
 SET_OFFSETS = {"faults": 0, "nominal": 1, "calib": 2, "fit": 3}
 #: Each redline's default per-run nominal budget on its calibration runs: the shipped
 #: monitor's whole alarm (its rules at 0.5 % each, the valve checks, the band and sensor
-#: checks) alarms 1.0 % of fresh nominal runs (docs/monitor.md, seed 86143).
+#: checks) alarms 1.0-1.8 % of fresh nominal runs (docs/monitor.md, seeds 86143 and 58309).
 BUDGET = 0.01
 #: The monitor and its parts, as scored here.
 MONITOR = "propanom"
