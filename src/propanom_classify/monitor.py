@@ -258,7 +258,8 @@ class Monitor:
         """(M, T) the band redline's fraction of inputs ``x (M, T, len(ALL_INPUTS))``:
         ``(1 + e) / (1 + margin)``, ``e`` the largest excess of a band's channel over its band
         at the sample (in units of the band's width), so 1 is the widened band's edge. NaN past
-        the samples the band covers."""
+        the samples the band covers. The alarm rule's persistence applies to it, not the
+        band's own (``propanom-study --band`` fits it with persistence 1)."""
         assert self.band is not None
         band_n = self.band.n_samples_
         n = min(x.shape[1], band_n)
