@@ -165,13 +165,7 @@ class Redlines:
         limits; a channel is outside its widened limits where this exceeds ``margin``.
         Non-finite samples: +inf (``invalid="alarm"``) or -inf (``"ignore"``).
         """
-        x = self._check_runs(runs)
-        with np.errstate(invalid="ignore"):
-            e = np.maximum(x - self.upper_, self.lower_ - x) / self.scale_
-        bad = ~np.isfinite(x)
-        if bad.any():
-            e[bad] = np.inf if self.invalid == "alarm" else -np.inf
-        return e
+        return self._excess(self._check_runs(runs), slice(None))
 
     def excess_at(self, index: int, values: np.ndarray) -> np.ndarray:
         """``(P,)``: :meth:`excess` of one sample, the run's sample ``index`` (live use)."""
@@ -182,8 +176,13 @@ class Redlines:
         row = 0 if self.lower_.shape[0] == 1 else int(index)
         if not 0 <= row < self.lower_.shape[0]:
             raise IndexError(f"sample {index}: the limits cover samples 0..{self.n_samples_ - 1}")
+        return self._excess(x, row)
+
+    def _excess(self, x: np.ndarray, rows) -> np.ndarray:
+        """:meth:`excess` of samples ``x`` against the limits' rows ``rows`` (all of them, or
+        one sample's)."""
         with np.errstate(invalid="ignore"):
-            e = np.maximum(x - self.upper_[row], self.lower_[row] - x) / self.scale_[row]
+            e = np.maximum(x - self.upper_[rows], self.lower_[rows] - x) / self.scale_[rows]
         bad = ~np.isfinite(x)
         if bad.any():
             e[bad] = np.inf if self.invalid == "alarm" else -np.inf

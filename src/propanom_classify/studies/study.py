@@ -241,13 +241,18 @@ def add_sensor_checks(card: Path, checks: SensorChecks, made_by: str) -> Path:
     return card
 
 
-def monitor_alarmed(monitor: Monitor, x, chunk: int = 32) -> np.ndarray:
-    """(M,) bool: the runs ``x (M, T, len(ALL_INPUTS))`` the monitor alarms on, any part."""
+def _assessed(monitor: Monitor, x, chunk: int = 32) -> list:
+    """The monitor's Assessment of each run ``x (M, T, len(ALL_INPUTS))``, in chunks."""
     out = []
     for lo in range(0, len(x), chunk):
         xb = np.asarray(x[lo : lo + chunk], dtype=np.float64)
-        out.extend(bool(a.alarm[-1]) for a in monitor.assess_inputs(["run"] * len(xb), xb))
-    return np.array(out, dtype=bool)
+        out.extend(monitor.assess_inputs(["run"] * len(xb), xb))
+    return out
+
+
+def monitor_alarmed(monitor: Monitor, x, chunk: int = 32) -> np.ndarray:
+    """(M,) bool: the runs ``x (M, T, len(ALL_INPUTS))`` the monitor alarms on, any part."""
+    return np.array([bool(a.alarm[-1]) for a in _assessed(monitor, x, chunk)], dtype=bool)
 
 
 def fit_band(
@@ -271,10 +276,10 @@ def fit_band(
     cols = [catalog.CHANNELS.index(c) for c in channels]
     band = BandRedlines(persistence=1).fit(np.asarray(ds.sensors[nominal])[..., cols], channels)
     xc = np.asarray(calib.inputs("sensors+valves")[:], dtype=np.float64)
-    alarmed = monitor_alarmed(monitor, xc)
-    held = hold_last_good(xc)
-    f = monitor.causal_fraction(held)
-    e = band.excess(held[..., cols]).max(axis=-1)
+    runs = _assessed(monitor, xc)
+    alarmed = np.array([bool(a.alarm[-1]) for a in runs], dtype=bool)
+    f = np.stack([a.overall for a in runs])  # the causal fraction (no band yet)
+    e = band.excess(hold_last_good(xc)[..., cols]).max(axis=-1)
     # A run the other parts leave quiet alarms once the band's excess tops the margin on
     # every sample of a persistence window where the rest of the alarm fraction is below 1.
     critical = run_scores(np.where(f > 1.0, np.inf, e), monitor.rule.persistence)
