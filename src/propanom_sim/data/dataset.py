@@ -317,6 +317,8 @@ class DatasetWriter:
                 from dataclasses import asdict
 
                 settings = asdict(s)
+                if getattr(s, "design", None) is not None and s.design.is_default:
+                    del settings["design"]  # the twin's own build: recorded by its absence
             elif isinstance(s, Mapping):
                 settings = s
         features = None

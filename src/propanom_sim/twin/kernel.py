@@ -21,6 +21,7 @@ from propanom_sim.twin import integrator
 from propanom_sim.twin import plant as pl
 from propanom_sim.twin import plant_design as pd
 from propanom_sim.twin import valves as vl
+from propanom_sim.twin.design import run_stroke_times
 from propanom_sim.twin.settings import MODE_PARAMETER, TrialSettings
 
 _COMPONENT_CODE = {Component.SOV_TOW: 0, Component.SOV_HB: 1, Component.SOV_PT: 2, Component.LRV: 3}
@@ -42,8 +43,11 @@ def build_params(settings: TrialSettings, fault: bool = True) -> np.ndarray:
     """The kernel's parameter vector (plant.PARAM_NAMES layout) for ``settings``.
 
     ``fault=False`` leaves the anomaly out (the fault-free twin of the same dispersions).
+    The plant is ``settings.design``, its valves stroking at this run's draw of their scatter
+    (:func:`~propanom_sim.twin.design.run_stroke_times`).
     """
     s = settings
+    design = s.design
     p = np.zeros(pl.N_PARAMS)
     vals = {
         "source_pressure_pa": s.source_pressure_pa,
@@ -62,10 +66,10 @@ def build_params(settings: TrialSettings, fault: bool = True) -> np.ndarray:
         "tower_wall_heat_capacity_j_k": pd.TOWER_WALL_HEAT_CAPACITY_J_K,
         "bottle_wall_heat_capacity_j_k": pd.BOTTLE_WALL_HEAT_CAPACITY_J_K,
         "tank_wall_heat_capacity_j_k": pd.TANK_WALL_HEAT_CAPACITY_J_K,
-        "tower_external_ua_w_k": pd.TOWER_EXTERNAL_UA_W_K,
-        "bottle_external_ua_w_k": pd.BOTTLE_EXTERNAL_UA_W_K,
-        "tank_external_ua_w_k": pd.TANK_EXTERNAL_UA_W_K,
-        "tank_wall_to_liquid_ua_w_k": pd.TANK_WALL_TO_LIQUID_UA_W_K,
+        "tower_external_ua_w_k": design.tower_external_ua_w_k,
+        "bottle_external_ua_w_k": design.bottle_external_ua_w_k,
+        "tank_external_ua_w_k": design.tank_external_ua_w_k,
+        "tank_wall_to_liquid_ua_w_k": design.tank_wall_to_liquid_ua_w_k,
         "lox_temperature_k": pd.LOX_TEMPERATURE_K,
         "tower_band_low_pa": s.tower_band_low_pa,
         "tower_band_high_pa": s.tower_band_high_pa,
@@ -125,11 +129,12 @@ def build_params(settings: TrialSettings, fault: bool = True) -> np.ndarray:
         vals["anomaly_end_s"] = s.anomaly_end_s if s.anomaly_end_s < catalog.DURATION else math.inf
         name = MODE_PARAMETER[cls.mode]
         vals["anomaly_value"] = getattr(s, name) if name else 0.0
+    t_open, t_close = run_stroke_times(design, s.seed)
     for i, valve in enumerate(catalog.VALVES):
         key = valve.lower().replace("-", "_")
-        vals[f"cda_{key}_m2"] = pd.VALVE_CDA_M2[i]
-        vals[f"open_time_{key}_s"] = pd.VALVE_OPEN_TIME_S[i]
-        vals[f"close_time_{key}_s"] = pd.VALVE_CLOSE_TIME_S[i]
+        vals[f"cda_{key}_m2"] = design.valve_cda_m2[i]
+        vals[f"open_time_{key}_s"] = float(t_open[i])
+        vals[f"close_time_{key}_s"] = float(t_close[i])
     rho_src = he.density(s.source_pressure_pa, s.source_temperature_k)
     vals["source_density_kg_m3"] = rho_src
     vals["source_enthalpy_j_kg"] = he.enthalpy(rho_src, s.source_temperature_k)

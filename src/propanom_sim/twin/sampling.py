@@ -21,6 +21,7 @@ import numpy as np
 from propanom_sim import catalog
 from propanom_sim.catalog import Component, Duration, FailureMode, NovelMode
 from propanom_sim.twin.kernel import fault_free_events
+from propanom_sim.twin.design import PlantDesign
 from propanom_sim.twin.plant_design import SENSOR_NOISE_SIGMA, T_UNLOCK_S
 from propanom_sim.twin.settings import (
     DEFAULT_LEAK_BOUNDS,
@@ -147,6 +148,7 @@ def sample_settings(
     *,
     leak_bounds: str = DEFAULT_LEAK_BOUNDS,
     overrides: Mapping[str, float] | None = None,
+    design: PlantDesign | None = None,
 ) -> TrialSettings:
     """Draw the settings of one trial of ``class_id`` for ``seed`` (>= 0).
 
@@ -160,10 +162,13 @@ def sample_settings(
     ``anomaly_start_s``, ``anomaly_end_s`` and the class's parameter field (e.g.
     ``leak_area_fraction``). Moving ``anomaly_start_s`` alone keeps the drawn duration.
     The result is validated as usual (leaks: :data:`LEAK_LOG10_LIMITS`).
+    ``design`` is the build of the plant the trial runs on (default: the twin's design
+    numbers); the draws do not depend on it, but start times placed on valve events are
+    placed on that plant's events.
     """
     if leak_bounds not in LEAK_BOUND_VERSIONS:
         raise ValueError(f"leak_bounds must be one of {LEAK_BOUND_VERSIONS}, got {leak_bounds!r}")
-    drawn = _sample_settings(class_id, seed, leak_bounds)
+    drawn = _sample_settings(class_id, seed, leak_bounds, design)
     if not overrides:
         return drawn
     return _apply_overrides(drawn, overrides)
@@ -208,9 +213,11 @@ def _apply_overrides(s: TrialSettings, overrides: Mapping[str, float]) -> TrialS
     return dataclasses.replace(s, **kw)
 
 
-def _sample_novel(f: catalog.NovelFault, seed: int) -> TrialSettings:
+def _sample_novel(
+    f: catalog.NovelFault, seed: int, design: PlantDesign | None = None
+) -> TrialSettings:
     """Draw an out-of-catalog fault trial on the dispersions of the nominal trial of ``seed``."""
-    base = nominal_settings(seed)
+    base = nominal_settings(seed, design)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1, int(f.id)]))
     mode = NovelMode(f.mode)
     end = catalog.DURATION
@@ -280,11 +287,13 @@ def _sample_novel(f: catalog.NovelFault, seed: int) -> TrialSettings:
     )
 
 
-def _sample_settings(class_id: int, seed: int, leak_bounds: str) -> TrialSettings:
+def _sample_settings(
+    class_id: int, seed: int, leak_bounds: str, design: PlantDesign | None
+) -> TrialSettings:
     if catalog.is_novel(class_id):  # (nominal_settings checks the seed)
-        return _sample_novel(catalog.novel_by_id(class_id), seed)
+        return _sample_novel(catalog.novel_by_id(class_id), seed, design)
     cls = catalog.class_by_id(class_id)
-    base = nominal_settings(seed)
+    base = nominal_settings(seed, design)
     if cls.mode is FailureMode.NOMINAL:
         return base
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1, int(class_id)]))

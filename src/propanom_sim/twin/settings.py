@@ -35,6 +35,7 @@ import numpy as np
 
 from propanom_sim import catalog
 from propanom_sim.catalog import Component, Duration, FailureMode, NovelMode
+from propanom_sim.twin.design import DEFAULT_DESIGN, PlantDesign
 from propanom_sim.twin.plant_design import SENSOR_NOISE_SIGMA, TANK_VOLUME_M3
 
 # --- Dispersion ranges: (low, high) of each bounded normal; also the validation range. -------
@@ -342,6 +343,8 @@ class TrialSettings:
     source_sag_pa: float = NAN
     source_sag_ramp_s: float = NAN
     lox_rate_factor: float = NAN
+    #: The build of the plant the trial runs on (the twin's design numbers by default).
+    design: PlantDesign = DEFAULT_DESIGN
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -373,10 +376,15 @@ class TrialSettings:
         return self.lox_slow_fill_end_s + (v_target - v_slow) / self.lox_fill_rate_m3s
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-safe dict (NaN written as None; unused out-of-catalog fields left out)."""
+        """JSON-safe dict (NaN written as None; unused out-of-catalog fields left out; the
+        design only where it is not the default one, as a nested dict)."""
         out: dict[str, Any] = {}
         for f in fields(self):
             v = getattr(self, f.name)
+            if f.name == "design":
+                if not v.is_default:
+                    out["design"] = v.to_dict()
+                continue
             if isinstance(v, float) and math.isnan(v):
                 if f.name in NOVEL_PARAMETERS:
                     continue
@@ -398,7 +406,9 @@ class TrialSettings:
                     raise ValueError(f"settings field {f.name} is missing")
                 continue
             v = data[f.name]
-            if f.type == "int":
+            if f.name == "design":
+                kwargs["design"] = v if isinstance(v, PlantDesign) else PlantDesign.from_dict(v)
+            elif f.type == "int":
                 kwargs[f.name] = v
             else:
                 kwargs[f.name] = NAN if v is None else v
@@ -453,6 +463,8 @@ def _check_float(name: str, v: Any, lo: float, hi: float) -> None:
 
 def _validate(s: TrialSettings) -> None:
     _check_int("seed", s.seed)
+    if not isinstance(s.design, PlantDesign):
+        raise ValueError(f"design must be a PlantDesign, got {type(s.design).__name__}")
     _check_int("noise_seed", s.noise_seed)
     if isinstance(s.class_id, bool) or not isinstance(s.class_id, int | np.integer):
         raise ValueError(f"class_id must be an integer, got {s.class_id!r}")
@@ -609,8 +621,8 @@ def bounded_normal(rng: np.random.Generator, lo: float, hi: float) -> float:
             return x
 
 
-def nominal_settings(seed: int) -> TrialSettings:
-    """The dispersed nominal trial of ``seed`` (class 0)."""
+def nominal_settings(seed: int, design: PlantDesign | None = None) -> TrialSettings:
+    """The dispersed nominal trial of ``seed`` (class 0) on ``design`` (default: the twin's)."""
     _check_int("seed", seed)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0]))
     d = {name: bounded_normal(rng, lo, hi) for name, (lo, hi) in DISPERSIONS.items()}
@@ -662,6 +674,7 @@ def nominal_settings(seed: int) -> TrialSettings:
         lox_slow_fill_end_s=d["lox_slow_fill_end_s"],
         lox_fill_rate_m3s=fill_rate,
         lox_final_ullage_fraction=d["lox_final_ullage_fraction"],
+        design=DEFAULT_DESIGN if design is None else design,
     )
 
 

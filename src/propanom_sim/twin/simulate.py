@@ -172,6 +172,9 @@ def simulate(settings: TrialSettings, method: str = "numba", noise: bool = True)
     time = catalog.sample_times()
     sensors_true = raw.sensors.copy()
     sensors = sensors_true.copy()
+    design = settings.design
+    if not design.is_default:  # the transducers' calibration: gain x true + offset
+        sensors = sensors * np.asarray(design.sensor_gain) + np.asarray(design.sensor_offset)
     if noise:
         rng = np.random.default_rng(settings.noise_seed)
         sensors += rng.standard_normal(sensors.shape) * np.asarray(SENSOR_NOISE_SIGMA)

@@ -29,7 +29,7 @@ What an engineer reads off discrete valve telemetry, as numbers a detector and a
 Each value holds until the next measurement of its kind; while a stroke or excursion is
 still in progress past the design stroke plus a tolerance, the running value is shown
 instead, so a valve that does not move when commanded is seen at once. In nominal runs every
-timing feature is exactly 0 (an excess inside :data:`TIMING_DEADBAND_S` reads 0), as are
+timing feature is exactly 0 (an excess inside its stage's band of the stroke reference reads 0), as are
 the uncommanded and partial-stroke features; 0 also stands for "not measured yet".
 """
 
@@ -41,10 +41,15 @@ import numpy as np
 
 from propanom_sim import catalog
 from propanom_sim.catalog import ValveEvent
-from propanom_sim.twin import plant_design as pd
 from propanom_sim.twin.instruments import ValveTelemetry
+from propanom_sim.twin.stroke_reference import (
+    BAND_FLOOR_S,
+    DEFAULT_REFERENCE,
+    STAGES,
+    StrokeReference,
+    timing_feature_bands,
+)
 
-_SPAN = catalog.OPEN_SWITCH_POSITION - catalog.CLOSED_SWITCH_POSITION
 _ULLAGE = catalog.CHANNELS.index("ullage_pressure")
 _LRV = catalog.VALVES.index("LRV")
 _N_SOV = len(catalog.COMMANDED_VALVES)
@@ -56,10 +61,11 @@ _N_FEATURES = len(catalog.VALVE_FEATURES)
 UNLOCK_RELIEF_S = 1.0
 #: Uncommanded excursions shorter than this are switch chatter, not a moving valve (s).
 UNCOMMANDED_MIN_S = 0.01
-#: Acceptance band of a measured stroke time: an excess within it is reported as 0 (s). Ten
-#: times the switch jitter, a tenth of the SOVs' 50 ms design stroke; the smallest injected
-#: slow opening (25 ms on SOV-PT) is five times it.
-TIMING_DEADBAND_S = 0.005
+#: The smallest acceptance band of a stroke stage (s): an excess within a stage's band (its
+#: :class:`~propanom_sim.twin.stroke_reference.StrokeReference`, fitted on a nominal family) is
+#: reported as 0. Ten times the switch jitter; the smallest injected slow opening (25 ms on
+#: SOV-PT) is five times it.
+TIMING_DEADBAND_S = BAND_FLOOR_S
 #: Samples in the isolated-volume pressure slope (9 s): the noise floor of the slope is
 #: 0.84 kPa/s at the transducers' 10 kPa noise, a twentieth of a typical leak's.
 SLOPE_SAMPLES = 20
@@ -67,28 +73,27 @@ SLOPE_SAMPLES = 20
 SLOPE_SETTLE_S = 5.0
 
 
-def _tolerance(v: int) -> float:
-    """How long past its design time a stroke may run before it shows as in progress (s)."""
-    return max(pd.VALVE_OPEN_TIME_S[v], pd.VALVE_CLOSE_TIME_S[v])
-
-
 class _Valve:
     """Stroke bookkeeping of one valve."""
 
-    def __init__(self, v: int, commanded: bool, opened: bool, closed: bool) -> None:
+    def __init__(
+        self,
+        v: int,
+        commanded: bool,
+        opened: bool,
+        closed: bool,
+        reference: StrokeReference,
+        log: list | None = None,
+    ) -> None:
         self.v = v
         self.cmd = commanded
         self.opened = opened
         self.closed = closed
-        t_open, t_close = pd.VALVE_OPEN_TIME_S[v], pd.VALVE_CLOSE_TIME_S[v]
-        self.nominal = {
-            "open_delay": catalog.CLOSED_SWITCH_POSITION * t_open,
-            "open_travel": _SPAN * t_open,
-            "close_delay": (1.0 - catalog.OPEN_SWITCH_POSITION) * t_close,
-            "close_travel": _SPAN * t_close,
-            "unlock_delay": catalog.CLOSED_SWITCH_POSITION * t_open,
-        }
-        self.tol = _tolerance(v)
+        self.nominal = dict(zip(STAGES, reference.nominal_s[v], strict=True))
+        self.band = dict(zip(STAGES, reference.band_s[v], strict=True))
+        self.tol = reference.tolerance(v)
+        #: Where completed stages are logged as (valve, stage, duration s), if anywhere.
+        self.log = log
         self.pending: dict[str, float] = {}  # stage -> time it started
         self.held = dict.fromkeys(
             ("open_delay", "open_travel", "close_delay", "close_travel", "unlock_delay"), 0.0
@@ -101,8 +106,10 @@ class _Valve:
     def _finish(self, stage: str, t: float) -> None:
         t0 = self.pending.pop(stage, None)
         if t0 is not None:
+            if self.log is not None:
+                self.log.append((self.v, stage, t - t0))
             excess = t - t0 - self.nominal[stage]
-            self.held[stage] = excess if abs(excess) > TIMING_DEADBAND_S else 0.0
+            self.held[stage] = excess if abs(excess) > self.band[stage] else 0.0
 
     def _end_uncommanded(self, t: float) -> None:
         if self.unc_start is not None:
@@ -212,10 +219,14 @@ class ValveFeatureExtractor:
     pressures of the ullage and the isolated volumes are used), the switch and command states
     (used only to start, at the first sample) and the events carried by the sample; it
     returns the (31,) feature vector. The batch path (:func:`valve_features`) is this
-    same loop, so live and offline features are the same numbers.
+    same loop, so live and offline features are the same numbers. Stroke stages are measured
+    against ``reference`` (default: the twin design's prior); with ``log``, every completed
+    stage is appended to it as (valve index, stage, duration s).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, reference: StrokeReference | None = None, log: list | None = None) -> None:
+        self.reference = DEFAULT_REFERENCE if reference is None else reference
+        self.log = log
         self.reset()
 
     def reset(self) -> None:
@@ -244,7 +255,14 @@ class ValveFeatureExtractor:
         if self._valves is None:
             self._locked = bool(lrv_lockup)
             self._valves = [
-                _Valve(v, bool(commanded_open[v]), bool(open_switch[v]), bool(closed_switch[v]))
+                _Valve(
+                    v,
+                    bool(commanded_open[v]),
+                    bool(open_switch[v]),
+                    bool(closed_switch[v]),
+                    self.reference,
+                    self.log,
+                )
                 for v in range(len(catalog.VALVES))
             ]
             # Events of the first sample happened at or before it: start from before them.
@@ -326,16 +344,23 @@ class ValveFeatureExtractor:
         return out
 
 
-def valve_features(telemetry: ValveTelemetry, sensors: np.ndarray) -> np.ndarray:
+def valve_features(
+    telemetry: ValveTelemetry,
+    sensors: np.ndarray,
+    reference: StrokeReference | None = None,
+    *,
+    log: list | None = None,
+) -> np.ndarray:
     """(T, 31) features of a whole run from its telemetry and its (T, 7) sensor values
-    (catalog.CHANNELS order): :class:`ValveFeatureExtractor` over every sample."""
+    (catalog.CHANNELS order), strokes measured against ``reference`` (default: the twin
+    design's prior): :class:`ValveFeatureExtractor` over every sample."""
     sensors = np.asarray(sensors, dtype=np.float64)
     if sensors.shape != (telemetry.n_samples, len(catalog.CHANNELS)):
         raise ValueError(
             f"sensors must be ({telemetry.n_samples}, {len(catalog.CHANNELS)}) in "
             f"catalog.CHANNELS order, got {sensors.shape}"
         )
-    ex = ValveFeatureExtractor()
+    ex = ValveFeatureExtractor(reference, log)
     n = telemetry.n_samples
     out = np.empty((n, _N_FEATURES))
     ev = np.column_stack(
@@ -355,14 +380,22 @@ def valve_features(telemetry: ValveTelemetry, sensors: np.ndarray) -> np.ndarray
     return out
 
 
-def trial_valve_features(trial) -> np.ndarray:
+def trial_valve_features(trial, reference: StrokeReference | None = None) -> np.ndarray:
     """(T, 31) valve features of a simulated Trial (its instruments, its noisy sensors)."""
-    return valve_features(ValveTelemetry.from_trial(trial), trial.sensors)
+    return valve_features(ValveTelemetry.from_trial(trial), trial.sensors, reference)
+
+
+def measure_stages(telemetry: ValveTelemetry, sensors: np.ndarray) -> list[tuple[int, str, float]]:
+    """Every completed stroke stage of a run as (valve index, stage, duration s)."""
+    log: list[tuple[int, str, float]] = []
+    valve_features(telemetry, sensors, log=log)
+    return log
 
 
 #: Valve features checked against limits rather than a nominal ensemble (all of them). The
-#: timing, uncommanded and partial-stroke features are exactly 0 in a nominal run, so any value
-#: beyond its band is a fault. The LRV's crack and reseat shifts vary from run to run: their
+#: timing features read 0 inside their stage's band (the monitor's stroke reference, fitted on
+#: a nominal family), the uncommanded and partial-stroke ones are 0 in a nominal run, so any
+#: value beyond its band is a fault. The LRV's crack and reseat shifts vary from run to run: their
 #: limits are the nominal family's range (:func:`fit_shift_bounds`), like a redline. They are
 #: kept out of the M-distance ensemble because before a run's second crack every nominal run
 #: reads exactly 0, a window with no dispersion where any deviation would be "infinitely" far.
@@ -380,13 +413,23 @@ SLOPE_AGE_EDGES_S: tuple[float, ...] = (0.0, 30.0, 60.0, 120.0, 240.0, 480.0)
 SLOPE_MIN_SAMPLES = 30
 _FITTED = SHIFT_FEATURES + SLOPE_FEATURES + AGE_FEATURES
 _BAND_INDEX = np.array([i for i, n in enumerate(catalog.VALVE_FEATURES) if n not in _FITTED])
-_BANDS = np.array(
-    [
-        TIMING_DEADBAND_S if "excess" in n else UNCOMMANDED_MIN_S
-        for n in catalog.VALVE_FEATURES
-        if n not in _FITTED
-    ]
-)
+_BANDED = [n for n in catalog.VALVE_FEATURES if n not in _FITTED]
+_TIMING = [n for n in _BANDED if n.endswith("_excess")]
+_TIMING_POS = np.array([_BANDED.index(n) for n in _TIMING])
+
+
+def feature_bands(reference: StrokeReference | None = None) -> np.ndarray:
+    """The band of each banded feature (:data:`_BAND_INDEX` order): the timing features'
+    from ``reference`` (default: the twin design's prior), the rest
+    :data:`UNCOMMANDED_MIN_S`."""
+    bands = np.full(len(_BANDED), UNCOMMANDED_MIN_S)
+    bands[_TIMING_POS] = timing_feature_bands(
+        DEFAULT_REFERENCE if reference is None else reference, _TIMING
+    )
+    return bands
+
+
+_BANDS = feature_bands()
 _SHIFT_INDEX = np.array([catalog.VALVE_FEATURES.index(n) for n in SHIFT_FEATURES])
 _SLOPE_INDEX = np.array([catalog.VALVE_FEATURES.index(n) for n in SLOPE_FEATURES])
 _AGE_INDEX = np.array([catalog.VALVE_FEATURES.index(n) for n in AGE_FEATURES])
@@ -433,17 +476,19 @@ def limit_fractions(
     features: np.ndarray,
     shift_bounds: list[list[float]],
     slope_bounds: list[list[list[float] | None]] | np.ndarray | None = None,
+    bands: np.ndarray | None = None,
 ) -> np.ndarray:
     """(..., 31) each feature over its limit: above 1 exactly where a limit is exceeded.
 
-    Banded features: |x| / band. Shifts: x / high above 0, x / low below 0 (low < 0 < high).
+    Banded features: |x| / band (``bands``: :func:`feature_bands` of the stroke reference the
+    features were measured against; default the twin design's prior). Shifts: x / high above 0, x / low below 0 (low < 0 < high).
     Slopes (with ``slope_bounds``, else 0): the distance from the middle of the age bin's
     [low, high] over its half width; 0 where the volume is not isolated or its bin has no
     limit. Ages: 0.
     """
     f = np.asarray(features)
     out = np.zeros(f.shape)
-    out[..., _BAND_INDEX] = np.abs(f[..., _BAND_INDEX]) / _BANDS
+    out[..., _BAND_INDEX] = np.abs(f[..., _BAND_INDEX]) / (_BANDS if bands is None else bands)
     bounds = np.asarray(shift_bounds, dtype=np.float64)
     if bounds.shape != (len(SHIFT_FEATURES), 2) or not (
         np.all(bounds[:, 0] < 0) and np.all(bounds[:, 1] > 0)

@@ -1,0 +1,211 @@
+"""What a nominal stroke of each valve takes, and how far a nominal one scatters.
+
+The valve features (``valve_features``) report each stroke stage's time in excess of a
+reference, and read an excess inside the stage's acceptance band as 0. Both come from here:
+
+- :meth:`StrokeReference.from_design`: the prior of a design (its stroke times, bands of
+  :data:`BAND_SIGMAS` times its run-to-run scatter plus :data:`BAND_FLOOR_S`): what the
+  twin's datasets are computed with, and the reference of a monitor made before commissioning;
+- :func:`fit_stroke_reference`: fitted on a nominal family's limit switches (the twin's runs
+  for the shipped monitor, a vehicle's own runs when it is commissioned): per valve and stage
+  the median measured time, and a band that holds every measured stroke with a margin and
+  :data:`BAND_SIGMAS` robust sigmas. The valve's stroke times follow from the travels
+  (:meth:`StrokeReference.stroke_times`): straight from the limit switches.
+
+Stages, per valve: ``open_delay`` (open command -> closed switch breaks), ``open_travel``
+(closed switch breaks -> open switch makes), ``close_delay``, ``close_travel`` and the LRV's
+``unlock_delay``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from propanom_sim import catalog
+from propanom_sim.twin.design import DEFAULT_DESIGN, PlantDesign
+
+STAGES: tuple[str, ...] = ("open_delay", "open_travel", "close_delay", "close_travel", "unlock_delay")
+_SPAN = catalog.OPEN_SWITCH_POSITION - catalog.CLOSED_SWITCH_POSITION
+#: Fraction of a stroke each stage spans (open from the closed end, close from the open end).
+STAGE_SPAN = {
+    "open_delay": catalog.CLOSED_SWITCH_POSITION,
+    "open_travel": _SPAN,
+    "close_delay": 1.0 - catalog.OPEN_SWITCH_POSITION,
+    "close_travel": _SPAN,
+    "unlock_delay": catalog.CLOSED_SWITCH_POSITION,
+}
+#: Half-width of a band in robust sigmas of the stage's scatter (beyond the twin's 3-sigma
+#: truncation, so a nominal stroke of the family never falls outside it).
+BAND_SIGMAS = 4.5
+#: The smallest band (s): ten times the switches' 0.5 ms actuation jitter; also the whole
+#: band of a design with no stroke scatter (the twin before issue 20).
+BAND_FLOOR_S = 0.005
+#: A fitted band's margin over the largest measured deviation (fraction of it).
+BAND_MARGIN = 0.25
+#: Fewest measured strokes of a stage for a fitted reference (fewer: the design prior).
+MIN_STROKES = 5
+
+
+@dataclass(frozen=True)
+class StrokeReference:
+    """Per valve (catalog.VALVES order) and stage (:data:`STAGES`): the nominal time of the
+    stage (s) and the acceptance half-width of its excess (s); ``strokes`` how many measured
+    strokes each entry was fitted on (0: the design's prior)."""
+
+    nominal_s: tuple[tuple[float, ...], ...]
+    band_s: tuple[tuple[float, ...], ...]
+    strokes: tuple[tuple[int, ...], ...] | None = None
+
+    def __post_init__(self) -> None:
+        shape = (len(catalog.VALVES), len(STAGES))
+        for name in ("nominal_s", "band_s"):
+            a = np.asarray(getattr(self, name), dtype=np.float64)
+            if a.shape != shape or not np.isfinite(a).all() or (a < 0).any():
+                raise ValueError(
+                    f"stroke reference {name} must be {shape[0]} valves x {shape[1]} stages of "
+                    f"non-negative seconds, got {getattr(self, name)!r}"
+                )
+            object.__setattr__(self, name, tuple(tuple(float(v) for v in r) for r in a))
+        if (np.asarray(self.band_s) <= 0).any():
+            raise ValueError("stroke reference bands must be positive")
+        n = np.zeros(shape, dtype=np.int64) if self.strokes is None else np.asarray(self.strokes)
+        object.__setattr__(self, "strokes", tuple(tuple(int(v) for v in r) for r in n))
+
+    @classmethod
+    def from_design(cls, design: PlantDesign = DEFAULT_DESIGN) -> StrokeReference:
+        """The prior of ``design``: its stroke times, bands of its scatter."""
+        nominal, band = [], []
+        sd = design.valve_stroke_run_sd
+        for v in range(len(catalog.VALVES)):
+            t_open, t_close = design.valve_open_time_s[v], design.valve_close_time_s[v]
+            row = []
+            for stage in STAGES:
+                t = t_open if stage.startswith(("open", "unlock")) else t_close
+                row.append(STAGE_SPAN[stage] * t)
+            nominal.append(row)
+            band.append([BAND_FLOOR_S + BAND_SIGMAS * sd * t for t in row])
+        return cls(tuple(map(tuple, nominal)), tuple(map(tuple, band)))
+
+    def stroke_times(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(open, close) stroke times (s) per valve: the reference travels over the travel's
+        span of the stroke."""
+        i_open, i_close = STAGES.index("open_travel"), STAGES.index("close_travel")
+        return (
+            tuple(r[i_open] / _SPAN for r in self.nominal_s),
+            tuple(r[i_close] / _SPAN for r in self.nominal_s),
+        )
+
+    def tolerance(self, v: int) -> float:
+        """How long past its reference a stroke of valve ``v`` may run before it shows as in
+        progress (s): the longer of its strokes."""
+        return max(self.stroke_times()[0][v], self.stroke_times()[1][v])
+
+    def to_dict(self) -> dict:
+        return {
+            "stages": list(STAGES),
+            "nominal_s": [list(r) for r in self.nominal_s],
+            "band_s": [list(r) for r in self.band_s],
+            "strokes": [list(r) for r in self.strokes],
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> StrokeReference:
+        if not isinstance(data, dict) or list(data.get("stages", [])) != list(STAGES):
+            raise ValueError(f"a stroke reference must name the stages {list(STAGES)}")
+        return cls(
+            tuple(map(tuple, data["nominal_s"])),
+            tuple(map(tuple, data["band_s"])),
+            tuple(map(tuple, data.get("strokes") or [[0] * len(STAGES)] * len(catalog.VALVES))),
+        )
+
+
+DEFAULT_REFERENCE = StrokeReference.from_design(DEFAULT_DESIGN)
+
+
+def stroke_durations(runs: Iterable[tuple[object, np.ndarray]]) -> np.ndarray:
+    """Measured stage times of nominal runs given as (ValveTelemetry, (T, 7) sensors) pairs:
+    an object array (valves, stages) of float arrays (s), every completed stroke stage."""
+    from propanom_sim.twin.valve_features import measure_stages
+
+    out = np.empty((len(catalog.VALVES), len(STAGES)), dtype=object)
+    lists: list[list[list[float]]] = [[[] for _ in STAGES] for _ in catalog.VALVES]
+    for telemetry, sensors in runs:
+        for v, stage, duration in measure_stages(telemetry, sensors):
+            lists[v][STAGES.index(stage)].append(duration)
+    for v in range(len(catalog.VALVES)):
+        for j in range(len(STAGES)):
+            out[v, j] = np.asarray(lists[v][j], dtype=np.float64)
+    return out
+
+
+def fit_stroke_reference(
+    durations: np.ndarray, prior: StrokeReference = DEFAULT_REFERENCE
+) -> StrokeReference:
+    """The reference of a nominal family from its measured stage times
+    (:func:`stroke_durations`): per stage with at least :data:`MIN_STROKES` strokes, the
+    median, and a band of the largest deviation times 1 + :data:`BAND_MARGIN`, at least
+    :data:`BAND_SIGMAS` robust sigmas (1.4826 MAD) and :data:`BAND_FLOOR_S`; the prior's
+    entry for a stage measured less often (an LRV unlock delay happens only when the tank
+    stands above its crack at unlock), its time scaled by the valve's measured stroke."""
+    nominal = np.array(prior.nominal_s)
+    band = np.array(prior.band_s)
+    count = np.zeros(nominal.shape, dtype=np.int64)
+    for v in range(nominal.shape[0]):
+        for j in range(nominal.shape[1]):
+            d = np.asarray(durations[v, j], dtype=np.float64)
+            d = d[np.isfinite(d)]
+            count[v, j] = d.size
+            if d.size < MIN_STROKES:
+                continue
+            med = float(np.median(d))
+            dev = np.abs(d - med)
+            sigma = 1.4826 * float(np.median(dev))
+            nominal[v, j] = med
+            band[v, j] = max(float(dev.max()) * (1.0 + BAND_MARGIN), BAND_SIGMAS * sigma, BAND_FLOOR_S)
+    # Stages not measured often enough: the prior, scaled by the valve's measured travel.
+    i_open, i_close = STAGES.index("open_travel"), STAGES.index("close_travel")
+    for v in range(nominal.shape[0]):
+        for j, stage in enumerate(STAGES):
+            if count[v, j] >= MIN_STROKES:
+                continue
+            k = i_open if stage.startswith(("open", "unlock")) else i_close
+            if count[v, k] >= MIN_STROKES and prior.nominal_s[v][k] > 0:
+                nominal[v, j] = prior.nominal_s[v][j] * nominal[v, k] / prior.nominal_s[v][k]
+    return StrokeReference(
+        tuple(map(tuple, nominal)), tuple(map(tuple, band)), tuple(map(tuple, count))
+    )
+
+
+def identified_design(
+    reference: StrokeReference, base: PlantDesign = DEFAULT_DESIGN
+) -> PlantDesign:
+    """``base`` with the stroke times of ``reference`` (where it measured them)."""
+    from dataclasses import replace
+
+    t_open, t_close = reference.stroke_times()
+    i_open, i_close = STAGES.index("open_travel"), STAGES.index("close_travel")
+    measured_open = [n[i_open] >= MIN_STROKES for n in reference.strokes]
+    measured_close = [n[i_close] >= MIN_STROKES for n in reference.strokes]
+    return replace(
+        base,
+        valve_open_time_s=tuple(
+            t if m else b for t, m, b in zip(t_open, measured_open, base.valve_open_time_s, strict=True)
+        ),
+        valve_close_time_s=tuple(
+            t if m else b
+            for t, m, b in zip(t_close, measured_close, base.valve_close_time_s, strict=True)
+        ),
+    )
+
+
+def timing_feature_bands(reference: StrokeReference, names: Sequence[str]) -> np.ndarray:
+    """The band (s) of each timing feature in ``names`` (``<valve>_<stage>_excess``)."""
+    keys = {
+        f"{v.lower().replace('-', '_')}_{stage}_excess": reference.band_s[i][j]
+        for i, v in enumerate(catalog.VALVES)
+        for j, stage in enumerate(STAGES)
+    }
+    return np.array([keys[n] for n in names])
