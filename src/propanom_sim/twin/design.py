@@ -79,7 +79,7 @@ class PlantDesign:
             if name != "sensor_offset" and min(t) <= 0.0:
                 raise ValueError(f"{name} must be positive, got {value!r}")
             object.__setattr__(self, name, t)
-        for name in HEAT_FIELDS + ("valve_stroke_run_sd",):
+        for name in (*HEAT_FIELDS, "valve_stroke_run_sd"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float | np.floating | np.integer):
                 raise ValueError(f"{name} must be a number, got {v!r}")
@@ -105,7 +105,9 @@ class PlantDesign:
     def from_dict(cls, data: Any) -> PlantDesign:
         """Inverse of :meth:`to_dict`; missing fields are the defaults, unknown ones an error."""
         if not isinstance(data, dict):
-            raise ValueError(f"a plant design must be a mapping of fields, got {type(data).__name__}")
+            raise ValueError(
+                f"a plant design must be a mapping of fields, got {type(data).__name__}"
+            )
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - names)
         if unknown:

@@ -20,8 +20,8 @@ import numpy as np
 
 from propanom_sim import catalog
 from propanom_sim.catalog import Component, Duration, FailureMode, NovelMode
-from propanom_sim.twin.kernel import fault_free_events
 from propanom_sim.twin.design import PlantDesign
+from propanom_sim.twin.kernel import fault_free_events
 from propanom_sim.twin.plant_design import SENSOR_NOISE_SIGMA, T_UNLOCK_S
 from propanom_sim.twin.settings import (
     DEFAULT_LEAK_BOUNDS,

@@ -27,7 +27,13 @@ import numpy as np
 from propanom_sim import catalog
 from propanom_sim.twin.design import DEFAULT_DESIGN, PlantDesign
 
-STAGES: tuple[str, ...] = ("open_delay", "open_travel", "close_delay", "close_travel", "unlock_delay")
+STAGES: tuple[str, ...] = (
+    "open_delay",
+    "open_travel",
+    "close_delay",
+    "close_travel",
+    "unlock_delay",
+)
 _SPAN = catalog.OPEN_SWITCH_POSITION - catalog.CLOSED_SWITCH_POSITION
 #: Fraction of a stroke each stage spans (open from the closed end, close from the open end).
 STAGE_SPAN = {
@@ -164,7 +170,9 @@ def fit_stroke_reference(
             dev = np.abs(d - med)
             sigma = 1.4826 * float(np.median(dev))
             nominal[v, j] = med
-            band[v, j] = max(float(dev.max()) * (1.0 + BAND_MARGIN), BAND_SIGMAS * sigma, BAND_FLOOR_S)
+            band[v, j] = max(
+                float(dev.max()) * (1.0 + BAND_MARGIN), BAND_SIGMAS * sigma, BAND_FLOOR_S
+            )
     # Stages not measured often enough: the prior, scaled by the valve's measured travel.
     i_open, i_close = STAGES.index("open_travel"), STAGES.index("close_travel")
     for v in range(nominal.shape[0]):
@@ -192,7 +200,8 @@ def identified_design(
     return replace(
         base,
         valve_open_time_s=tuple(
-            t if m else b for t, m, b in zip(t_open, measured_open, base.valve_open_time_s, strict=True)
+            t if m else b
+            for t, m, b in zip(t_open, measured_open, base.valve_open_time_s, strict=True)
         ),
         valve_close_time_s=tuple(
             t if m else b

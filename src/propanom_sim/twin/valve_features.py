@@ -28,9 +28,11 @@ What an engineer reads off discrete valve telemetry, as numbers a detector and a
 
 Each value holds until the next measurement of its kind; while a stroke or excursion is
 still in progress past the design stroke plus a tolerance, the running value is shown
-instead, so a valve that does not move when commanded is seen at once. In nominal runs every
-timing feature is exactly 0 (an excess inside its stage's band of the stroke reference reads 0), as are
-the uncommanded and partial-stroke features; 0 also stands for "not measured yet".
+instead, so a valve that does not move when commanded is seen at once. Stroke stages are
+measured against a :class:`~propanom_sim.twin.stroke_reference.StrokeReference` (the
+monitor's, fitted on a nominal family): an excess inside its stage's band reads 0, so in
+nominal runs every timing feature is 0, as are the uncommanded and partial-stroke features;
+0 also stands for "not measured yet".
 """
 
 from __future__ import annotations
@@ -481,7 +483,8 @@ def limit_fractions(
     """(..., 31) each feature over its limit: above 1 exactly where a limit is exceeded.
 
     Banded features: |x| / band (``bands``: :func:`feature_bands` of the stroke reference the
-    features were measured against; default the twin design's prior). Shifts: x / high above 0, x / low below 0 (low < 0 < high).
+    features were measured against; default the twin design's prior). Shifts: x / high
+    above 0, x / low below 0 (low < 0 < high).
     Slopes (with ``slope_bounds``, else 0): the distance from the middle of the age bin's
     [low, high] over its half width; 0 where the volume is not isolated or its bin has no
     limit. Ages: 0.
