@@ -8,7 +8,11 @@ physics, another file layout) updates the digests here and says why in its commi
 Changed on purpose since: 2026-12-18 (issue 13) the settings (SOV-TOW fail-closed windows may
 start before the run's first open command; LRV fail closed covers the relief at unlock) and
 the valve features (signed uncommanded strokes, the LRV unlock delay, isolated-volume
-slopes: 31 features, so dataset.json's shapes too).
+slopes: 31 features, so dataset.json's shapes too). 2026-12-21 (issue 20) every simulated
+byte: the valves' stroke times scatter from run to run (``PlantDesign.valve_stroke_run_sd``,
+2 %), which moves every stroke, so every trajectory, the start times placed on valve events,
+and the valve features measured against the design's stroke reference. With the scatter set
+to 0 the digests of 3db0e83/issue 13 come back (checked when PlantDesign was introduced).
 
 Versions matter: the pinned numpy, numba, rosbags and mcap of constraints.txt.
 """
@@ -25,31 +29,31 @@ from propanom_sim.batch import generate
 
 pytestmark = pytest.mark.slow
 
-SETTINGS = "a71a4a213fa8bc40"  # sample_settings(class, seed) of every class, seeds 0-2
+SETTINGS = "dd33ec5736799067"  # sample_settings(class, seed) of every class, seeds 0-2
 SIMULATED = {  # sensors, valve positions, labels and events of simulate(sample_settings(c, 7))
-    0: "ee4ed0abce760f5f",
-    2: "e49d1f2793592207",
-    14: "417c7cc0de7746d4",
-    21: "56d4192023710b0f",
-    100: "caffababc11e47cb",
-    145: "e9e618fa04d10476",
+    0: "1dea15d32bf2bf57",
+    2: "46cf21e09c61c215",
+    14: "93e795f5ea4813fa",
+    21: "dd0611a3ec443ff1",
+    100: "6efd6e658823a8b8",
+    145: "cb35f854b076bcf2",
 }
-BAGS = {"shard-00000": "009ce2f8ac7eaf32", "shard-00001": "306557cb51aec3bb"}
+BAGS = {"shard-00000": "e43f3172d41011a6", "shard-00001": "30f7b6fc2838a3b4"}
 DATASET = {  # after relabeling; trials.json with the set's folder written TMP
-    "dataset.json": "e6980e3f923c0ee8",
-    "labels_relabeled.npy": "173269af8bae9f3d",
-    "labels_truth.npy": "92a4619518248cde",
+    "dataset.json": "1ffa10e200c43fc8",
+    "labels_relabeled.npy": "b92d090be046b60b",
+    "labels_truth.npy": "3d1c55a28573ddf0",
     "lrv_lockup.npy": "f5fd6fe872c500db",
-    "sensors.npy": "f77023f1734c183b",
+    "sensors.npy": "2a80d042bf5e9d8d",
     "split.json": "7fbef65c98970840",
     "times.npy": "ef1869eab9c506a6",
-    "trials.json": "7bc0318671eb8c63",
-    "valve_command.npy": "a5045e91e1dc5951",
-    "valve_features.npy": "8d6c89417d56b7f5",
-    "valve_position.npy": "b4adac0e378497ce",
+    "trials.json": "9bd62269aff7d1ed",
+    "valve_command.npy": "aaa2af660edf52ba",
+    "valve_features.npy": "1dfd2f046cdc3879",
+    "valve_position.npy": "d11f912ef73258c1",
 }
-DETECTOR = "88637c1f96c00932"  # fitted by propanom-fit-detector, and the same once re-saved
-STREAM = "11f63e3f3ff28712"  # DetectionStream outputs of 300 samples and the flush
+DETECTOR = "65f456eaea0a16a8"  # fitted by propanom-fit-detector, and the same once re-saved
+STREAM = "2a9b203e7a667f6b"  # DetectionStream outputs of 300 samples and the flush
 
 
 def _digest(data: bytes) -> str:

@@ -44,7 +44,7 @@ HEAT_FIELDS = (
 #: pneumatically actuated valves repeat their response within a few % at fixed conditions and
 #: move by 5-10 % over their rated supply-pressure and temperature ranges (docs/plant.md,
 #: "Stroke-time scatter"); 2 % (bounded at 3 sigma, so within +-6 %) is a launch pad's day to day.
-VALVE_STROKE_RUN_SD = 0.0
+VALVE_STROKE_RUN_SD = 0.02
 
 
 @dataclass(frozen=True)
