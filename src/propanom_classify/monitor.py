@@ -45,7 +45,14 @@ from propanom_detect.detector import MDistanceDetector
 from propanom_detect.redlines import Redlines
 from propanom_detect.sensor_checks import SensorChecks
 from propanom_sim import catalog
-from propanom_sim.twin.valve_features import limit_fractions, slope_table, trial_valve_features
+from propanom_sim.twin.design import DEFAULT_DESIGN, PlantDesign
+from propanom_sim.twin.stroke_reference import StrokeReference
+from propanom_sim.twin.valve_features import (
+    feature_bands,
+    limit_fractions,
+    slope_table,
+    trial_valve_features,
+)
 
 #: Every input a monitor may use, in column order: the sensors, then the valve features.
 ALL_INPUTS: tuple[str, ...] = catalog.INPUT_SETS["sensors+valves"]
@@ -160,8 +167,10 @@ def hold_last_good(x: np.ndarray) -> np.ndarray:
     return np.take_along_axis(x, idx, axis=-2)
 
 
-def run_inputs(run: Any) -> tuple[str, np.ndarray]:
-    """(trial id, (T, len(ALL_INPUTS)) float64 inputs) of a Trial or a (trial_id, array) pair."""
+def run_inputs(run: Any, reference: StrokeReference | None = None) -> tuple[str, np.ndarray]:
+    """(trial id, (T, len(ALL_INPUTS)) float64 inputs) of a Trial (its valve features measured
+    against ``reference``, default the twin design's prior) or a (trial_id, array) pair (taken
+    as it is: its valve features must have been measured against the monitor's reference)."""
     if isinstance(run, tuple) and len(run) == 2:
         trial_id, x = run
         x = np.asarray(x, dtype=np.float64)
@@ -172,7 +181,7 @@ def run_inputs(run: Any) -> tuple[str, np.ndarray]:
             )
         return str(trial_id), x
     if hasattr(run, "sensors") and hasattr(run, "events"):
-        x = np.concatenate([run.sensors, trial_valve_features(run)], axis=1)
+        x = np.concatenate([run.sensors, trial_valve_features(run, reference)], axis=1)
         seed = getattr(run.settings, "seed", None)
         return f"class{run.class_id:02d}-seed{seed}", x
     raise ValueError(
@@ -196,8 +205,25 @@ class Monitor:
         sensor_checks: SensorChecks | None = None,
         band: Redlines | None = None,
         card: dict | None = None,
+        design: PlantDesign | None = None,
+        stroke_reference: StrokeReference | None = None,
     ) -> None:
         self.classifier = classifier
+        #: The build of the plant the monitor was made for (the twin's unless commissioned).
+        self.design = DEFAULT_DESIGN if design is None else design
+        #: What the valve features' strokes are measured against (the design's prior unless
+        #: fitted on a nominal family: the shipped card's on the twin, a commissioned one's on
+        #: the vehicle's own runs).
+        self.stroke_reference = (
+            StrokeReference.from_design(self.design)
+            if stroke_reference is None
+            else stroke_reference
+        )
+        self._feature_bands = feature_bands(self.stroke_reference)
+        #: The vehicle runs a commissioned monitor was commissioned on (None: not one).
+        self.commissioning_runs: list | None = None
+        #: The folder of the card the monitor was loaded from (its model file is there).
+        self.card_dir: Path | None = None
         #: None: no sensor validation (the state never names a sensor fault).
         self.sensor_checks = sensor_checks
         self.detector = detector
@@ -230,6 +256,8 @@ class Monitor:
             "sensor_checks": self.sensor_checks,
             "band": self.band,
             "card": self.card,
+            "design": self.design,
+            "stroke_reference": self.stroke_reference,
         }
         unknown = sorted(set(changes) - set(parts))
         if unknown:
@@ -284,7 +312,10 @@ class Monitor:
         """(..., 31) valve-telemetry limit fractions of inputs ``x (..., len(ALL_INPUTS))``."""
         assert self.shift_bounds is not None
         return limit_fractions(
-            x[..., len(catalog.CHANNELS) :], self.shift_bounds, self._slope_table
+            x[..., len(catalog.CHANNELS) :],
+            self.shift_bounds,
+            self._slope_table,
+            self._feature_bands,
         )
 
     def sensor_faults(self, x: np.ndarray) -> np.ndarray:
@@ -323,7 +354,7 @@ class Monitor:
 
     def assess(self, runs: Sequence[Any]) -> list[Assessment]:
         """Assess simulated Trials (or (trial_id, inputs) pairs); one Assessment per run."""
-        pairs = [run_inputs(r) for r in runs]
+        pairs = [run_inputs(r, self.stroke_reference) for r in runs]
         lengths = {x.shape[0] for _, x in pairs}
         if len(lengths) > 1:  # runs of different lengths: one batch each
             return [a for p in pairs for a in self.assess_inputs([p[0]], p[1][None])]
@@ -433,6 +464,11 @@ def _columns(names: Sequence[str]) -> np.ndarray:
 DEFAULT_CARD = Path(__file__).resolve().parents[2] / "models" / "propanom-monitor.json"
 
 
+#: The twin's version in a cached detector's key: a twin whose nominal runs changed (issue 20:
+#: the valves' run-to-run stroke scatter) must not reuse a detector fitted on the old ones.
+TWIN_VERSION = 2
+
+
 def cache_dir() -> Path:
     """Where refitted detectors are cached ($PROPANOM_CACHE, else ~/.cache/propanom)."""
     return Path(os.environ.get("PROPANOM_CACHE", Path.home() / ".cache" / "propanom"))
@@ -454,7 +490,7 @@ def load_monitor(card: str | os.PathLike[str] | None = None, *, say=print) -> Mo
     c = json.loads(path.read_text())
     model = load_model(path.parent / c["model"])
     rule = AlarmRule.from_dict(c["alarm"])
-    return Monitor(
+    m = Monitor(
         model,
         detector,
         rule,
@@ -467,7 +503,18 @@ def load_monitor(card: str | os.PathLike[str] | None = None, *, say=print) -> Mo
         sensor_checks=SensorChecks.from_dict(c["sensor_checks"]) if "sensor_checks" in c else None,
         band=Redlines.load(path.parent / c["band"]["file"]) if "band" in c else None,
         card=c,
+        design=PlantDesign.from_dict(c["design"]) if "design" in c else None,
+        stroke_reference=StrokeReference.from_dict(c["stroke_reference"])
+        if "stroke_reference" in c
+        else None,
     )
+    m.card_dir = path.parent
+    runs_file = c.get("commissioning", {}).get("runs_file")
+    if runs_file is not None:
+        from propanom_classify.commissioning import load_runs
+
+        m.commissioning_runs = load_runs(path.parent / runs_file)
+    return m
 
 
 def fitted_detector(recipe: dict, *, say=print) -> MDistanceDetector:
@@ -479,7 +526,8 @@ def fitted_detector_file(recipe: dict, *, say=print) -> Path:
     """The cached file of the detector of ``recipe``, fitted from the twin if not there yet."""
     import hashlib
 
-    key = hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:16]
+    keyed = {"twin": TWIN_VERSION, **recipe}
+    key = hashlib.sha256(json.dumps(keyed, sort_keys=True).encode()).hexdigest()[:16]
     path = cache_dir() / f"detector-{key}.npz"
     if path.is_file():
         return path
@@ -487,7 +535,8 @@ def fitted_detector_file(recipe: dict, *, say=print) -> Path:
     say(
         f"fitting the monitor's detector on {len(seeds)} nominal twin runs (once; cached at {path})"
     )
-    x = nominal_inputs(seeds, recipe["channels"])
+    design = PlantDesign.from_dict(recipe["design"]) if "design" in recipe else None
+    x = nominal_inputs(seeds, recipe["channels"], design)
     det = MDistanceDetector(**recipe["settings"]).fit(x, channels=recipe["channels"])
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
@@ -507,15 +556,21 @@ def card_detector_file(card: str | os.PathLike[str] | None = None, *, say=print)
     return fitted_detector_file(c["detector"], say=say)
 
 
-def nominal_inputs(seeds: Sequence[int], channels: Sequence[str]) -> np.ndarray:
-    """(N, T, len(channels)) inputs of the nominal twin runs of ``seeds``."""
+def nominal_inputs(
+    seeds: Sequence[int],
+    channels: Sequence[str],
+    design: PlantDesign | None = None,
+    reference: StrokeReference | None = None,
+) -> np.ndarray:
+    """(N, T, len(channels)) inputs of the nominal twin runs of ``seeds`` on ``design``
+    (default the twin's), valve features measured against ``reference``."""
     from propanom_sim.twin.settings import nominal_settings
     from propanom_sim.twin.simulate import simulate
 
     cols = _columns(channels)
     out = []
     for s in seeds:
-        _, x = run_inputs(simulate(nominal_settings(int(s))))
+        _, x = run_inputs(simulate(nominal_settings(int(s), design)), reference)
         out.append(x[:, cols])
     return np.stack(out)
 

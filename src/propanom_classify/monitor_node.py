@@ -111,6 +111,7 @@ class MonitorNode(rosnode.SensorNode):
 
         self.monitor = loaded
         self.live = self.monitor.live(catalog.N_SAMPLES)
+        self._features = telemetry.ValveFeatureStream(loaded.stroke_reference)
         self.trial_id = None  # the next sample starts a run with this card
         return {"threads": self.threads, "inputs": len(monitor.ALL_INPUTS)}
 

@@ -269,13 +269,28 @@ def fit_band(
     spend more than ``budget`` already, the smallest at which the band alarms none of the
     runs they leave quiet).
     """
-    if monitor.band is not None:
-        raise ValueError("the monitor has a band redline already: fit on one without it")
     train = np.sort(ds.split["train"])
     nominal = [i for i in train if ds.trials[i]["class_id"] == 0]
     cols = [catalog.CHANNELS.index(c) for c in channels]
-    band = BandRedlines(persistence=1).fit(np.asarray(ds.sensors[nominal])[..., cols], channels)
     xc = np.asarray(calib.inputs("sensors+valves")[:], dtype=np.float64)
+    return fit_band_arrays(
+        monitor, np.asarray(ds.sensors[nominal])[..., cols], xc, channels, budget
+    )
+
+
+def fit_band_arrays(
+    monitor: Monitor,
+    nominal: np.ndarray,
+    xc: np.ndarray,
+    channels: Sequence[str],
+    budget: float = BAND_BUDGET,
+) -> BandRedlines:
+    """:func:`fit_band` on arrays: ``nominal (N, T, len(channels))`` the nominal family's
+    band channels, ``xc (M, T, len(ALL_INPUTS))`` the calibration runs' inputs."""
+    if monitor.band is not None:
+        raise ValueError("the monitor has a band redline already: fit on one without it")
+    cols = [catalog.CHANNELS.index(c) for c in channels]
+    band = BandRedlines(persistence=1).fit(np.asarray(nominal), list(channels))
     runs = _assessed(monitor, xc)
     alarmed = np.array([bool(a.alarm[-1]) for a in runs], dtype=bool)
     f = np.stack([a.overall for a in runs])  # the causal fraction (no band yet)

@@ -366,16 +366,19 @@ class ValveFeatureStream:
     For a node: ``push(msg, sensors)`` with each decoded ValveStates (rclpy or rosbags) and
     the sensor values of the same sample (catalog.CHANNELS order, SI, the SensorFrame values
     as received, float64) returns the (31,) features of that sample, or None for a message
-    without limit-switch telemetry. A new ``trial_id`` starts a new run. The same numbers as
+    without limit-switch telemetry, strokes measured against ``reference`` (a
+    ``StrokeReference``; None: the twin design's prior). A new ``trial_id`` starts a new run.
+    The same numbers as
     the batch path (:func:`propanom_sim.twin.valve_features.valve_features` of
     :func:`valve_telemetry_of` the same messages), because both run
     :class:`~propanom_sim.twin.valve_features.ValveFeatureExtractor`.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, reference: Any = None) -> None:
         from propanom_sim.twin.valve_features import ValveFeatureExtractor
 
-        self.extractor = ValveFeatureExtractor()
+        #: The StrokeReference strokes are measured against (None: the twin design's prior).
+        self.extractor = ValveFeatureExtractor(reference)
         self.trial_id: str | None = None
 
     def reset(self) -> None:

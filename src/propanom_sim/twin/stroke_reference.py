@@ -133,17 +133,22 @@ DEFAULT_REFERENCE = StrokeReference.from_design(DEFAULT_DESIGN)
 
 def stroke_durations(runs: Iterable[tuple[object, np.ndarray]]) -> np.ndarray:
     """Measured stage times of nominal runs given as (ValveTelemetry, (T, 7) sensors) pairs:
-    an object array (valves, stages) of float arrays (s), every completed stroke stage."""
+    an object array (valves, stages) holding, per run, the float array (s) of every
+    completed stroke stage of that run."""
     from propanom_sim.twin.valve_features import measure_stages
 
+    runs = list(runs)
     out = np.empty((len(catalog.VALVES), len(STAGES)), dtype=object)
-    lists: list[list[list[float]]] = [[[] for _ in STAGES] for _ in catalog.VALVES]
-    for telemetry, sensors in runs:
-        for v, stage, duration in measure_stages(telemetry, sensors):
-            lists[v][STAGES.index(stage)].append(duration)
     for v in range(len(catalog.VALVES)):
         for j in range(len(STAGES)):
-            out[v, j] = np.asarray(lists[v][j], dtype=np.float64)
+            out[v, j] = []
+    for telemetry, sensors in runs:
+        per_run: list[list[list[float]]] = [[[] for _ in STAGES] for _ in catalog.VALVES]
+        for v, stage, duration in measure_stages(telemetry, sensors):
+            per_run[v][STAGES.index(stage)].append(duration)
+        for v in range(len(catalog.VALVES)):
+            for j in range(len(STAGES)):
+                out[v, j].append(np.asarray(per_run[v][j], dtype=np.float64))
     return out
 
 
@@ -151,28 +156,30 @@ def fit_stroke_reference(
     durations: np.ndarray, prior: StrokeReference = DEFAULT_REFERENCE
 ) -> StrokeReference:
     """The reference of a nominal family from its measured stage times
-    (:func:`stroke_durations`): per stage with at least :data:`MIN_STROKES` strokes, the
-    median, and a band of the largest deviation times 1 + :data:`BAND_MARGIN`, at least
-    :data:`BAND_SIGMAS` robust sigmas (1.4826 MAD) and :data:`BAND_FLOOR_S`; the prior's
-    entry for a stage measured less often (an LRV unlock delay happens only when the tank
-    stands above its crack at unlock), its time scaled by the valve's measured stroke."""
+    (:func:`stroke_durations`): per stage with at least :data:`MIN_STROKES` strokes, the mean
+    over the runs of each run's median (a valve's scatter is mostly from run to run, so runs
+    weigh alike), and a band of the largest deviation of a stroke from it times
+    1 + :data:`BAND_MARGIN`, at least :data:`BAND_SIGMAS` robust sigmas (1.4826 MAD) and
+    :data:`BAND_FLOOR_S`; the prior's entry for a stage measured less often (an LRV unlock
+    delay happens only when the tank stands above its crack at unlock), its time scaled by
+    the valve's measured travel."""
     nominal = np.array(prior.nominal_s)
     band = np.array(prior.band_s)
     count = np.zeros(nominal.shape, dtype=np.int64)
     for v in range(nominal.shape[0]):
         for j in range(nominal.shape[1]):
-            d = np.asarray(durations[v, j], dtype=np.float64)
-            d = d[np.isfinite(d)]
-            count[v, j] = d.size
-            if d.size < MIN_STROKES:
+            per_run = [np.asarray(d, dtype=np.float64) for d in durations[v, j]]
+            per_run = [d[np.isfinite(d)] for d in per_run]
+            pooled = np.concatenate(per_run) if per_run else np.zeros(0)
+            count[v, j] = pooled.size
+            if pooled.size < MIN_STROKES:
                 continue
-            med = float(np.median(d))
-            dev = np.abs(d - med)
+            centre = float(np.mean([np.median(d) for d in per_run if d.size]))
+            dev = np.abs(pooled - centre)
             sigma = 1.4826 * float(np.median(dev))
-            nominal[v, j] = med
-            band[v, j] = max(
-                float(dev.max()) * (1.0 + BAND_MARGIN), BAND_SIGMAS * sigma, BAND_FLOOR_S
-            )
+            nominal[v, j] = centre
+            widest = float(dev.max()) * (1.0 + BAND_MARGIN)
+            band[v, j] = max(widest, BAND_SIGMAS * sigma, BAND_FLOOR_S)
     # Stages not measured often enough: the prior, scaled by the valve's measured travel.
     i_open, i_close = STAGES.index("open_travel"), STAGES.index("close_travel")
     for v in range(nominal.shape[0]):
