@@ -36,6 +36,7 @@ _LAZY = {
     "Assessment": "propanom_classify.monitor",
     "Monitor": "propanom_classify.monitor",
     "load_monitor": "propanom_classify.monitor",
+    "commission": "propanom_classify.commissioning",
 }
 
 

@@ -524,3 +524,45 @@ def stroke_report(reference: StrokeReference, design: PlantDesign) -> list[str]:
                 f"{1e3 * ref:.0f} ms"
             )
     return out
+
+
+# ---------------------------------------------------------------------- the command
+def build_parser():
+    from propanom_classify._cli import Parser
+
+    p = Parser(
+        prog="propanom-commission",
+        description="Commission the monitor on a vehicle's nominal runs (bags), writing a card.",
+    )
+    p.add_argument("bags", nargs="+", help="bag folders of the vehicle's nominal runs")
+    p.add_argument("--out", required=True, help="the commissioned card to write (CARD.json)")
+    p.add_argument("--map", dest="channel_map", help="channel map of bags of other types")
+    p.add_argument(
+        "--monitor",
+        default=None,
+        help="the card to commission (default: the shipped one; a commissioned card adds runs)",
+    )
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from propanom_classify._cli import run_main
+
+    args = build_parser().parse_args(argv)
+    return run_main("propanom-commission", lambda: _main(args))
+
+
+def _main(args) -> int:
+    from propanom_classify.monitor import load_monitor
+
+    out = Path(args.out)
+    if out.exists():
+        raise CommissioningError(f"{out} exists: commissioning writes a new card, never over one")
+    base = load_monitor(args.monitor)
+    monitor = commission(args.bags, base, channel_map=args.channel_map)
+    save_card(monitor, out)
+    t_open, t_close = monitor.stroke_reference.stroke_times()
+    for v, name in enumerate(catalog.VALVES):
+        print(f"{name}: opens in {1e3 * t_open[v]:.1f} ms, closes in {1e3 * t_close[v]:.1f} ms")
+    print(f"wrote {out} ({monitor.card['commissioning']['seconds']:.0f} s)")
+    return 0

@@ -58,6 +58,76 @@ from propanom_sim.twin.valve_features import (
 ALL_INPUTS: tuple[str, ...] = catalog.INPUT_SETS["sensors+valves"]
 #: Channel value of a sample with no sensor fault.
 NO_CHANNEL = -1
+#: A stroke stage whose first measurement in a run is already off the monitor's reference by
+#: at most this fraction of the valve's stroke is another build of the valve, not a failure
+#: (the catalog's slowest-to-see opening, 25 ms on SOV-PT, is half its stroke; a second
+#: build strokes within +-15 %): the stage is set aside for the run and said once.
+MISMATCH_FRACTION = 0.3
+_N_SENSORS = len(catalog.CHANNELS)
+_TIMING_COLUMNS = np.array(
+    [_N_SENSORS + i for i, n in enumerate(catalog.VALVE_FEATURES) if n.endswith("_excess")]
+)
+
+
+class ReferenceMismatch:
+    """Stroke stages of one run whose first measurement is already off the reference.
+
+    ``push(x)`` takes one sample's inputs (len(ALL_INPUTS),) and returns them with the timing
+    features of such stages set to 0 from then on (neither their limit check nor the
+    classifier sees a build difference as a failure); :attr:`found` lists them as
+    (feature name, first excess s). The same loop in batch and live.
+    """
+
+    def __init__(self, reference: StrokeReference) -> None:
+        t_open, t_close = reference.stroke_times()
+        scale = []
+        for n in catalog.VALVE_FEATURES:
+            if n.endswith("_excess"):
+                v = next(i for i, name in enumerate(catalog.VALVES) if n.startswith(_key(name)))
+                scale.append(max(t_open[v], t_close[v]))
+        self._limit = MISMATCH_FRACTION * np.asarray(scale)
+        self.reset()
+
+    def reset(self) -> None:
+        self._seen = np.zeros(len(_TIMING_COLUMNS), dtype=bool)
+        self._masked = np.zeros(len(_TIMING_COLUMNS), dtype=bool)
+        self.found: list[tuple[str, float]] = []
+
+    def push(self, x: np.ndarray) -> np.ndarray:
+        t = x[_TIMING_COLUMNS]
+        first = ~self._seen & (t != 0.0)
+        if first.any():
+            new = first & (np.abs(t) <= self._limit)
+            for j in np.flatnonzero(new):
+                self.found.append((ALL_INPUTS[_TIMING_COLUMNS[j]], float(t[j])))
+            self._masked |= new
+            self._seen |= first
+        if self._masked.any():
+            x = x.copy()
+            x[_TIMING_COLUMNS[self._masked]] = 0.0
+        return x
+
+
+def _key(valve: str) -> str:
+    return valve.lower().replace("-", "_") + "_"
+
+
+def mismatch_lines(found: Sequence[tuple[str, float]], reference: StrokeReference) -> list[str]:
+    """What an operator reads of :attr:`ReferenceMismatch.found`: per valve and stroke, how
+    long it took against the monitor's reference, and what to do."""
+    from propanom_sim.twin.stroke_reference import STAGES
+
+    out = []
+    for name, excess in found:
+        v = next(i for i, valve in enumerate(catalog.VALVES) if name.startswith(_key(valve)))
+        stage = name.removeprefix(_key(catalog.VALVES[v])).removesuffix("_excess")
+        ref = reference.nominal_s[v][STAGES.index(stage)]
+        out.append(
+            f"{catalog.VALVES[v]} {stage.replace('_', ' ')} takes {1e3 * (ref + excess):.0f} ms, "
+            f"the monitor's reference is {1e3 * ref:.0f} ms: commission it on this vehicle's "
+            "nominal runs"
+        )
+    return out
 
 
 @dataclass
@@ -70,6 +140,9 @@ class Assessment:
     overall: np.ndarray  # (T,) causal alarm fraction, 1 = alarm level (detector, valve limits)
     alarm: np.ndarray  # (T,) bool, latched
     sensor_channel: np.ndarray | None = None  # (T,) latched faulty channel index, -1 none
+    #: Stroke stages off the monitor's reference from their first stroke (another build of the
+    #: valve: set aside, never a class), in operator's words (:func:`mismatch_lines`).
+    vehicle_warnings: list[str] | None = None
 
     @property
     def first_report(self) -> int:
@@ -334,6 +407,14 @@ class Monitor:
         and classifier see the channel's last good value in their place."""
         sensor = self.sensor_faults(x)
         x = hold_last_good(x)
+        warnings = []
+        if self.shift_bounds is not None:  # valve features: build differences set aside
+            x = x.copy()
+            for i in range(x.shape[0]):
+                mismatch = ReferenceMismatch(self.stroke_reference)
+                for t in range(x.shape[1]):
+                    x[i, t] = mismatch.push(x[i, t])
+                warnings.append(mismatch_lines(mismatch.found, self.stroke_reference))
         rest = self.fraction_without_band(x)
         band = np.full(rest.shape, np.nan) if self.band is None else self.band_fraction(x)
         overall = np.fmax(rest, band)
@@ -349,7 +430,17 @@ class Monitor:
                 channel[t] = sm.sensor_channel
             state = np.array([s for s, _ in steps], dtype=np.int64)
             alarm = np.array([a for _, a in steps], dtype=bool)
-            out.append(Assessment(str(trial_id), state, proba[i], overall[i], alarm, channel))
+            out.append(
+                Assessment(
+                    str(trial_id),
+                    state,
+                    proba[i],
+                    overall[i],
+                    alarm,
+                    channel,
+                    warnings[i] if warnings else [],
+                )
+            )
         return out
 
     def assess(self, runs: Sequence[Any]) -> list[Assessment]:
@@ -383,8 +474,14 @@ class LiveMonitor:
         self._classifier = m.classifier.window_stream(self.n_samples)
         self._states = m.state_machine()
         self._sensors = m.sensor_checks.stream() if m.sensor_checks is not None else None
+        self._mismatch = ReferenceMismatch(m.stroke_reference)
         self._last_good: np.ndarray | None = None
         self.next_index = 0
+
+    @property
+    def vehicle_warnings(self) -> list[str]:
+        """The run's stroke stages off the monitor's reference so far (see Assessment)."""
+        return mismatch_lines(self._mismatch.found, self.monitor.stroke_reference)
 
     @property
     def sensor_channel(self) -> int:
@@ -429,6 +526,9 @@ class LiveMonitor:
             raise ValueError(f"sample {i}: classifier inputs beyond float32 range")
         if i < self.next_index or i >= self.end:
             raise ValueError(f"sample {i}: expected {self.next_index} or later, before {self.end}")
+        if m.shift_bounds is not None:  # valve features: build differences set aside
+            x = self._mismatch.push(x)
+            clf = x[m._clf_cols].astype(np.float32)
         try:
             provisional, _ = self._stream.push(i, x[m._det_cols])
         except SampleGapError as exc:  # the skipped samples are recorded as unavailable

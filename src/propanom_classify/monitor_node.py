@@ -75,6 +75,7 @@ class MonitorNode(rosnode.SensorNode):
         self._sensors: dict[tuple[str, int], object] = {}
         self._valves: dict[tuple[str, int], object] = {}
         self._features = telemetry.ValveFeatureStream()
+        self._vehicle_said = 0
         self._next = 0
         self._first_alarm = math.nan
         self._first_class = 0
@@ -166,6 +167,7 @@ class MonitorNode(rosnode.SensorNode):
         self._next = i + 1
         x = self._inputs(frame, valves)
         state, proba, fraction, alarm = self.live.push(i, x)
+        self._say_vehicle(trial_id)
         self._publish(frame, state, proba, fraction, alarm)
         if self.is_last(trial_id, i):
             self.end_run()
@@ -200,6 +202,7 @@ class MonitorNode(rosnode.SensorNode):
         self.start_run(trial_id)
         self.live = self.monitor.live(self.expected.get(trial_id, catalog.N_SAMPLES))
         self._features.reset()
+        self._vehicle_said = 0
         self._last_ullage = math.nan
         self._next = first
         self._first_alarm = math.nan
@@ -274,6 +277,17 @@ class MonitorNode(rosnode.SensorNode):
         msg.confidence = float(proba[state] if state > 0 else proba.max())
         self._pub.publish(msg)
         self.published += 1
+
+    def _say_vehicle(self, trial_id: str) -> None:
+        """A WARN, once per valve stroke and run, where the vehicle's strokes are not the
+        monitor's reference (kept in the ``vehicle`` value of /diagnostics)."""
+        lines = self.live.vehicle_warnings
+        if len(lines) == self._vehicle_said:
+            return
+        for line in lines[self._vehicle_said :]:
+            self.health.diagnostics.update(rosnode.WARN, f"trial {trial_id}: {line}")
+        self._vehicle_said = len(lines)
+        self.health.diagnostics.set_values(vehicle="; ".join(lines))
 
     def _error(self, key: tuple[str, int], text: str) -> None:
         self.health.bad_input(f"trial {key[0]} sample {key[1]}: {text}")

@@ -3,8 +3,9 @@ the dataset, the node base, the task pool, the Monte Carlo generator and the sim
 (docs/architecture.md)."""
 
 from propanom_sim import catalog
+from propanom_sim.twin.design import PlantDesign
 from propanom_sim.twin.sampling import sample_settings
 from propanom_sim.twin.settings import TrialSettings
 from propanom_sim.twin.simulate import Trial, simulate
 
-__all__ = ["Trial", "TrialSettings", "catalog", "sample_settings", "simulate"]
+__all__ = ["PlantDesign", "Trial", "TrialSettings", "catalog", "sample_settings", "simulate"]

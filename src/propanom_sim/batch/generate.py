@@ -29,6 +29,7 @@ import numpy as np
 from propanom_sim import catalog, cli
 from propanom_sim.bag import bags
 from propanom_sim.batch import parallel
+from propanom_sim.twin.design import PlantDesign
 
 MANIFEST = "manifest.json"
 FORMAT = "propanom-generated-bags/1"
@@ -46,6 +47,8 @@ class TrialPlan:
     trial_id: str
     class_id: int
     seed: int
+    #: The build of the plant (None: the twin's design numbers).
+    design: PlantDesign | None = None
 
     @property
     def start_ns(self) -> int:
@@ -57,7 +60,12 @@ def trial_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint64)[0] >> 1)
 
 
-def plan_trials(n_trials: int, seed: int, classes: Sequence[int] | None = None) -> list[TrialPlan]:
+def plan_trials(
+    n_trials: int,
+    seed: int,
+    classes: Sequence[int] | None = None,
+    design: PlantDesign | None = None,
+) -> list[TrialPlan]:
     """A balanced, shuffled assignment of classes to trials; the same for the same inputs."""
     classes = list(range(catalog.N_CLASSES)) if classes is None else list(classes)
     for class_id in classes:
@@ -67,7 +75,7 @@ def plan_trials(n_trials: int, seed: int, classes: Sequence[int] | None = None) 
     assignment = np.resize(np.asarray(classes, dtype=int), n_trials)
     np.random.default_rng([seed, 0xC1A55]).shuffle(assignment)
     return [
-        TrialPlan(i, f"gen-{seed}-{i:06d}", int(c), trial_seed(seed, i))
+        TrialPlan(i, f"gen-{seed}-{i:06d}", int(c), trial_seed(seed, i), design)
         for i, c in enumerate(assignment)
     ]
 
@@ -82,7 +90,7 @@ def simulate_plan(plan: TrialPlan):
     from propanom_sim.bag import telemetry
     from propanom_sim.twin.instruments import ValveTelemetry
 
-    settings = sample_settings(class_id=plan.class_id, seed=plan.seed)
+    settings = sample_settings(class_id=plan.class_id, seed=plan.seed, design=plan.design)
     trial = simulate(settings)
     run = telemetry.encode_run(
         trial,
@@ -180,6 +188,7 @@ def generate(
     progress: bool = True,
     pool: parallel.TaskPool | None = None,
     compression: str = "zstd",
+    design: PlantDesign | None = None,
 ) -> dict:
     """Generate a set into ``out`` (resuming if present); returns the manifest.
 
@@ -189,7 +198,7 @@ def generate(
     from tqdm import tqdm
 
     out = Path(out)
-    plans = plan_trials(n_trials, seed, classes)
+    plans = plan_trials(n_trials, seed, classes, design)
     request = {
         "format": FORMAT,
         "trials": n_trials,
@@ -199,6 +208,8 @@ def generate(
         "shard_size": shard_size,
         "compression": compression,
     }
+    if design is not None and not design.is_default:
+        request["design"] = design.to_dict()
     out.mkdir(parents=True, exist_ok=True)
     request_file = out / "request.json"
     if request_file.exists():
@@ -280,7 +291,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="mcap chunk compression of the bags (default zstd)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--design",
+        type=Path,
+        help="YAML file of the plant's build (PlantDesign fields; default: the twin's design)",
+    )
     args = parser.parse_args(argv)
+    try:
+        design = PlantDesign.load(args.design) if args.design is not None else None
+    except (OSError, ValueError) as exc:
+        cli.fail("propanom-generate", exc)
+        return cli.BAD_INPUT
     pool = parallel.TaskPool(workers=args.workers, scheduler=args.scheduler)
     try:
         with pool:
@@ -295,6 +316,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 progress=not args.quiet,
                 pool=pool,
                 compression=args.compression,
+                design=design,
             )
     except cli.INPUT_ERRORS as exc:
         cli.fail("propanom-generate", exc)

@@ -52,6 +52,13 @@ class SimNode(Node):
         self.trial_id = p.declare(
             self, "trial_id", "", p.str_param("id of the first trial; empty: sim-<class>-<seed>")
         )
+        design_file = p.declare(
+            self, "design_file", "", p.str_param("YAML file of the plant's build ('': the twin's)")
+        )
+        from propanom_sim.twin.design import PlantDesign
+
+        #: The build of the plant the trials run on (None: the twin's design numbers).
+        self.design = PlantDesign.load(design_file) if design_file else None
         self.trials = p.declare(
             self, "trials", 1, p.int_param("trials to run back to back", 1, 10**6)
         )
@@ -147,7 +154,7 @@ class SimNode(Node):
         base = self.trial_id or f"sim-{self.anomaly_class:02d}-{self.seed}"
         trial_id = base if self.trials == 1 else f"{base}-{k:04d}"
         try:
-            settings = sample_settings(class_id=self.anomaly_class, seed=seed)
+            settings = sample_settings(class_id=self.anomaly_class, seed=seed, design=self.design)
             trial = simulate(settings)
         except ValueError as exc:
             self.diagnostics.update(rosnode.ERROR, f"cannot simulate trial {trial_id}: {exc}")

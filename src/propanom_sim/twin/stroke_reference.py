@@ -159,10 +159,10 @@ def fit_stroke_reference(
     (:func:`stroke_durations`): per stage with at least :data:`MIN_STROKES` strokes, the mean
     over the runs of each run's median (a valve's scatter is mostly from run to run, so runs
     weigh alike), and a band of the largest deviation of a stroke from it times
-    1 + :data:`BAND_MARGIN`, at least :data:`BAND_SIGMAS` robust sigmas (1.4826 MAD) and
-    :data:`BAND_FLOOR_S`; the prior's entry for a stage measured less often (an LRV unlock
-    delay happens only when the tank stands above its crack at unlock), its time scaled by
-    the valve's measured travel."""
+    1 + :data:`BAND_MARGIN`, at least :data:`BAND_SIGMAS` robust sigmas (1.4826 MAD), the
+    prior's band scaled to the measured stage and :data:`BAND_FLOOR_S`; the prior's entry
+    for a stage measured less often (an LRV unlock delay happens only when the tank stands
+    above its crack at unlock), its time scaled by the valve's measured travel."""
     nominal = np.array(prior.nominal_s)
     band = np.array(prior.band_s)
     count = np.zeros(nominal.shape, dtype=np.int64)
@@ -179,7 +179,11 @@ def fit_stroke_reference(
             sigma = 1.4826 * float(np.median(dev))
             nominal[v, j] = centre
             widest = float(dev.max()) * (1.0 + BAND_MARGIN)
-            band[v, j] = max(widest, BAND_SIGMAS * sigma, BAND_FLOOR_S)
+            # A few runs say little of the run-to-run scatter (8 runs of one vehicle spread
+            # over a quarter of it, and a fresh run fell outside them): the prior's band,
+            # scaled to the measured stroke, is the least.
+            scaled = prior.band_s[v][j] * centre / max(prior.nominal_s[v][j], 1e-9)
+            band[v, j] = max(widest, BAND_SIGMAS * sigma, scaled, BAND_FLOOR_S)
     # Stages not measured often enough: the prior, scaled by the valve's measured travel.
     i_open, i_close = STAGES.index("open_travel"), STAGES.index("close_travel")
     for v in range(nominal.shape[0]):

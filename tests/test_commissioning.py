@@ -1,0 +1,179 @@
+"""A vehicle that is not the twin: the plant's design as a value, stroke scatter, the stroke
+reference, the monitor's build-difference check and commissioning's refusals (issue 20)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from propanom_classify import commissioning
+from propanom_classify.commissioning import CommissioningError, VehicleRun, commission
+from propanom_classify.monitor import ALL_INPUTS, ReferenceMismatch, mismatch_lines
+from propanom_sim import TrialSettings, catalog, sample_settings, simulate
+from propanom_sim.twin import plant_design as pd
+from propanom_sim.twin.design import DEFAULT_DESIGN, PlantDesign, run_stroke_times
+from propanom_sim.twin.instruments import ValveTelemetry
+from propanom_sim.twin.stroke_reference import (
+    BAND_FLOOR_S,
+    StrokeReference,
+    fit_stroke_reference,
+    identified_design,
+    stroke_durations,
+)
+from propanom_sim.twin.valve_features import trial_valve_features
+
+VEHICLE = DEFAULT_DESIGN.perturbed(4711)
+_TIMING = [i for i, n in enumerate(catalog.VALVE_FEATURES) if n.endswith("_excess")]
+
+
+@pytest.fixture(scope="module")
+def vehicle_nominal():
+    """Eight nominal runs of a second build (strokes +-15 %)."""
+    return [simulate(sample_settings(0, 900 + i, design=VEHICLE)) for i in range(8)]
+
+
+def test_the_default_design_is_the_design_numbers_and_is_not_recorded():
+    d = PlantDesign()
+    assert d.valve_open_time_s == pd.VALVE_OPEN_TIME_S
+    assert d.valve_cda_m2 == pd.VALVE_CDA_M2
+    assert d.tank_external_ua_w_k == pd.TANK_EXTERNAL_UA_W_K
+    assert d.is_default
+    assert "design" not in sample_settings(3, 1).to_dict()
+
+
+def test_a_design_round_trips_through_settings_and_yaml(tmp_path):
+    s = sample_settings(14, 2, design=VEHICLE)
+    back = TrialSettings.from_dict(s.to_dict())
+    assert back == s and back.design == VEHICLE and not VEHICLE.is_default
+    path = VEHICLE.save(tmp_path / "vehicle.yaml")
+    assert PlantDesign.load(path) == VEHICLE
+    (tmp_path / "part.yaml").write_text("valve_open_time_s: [0.06, 0.05, 0.05, 0.05, 0.25]\n")
+    part = PlantDesign.load(tmp_path / "part.yaml")
+    assert part.valve_open_time_s[0] == 0.06 and part.valve_cda_m2 == pd.VALVE_CDA_M2
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"valve_open_time_s": (0.05,) * 4}, "valve_open_time_s must be 5"),
+        ({"valve_cda_m2": (1e-5, 1e-5, -1.0, 1e-5, 1e-3)}, "valve_cda_m2 must be positive"),
+        ({"sensor_gain": (2.0,) * 7}, "sensor_gain must be within"),
+        ({"valve_stroke_run_sd": 0.5}, "valve_stroke_run_sd must be at most"),
+        ({"tank_external_ua_w_k": float("nan")}, "tank_external_ua_w_k must be a finite"),
+    ],
+)
+def test_a_bad_design_is_refused_naming_the_field(changes, message):
+    with pytest.raises(ValueError, match=message):
+        dataclasses.replace(DEFAULT_DESIGN, **changes)
+
+
+def test_an_unknown_design_field_is_refused(tmp_path):
+    (tmp_path / "bad.yaml").write_text("valve_stroke_time: 0.05\n")
+    with pytest.raises(ValueError, match="unknown plant design field"):
+        PlantDesign.load(tmp_path / "bad.yaml")
+
+
+def test_strokes_scatter_from_run_to_run_around_the_unit():
+    t_open = np.array([run_stroke_times(VEHICLE, s)[0] for s in range(200)])
+    unit = np.asarray(VEHICLE.valve_open_time_s)
+    rel = t_open / unit - 1.0
+    assert np.abs(rel).max() <= 3 * VEHICLE.valve_stroke_run_sd + 1e-12
+    assert 0.015 < rel.std() < 0.025
+    still = dataclasses.replace(VEHICLE, valve_stroke_run_sd=0.0)
+    assert np.array_equal(run_stroke_times(still, 5)[0], unit)
+
+
+def test_a_trial_runs_its_design():
+    s = sample_settings(0, 11, design=VEHICLE)
+    lrv = [st for st in simulate(s).strokes if st[1] == "LRV" and st[3] > st[2]]
+    expected = run_stroke_times(VEHICLE, 11)[0][catalog.VALVES.index("LRV")]
+    assert lrv and all(abs(st[4] - expected) < 1e-6 for st in lrv if st[3] - st[2] > 0.99)
+    twin = simulate(sample_settings(0, 11))
+    gain = np.asarray(VEHICLE.sensor_gain)
+    off = np.asarray(VEHICLE.sensor_offset)
+    trial = simulate(s, noise=False)
+    np.testing.assert_allclose(trial.sensors, trial.sensors_true * gain + off)
+    assert not np.allclose(trial.sensors_true, twin.sensors_true)
+
+
+def test_the_design_prior_without_scatter_is_the_old_deadband():
+    still = dataclasses.replace(DEFAULT_DESIGN, valve_stroke_run_sd=0.0)
+    assert np.all(np.asarray(StrokeReference.from_design(still).band_s) == BAND_FLOOR_S)
+
+
+def test_the_stroke_reference_identifies_a_vehicle_from_its_limit_switches(vehicle_nominal):
+    runs = [(ValveTelemetry.from_trial(t), t.sensors) for t in vehicle_nominal]
+    ref = fit_stroke_reference(stroke_durations(runs))
+    design = identified_design(ref)
+    for name in ("valve_open_time_s", "valve_close_time_s"):
+        got, want = np.asarray(getattr(design, name)), np.asarray(getattr(VEHICLE, name))
+        assert np.all(np.abs(got / want - 1.0) < 0.02), (name, got / want - 1.0)
+    # Against the vehicle's own reference a nominal run shows no stroke excess; against the
+    # twin's prior it does.
+    fresh = simulate(sample_settings(0, 999, design=VEHICLE))
+    assert np.all(trial_valve_features(fresh, ref)[:, _TIMING] == 0.0)
+    assert np.any(trial_valve_features(fresh)[:, _TIMING] != 0.0)
+    assert StrokeReference.from_dict(ref.to_dict()) == ref
+
+
+def _inputs(trial, reference=None) -> np.ndarray:
+    return np.concatenate([trial.sensors, trial_valve_features(trial, reference)], axis=1)
+
+
+def test_a_build_difference_is_set_aside_and_said_a_failure_is_not(vehicle_nominal):
+    ref = StrokeReference.from_design(DEFAULT_DESIGN)
+    mismatch = ReferenceMismatch(ref)
+    x = _inputs(vehicle_nominal[0])
+    assert np.any(x[:, len(catalog.CHANNELS) :][:, _TIMING] != 0)
+    masked = np.stack([mismatch.push(row) for row in x])
+    assert np.all(masked[:, len(catalog.CHANNELS) :][:, _TIMING] == 0)
+    lines = mismatch_lines(mismatch.found, ref)
+    assert lines and all("commission it on this vehicle's nominal runs" in line for line in lines)
+    assert any(line.split()[0] in catalog.VALVES for line in lines)
+    # A slow opening on the twin (class 14: SOV-PT slow opening, >= 25 ms) stays visible.
+    slow = simulate(sample_settings(14, 3))
+    x = _inputs(slow)
+    mismatch = ReferenceMismatch(ref)
+    masked = np.stack([mismatch.push(row) for row in x])
+    np.testing.assert_array_equal(masked, x)
+    assert mismatch.found == []
+
+
+def test_commissioning_refuses_bad_input(vehicle_nominal, tmp_path):
+    with pytest.raises(CommissioningError, match="5 to 30 nominal runs, got 3"):
+        commission(vehicle_nominal[:3], monitor=_NoMonitor())
+    fault = simulate(sample_settings(5, 3, design=VEHICLE))
+    with pytest.raises(CommissioningError, match="has a fault in it"):
+        commission([*vehicle_nominal, fault], monitor=_NoMonitor())
+    pair = ("run", np.zeros((catalog.N_SAMPLES, len(ALL_INPUTS))))
+    with pytest.raises(CommissioningError, match="no limit-switch telemetry"):
+        commission([*vehicle_nominal, pair], monitor=_NoMonitor())
+    with pytest.raises(CommissioningError, match="runs given twice"):
+        commission([*vehicle_nominal, vehicle_nominal[0]], monitor=_NoMonitor())
+    partial = tmp_path / "map.yaml"
+    partial.write_text("channels:\n  tower_pressure: {topic: /p, field: data}\n")
+    with pytest.raises(CommissioningError, match="leaves out tower_temperature"):
+        commission(vehicle_nominal, monitor=_NoMonitor(), channel_map=partial)
+    # A run whose valve was slow (a fault its truth does not show) is named.
+    slow = simulate(sample_settings(14, 4, design=VEHICLE))  # SOV-PT slow opening
+    runs = commissioning.vehicle_runs(vehicle_nominal)
+    runs.append(VehicleRun("slow-run", slow.sensors, ValveTelemetry.from_trial(slow)))
+    with pytest.raises(CommissioningError, match="run slow-run: SOV-PT"):
+        commission(runs, monitor=_NoMonitor())
+
+
+def test_the_command_says_one_line_and_overwrites_nothing(tmp_path, capsys):
+    card = tmp_path / "card.json"
+    card.write_text("{}")
+    assert commissioning.main([str(tmp_path / "no-bag"), "--out", str(card)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "exists" in err[0]
+    assert card.read_text() == "{}"
+
+
+class _NoMonitor:
+    """A monitor that is never reached: commissioning refuses the runs before using it."""
+
+    commissioning_runs = None
