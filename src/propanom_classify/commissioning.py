@@ -8,10 +8,10 @@ of its nominal runs and re-bases every part of ``monitor`` that depends on it:
 1. **Stroke reference** (:func:`~propanom_sim.twin.stroke_reference.fit_stroke_reference`)
    from the runs' limit switches: per valve and stage the median time and a band that holds
    every measured stroke. The vehicle's stroke times follow from it.
-2. **Flow areas and heat transfer** by fitting the twin to the runs' recorded pressures and
-   temperatures (``scipy.optimize.least_squares`` on their logs, runs whose TrialInfo gives
-   the operating conditions), the transducers' gain and offset by linear regression of each
-   channel on the twin inside every step. :attr:`Monitor.design` is the result.
+2. **Flow areas and transducer offsets** by running the twin on the runs' own operating
+   conditions (runs whose TrialInfo records them) until each valve stands open as long as
+   on the vehicle, then the mean of each channel's reading minus the twin's
+   (:func:`_fit_plant`). :attr:`Monitor.design` is the result.
 3. **Everything fitted on a nominal family**, refitted on twin runs of the identified design
    (the card's detector seeds and calibration seeds): the detector, the LRV shift and
    isolated-volume slope limits, the alarm thresholds (the study's budgets), the classifier's
@@ -38,6 +38,7 @@ import numpy as np
 
 from propanom_classify.monitor import ALL_INPUTS, Monitor, cache_dir, classifier_score, run_inputs
 from propanom_sim import catalog
+from propanom_sim.catalog import ValveEvent
 from propanom_sim.twin.design import DEFAULT_DESIGN, PlantDesign
 from propanom_sim.twin.instruments import ValveTelemetry
 from propanom_sim.twin.settings import TrialSettings
@@ -49,13 +50,11 @@ from propanom_sim.twin.stroke_reference import (
 )
 
 MIN_RUNS, MAX_RUNS = 5, 30
-#: Runs the twin is fitted to (flow areas, heat transfer); more add time, not accuracy.
-FIT_RUNS = 6
-#: Every this many samples in the twin fit's residuals.
-FIT_STRIDE = 3
-#: Channels the twin fit compares: every channel but the LO2 level (the loading schedule
-#: sets it; no flow area or heat transfer moves it).
-FIT_CHANNELS = tuple(c for c in catalog.CHANNELS if c != "lox_level")
+#: Runs the twin is fitted to (flow areas, offsets): the first ones with recorded conditions.
+FIT_RUNS = 10
+#: Rounds of the flow-area fit (on 10 runs of a vehicle the last moved areas by < 0.1 %).
+FIT_ROUNDS = 6
+_LRV = catalog.VALVES.index("LRV")
 #: A commissioning stroke this far beyond the family's median, in robust sigmas (and at
 #: least FAULT_MIN_S), is a faulty stroke: the run is refused.
 FAULT_SIGMAS = 12.0
@@ -217,74 +216,76 @@ def _stage_outliers(runs: Sequence[VehicleRun]) -> None:
     assert STAGES
 
 
-def _fit_plant(runs: Sequence[VehicleRun], base: PlantDesign) -> tuple[PlantDesign, dict]:
-    """``base`` with flow areas and heat transfer fitted to the runs' sensors, and the
-    transducers' gain and offset; ``base`` unchanged where no run has its conditions."""
-    from scipy.optimize import least_squares
+def open_times(telemetry: ValveTelemetry) -> np.ndarray:
+    """(5,) total time (s) each valve stood open in a run, from its instruments: command open
+    to command close for the SOVs, seat switch break to make for the LRV (self-actuated)."""
+    total = np.zeros(len(catalog.VALVES))
+    start: dict[int, float] = {}
+    for t, v, k in zip(
+        telemetry.event_time, telemetry.event_valve, telemetry.event_kind, strict=True
+    ):
+        v, k = int(v), int(k)
+        opens, closes = (
+            (ValveEvent.CLOSED_SWITCH_BREAK, ValveEvent.CLOSED_SWITCH_MAKE)
+            if v == _LRV
+            else (ValveEvent.COMMAND_OPEN, ValveEvent.COMMAND_CLOSE)
+        )
+        if k == opens:
+            start[v] = float(t)
+        elif k == closes and v in start:
+            total[v] += float(t) - start.pop(v)
+    return total
 
-    from propanom_sim.twin.plant_design import SENSOR_NOISE_SIGMA
+
+def _fit_plant(runs: Sequence[VehicleRun], base: PlantDesign) -> tuple[PlantDesign, dict]:
+    """``base`` with the flow areas and the transducer offsets of the runs' vehicle; ``base``
+    unchanged where no run records its operating conditions.
+
+    Flow areas: the bang-bang controller holds each volume in its band, so how long a valve
+    stands open over a run is the time its flow takes to refill the band (inversely as its
+    area, for the same conditions). The twin is run on the runs' own conditions and each
+    valve's area scaled by twin / vehicle open time until they agree (:data:`FIT_ROUNDS`).
+    SOV-PT1 and SOV-PT2 always open together: only their sum shows, and it is split as in
+    ``base``. Offsets: the mean of each channel's reading minus the twin's. Heat transfer
+    is not identified (a least-squares fit on the temperatures missed the Tower's by 3x:
+    docs/commissioning.md) and stays ``base``'s.
+    """
     from propanom_sim.twin.simulate import simulate
 
     known = [r for r in runs if r.settings is not None][:FIT_RUNS]
     if not known:
         return base, {"fitted_runs": 0}
-    cols = [catalog.CHANNELS.index(c) for c in FIT_CHANNELS]
-    sigma = np.asarray(SENSOR_NOISE_SIGMA)
+    t0 = time.time()
+    measured = sum(open_times(r.telemetry) for r in known)
+    cda = np.asarray(base.valve_cda_m2, dtype=np.float64)
+    pt = [catalog.VALVES.index("SOV-PT1"), catalog.VALVES.index("SOV-PT2")]
     plain = replace(
         base, sensor_gain=DEFAULT_DESIGN.sensor_gain, sensor_offset=DEFAULT_DESIGN.sensor_offset
     )
-    x0 = np.log(np.r_[plain.valve_cda_m2, [getattr(plain, n) for n in _HEAT]])
-    recorded = np.stack([r.sensors for r in known])[:, ::FIT_STRIDE]
+    for _ in range(FIT_ROUNDS):
+        design = replace(plain, valve_cda_m2=tuple(float(a) for a in cda))
+        twins = [simulate(replace(r.settings, design=design), noise=False) for r in known]
+        twin = sum(open_times(ValveTelemetry.from_trial(t)) for t in twins)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(measured > 0, twin / measured, 1.0)
+        ratio[pt] = twin[pt].sum() / measured[pt].sum() if measured[pt].sum() > 0 else 1.0
+        cda = cda * ratio
+    design = replace(plain, valve_cda_m2=tuple(float(a) for a in cda))
+    sim = np.stack(
+        [simulate(replace(r.settings, design=design), noise=False).sensors for r in known]
+    )
+    recorded = np.stack([r.sensors for r in known])
     good = np.isfinite(recorded)
-
-    def design_of(theta: np.ndarray) -> PlantDesign:
-        v = np.exp(theta)
-        return replace(plain, valve_cda_m2=tuple(v[:5]), **dict(zip(_HEAT, v[5:], strict=True)))
-
-    def twin(theta: np.ndarray) -> np.ndarray:
-        d = design_of(theta)
-        return np.stack(
-            [simulate(replace(r.settings, design=d), noise=False).sensors for r in known]
-        )[:, ::FIT_STRIDE]
-
-    def calibration(sim: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        # Offsets only: a 0.1 % gain and an offset cannot be told apart on channels that
-        # stay near one level (a joint fit traded 1 % of gain for 0.3 MPa of offset).
-        offset = np.array(
-            [np.mean((recorded[..., c] - sim[..., c])[good[..., c]]) for c in range(sim.shape[-1])]
-        )
-        return np.ones(sim.shape[-1]), offset
-
-    def residuals(theta: np.ndarray) -> np.ndarray:
-        sim = twin(theta)
-        gain, offset = calibration(sim)
-        r = (recorded - (sim * gain + offset)) / sigma
-        return np.where(good, r, 0.0)[..., cols].ravel()
-
-    t0 = time.time()
-    fit = least_squares(residuals, x0, diff_step=0.01, x_scale=1.0, max_nfev=60)
-    _gain, offset = calibration(twin(fit.x))
-    # Adopted: the transducer offsets. Reported, not adopted: the flow areas and heat
-    # transfer (event timing of the bang-bang refills dominates the residuals; SOV-PT1 and
-    # SOV-PT2 open together, so only their sum shows: docs/commissioning.md).
-    fitted = replace(base, sensor_offset=tuple(float(o) for o in offset))
+    offset = tuple(
+        float(np.mean((recorded[..., c] - sim[..., c])[good[..., c]]))
+        for c in range(len(catalog.CHANNELS))
+    )
     info = {
         "fitted_runs": len(known),
-        "valve_cda_m2": design_of(fit.x).valve_cda_m2,
-        **{n: getattr(design_of(fit.x), n) for n in _HEAT},
-        "evaluations": int(fit.nfev),
-        "rms_noise_sigmas": float(np.sqrt(np.mean(fit.fun**2))),
+        "last_round_change": float(np.abs(ratio - 1.0).max()),
         "seconds": round(time.time() - t0, 1),
     }
-    return fitted, info
-
-
-_HEAT = (
-    "tower_external_ua_w_k",
-    "bottle_external_ua_w_k",
-    "tank_external_ua_w_k",
-    "tank_wall_to_liquid_ua_w_k",
-)
+    return replace(design, sensor_offset=offset, sensor_gain=base.sensor_gain), info
 
 
 def identify(runs: Sequence[VehicleRun]) -> tuple[PlantDesign, StrokeReference, dict]:
