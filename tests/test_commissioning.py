@@ -177,3 +177,69 @@ class _NoMonitor:
     """A monitor that is never reached: commissioning refuses the runs before using it."""
 
     commissioning_runs = None
+
+
+# ---------------------------------------------------------------------- end to end
+@pytest.fixture
+def small_monitor(small_card):
+    from propanom_classify.monitor import load_monitor
+
+    return load_monitor(small_card, say=lambda _: None)
+
+
+def _quiet(_text: str) -> None:
+    pass
+
+
+def test_an_uncommissioned_monitor_says_so_and_names_no_valve_class(small_monitor):
+    from propanom_classify.monitor import run_inputs
+
+    trial = simulate(sample_settings(0, 921, design=VEHICLE))
+    (a,) = small_monitor.assess([trial])
+    assert a.vehicle_warnings, "the build difference is said"
+    assert not (a.state > 0).any(), "no valve class on a nominal run of another build"
+    live = small_monitor.live()
+    _, x = run_inputs(trial)
+    for k in range(600):
+        state, *_ = live.push(k, x[k])
+        assert state == a.state[k]
+    said = live.vehicle_warnings
+    assert said and set(said) <= set(a.vehicle_warnings)
+
+
+def test_commissioning_identifies_the_vehicle_saves_loads_and_adds_runs(
+    small_monitor, vehicle_nominal, tmp_path
+):
+    from propanom_classify.commissioning import save_card
+    from propanom_classify.monitor import load_monitor
+
+    runs = vehicle_nominal[:5]
+    card = commission(runs, small_monitor, calib_trials=20, say=_quiet)
+    for name in ("valve_open_time_s", "valve_close_time_s", "valve_cda_m2"):
+        got, want = np.asarray(getattr(card.design, name)), np.asarray(getattr(VEHICLE, name))
+        if name == "valve_cda_m2":  # SOV-PT1 and SOV-PT2 open together: their sum shows
+            got, want = (
+                np.r_[got[:2], got[2] + got[3], got[4]],
+                np.r_[want[:2], want[2] + want[3], want[4]],
+            )
+        assert np.all(np.abs(got / want - 1.0) < 0.05), (name, got / want - 1.0)
+    assert card.card["design"] == card.design.to_dict()
+    (a,) = card.assess([simulate(sample_settings(0, 931, design=VEHICLE))])
+    assert a.vehicle_warnings == []
+    path = save_card(card, tmp_path / "vehicle.json")
+    with pytest.raises(CommissioningError, match="exists"):
+        save_card(card, path)
+    loaded = load_monitor(path, say=_quiet)
+    assert loaded.design == card.design and loaded.stroke_reference == card.stroke_reference
+    assert [r.trial_id for r in loaded.commissioning_runs] == [
+        r.trial_id for r in card.commissioning_runs
+    ]
+    trial = simulate(sample_settings(14, 932, design=VEHICLE))
+    np.testing.assert_array_equal(loaded.assess([trial])[0].state, card.assess([trial])[0].state)
+    # Two runs added later give the card commissioning on all seven at once gives.
+    more = commission(vehicle_nominal[5:7], loaded, calib_trials=20, say=_quiet)
+    at_once = commission(vehicle_nominal[:7], small_monitor, calib_trials=20, say=_quiet)
+    for key in ("design", "stroke_reference", "alarm", "classifier_alarm", "shift_bounds"):
+        assert more.card[key] == at_once.card[key], key
+    with pytest.raises(CommissioningError, match="commissioned on already"):
+        commission(vehicle_nominal[:1], loaded, calib_trials=20, say=_quiet)

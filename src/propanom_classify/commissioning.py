@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from propanom_classify.errors import CommissioningError
 from propanom_classify.monitor import ALL_INPUTS, Monitor, cache_dir, classifier_score, run_inputs
 from propanom_sim import catalog
 from propanom_sim.catalog import ValveEvent
@@ -61,10 +62,6 @@ FAULT_SIGMAS = 12.0
 FAULT_MIN_S = 0.02
 #: The calibration runs' seeds (as the study's calibration set: 400 nominal runs).
 CALIB_TRIALS, CALIB_SEED = 400, 4242
-
-
-class CommissioningError(ValueError):
-    """Runs a monitor cannot be commissioned on (the message names what is wrong)."""
 
 
 @dataclass(frozen=True)
@@ -302,10 +299,14 @@ def commission(
     monitor: Monitor | None = None,
     *,
     channel_map: str | os.PathLike | None = None,
+    calib_trials: int = CALIB_TRIALS,
     say=print,
 ) -> Monitor:
     """``monitor`` (default: the shipped one) commissioned on the vehicle's nominal ``runs``
-    (5 to 30 in all: Trials or bags; with a commissioned ``monitor``, its runs and these)."""
+    (5 to 30 in all: Trials or bags; with a commissioned ``monitor``, its runs and these).
+
+    ``calib_trials``: the twin runs of the identified design the alarm thresholds are
+    calibrated on (the study's 400 by default; fewer only for tests)."""
     from propanom_classify.monitor import load_monitor
 
     base = monitor if monitor is not None else load_monitor(say=say)
@@ -330,7 +331,7 @@ def commission(
     t0 = time.time()
     design, reference, fit_info = identify(all_runs)
     say(f"identified the vehicle on {len(all_runs)} runs in {time.time() - t0:.0f} s")
-    out = rebase(base, design, reference, say=say)
+    out = rebase(base, design, reference, calib_trials=calib_trials, say=say)
     out.commissioning_runs = all_runs
     out.card["commissioning"] = {
         "runs": [r.trial_id for r in all_runs],
@@ -340,7 +341,14 @@ def commission(
     return out
 
 
-def rebase(base: Monitor, design: PlantDesign, reference: StrokeReference, *, say=print) -> Monitor:
+def rebase(
+    base: Monitor,
+    design: PlantDesign,
+    reference: StrokeReference,
+    *,
+    calib_trials: int = CALIB_TRIALS,
+    say=print,
+) -> Monitor:
     """``base`` with every vehicle-dependent part refitted on twin runs of ``design``, the
     valve features measured against ``reference``."""
     from propanom_classify.studies import study
@@ -363,7 +371,7 @@ def rebase(base: Monitor, design: PlantDesign, reference: StrokeReference, *, sa
     _cache_detector(detector, recipe)
     features = x_nom[..., len(catalog.CHANNELS) :]
     shift_bounds, slope_bounds = fit_shift_bounds(features), fit_slope_bounds(features)
-    calib_seeds = [s for _, _, s in class_plan(CALIB_TRIALS, CALIB_SEED, classes=[0])]
+    calib_seeds = [s for _, _, s in class_plan(calib_trials, CALIB_SEED, classes=[0])]
     say(f"simulating {len(calib_seeds)} calibration runs ({time.time() - t0:.0f} s so far)")
     x_cal = _twin_inputs(calib_seeds, design, reference)
     probe = base.replace(

@@ -23,3 +23,7 @@ class DeviceError(ValueError):
 
 class MonitorCardError(ValueError):
     """A monitor card that is missing or is not a card."""
+
+
+class CommissioningError(ValueError):
+    """Runs a monitor cannot be commissioned on, or a card it will not overwrite; says which."""
