@@ -26,7 +26,6 @@ and gives the card commissioning on all at once would.
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from collections.abc import Sequence
@@ -516,23 +515,16 @@ def load_runs(path: str | os.PathLike[str]) -> list[VehicleRun]:
         ]
 
 
-def stroke_report(reference: StrokeReference, design: PlantDesign) -> list[str]:
-    """Lines naming each valve whose measured strokes are off ``design``'s by more than the
-    band allows (what an uncommissioned monitor says on a vehicle that is not its twin)."""
-    t_open, t_close = reference.stroke_times()
-    out = []
-    for v, name in enumerate(catalog.VALVES):
-        for kind, measured, ref in (
-            ("opens", t_open[v], design.valve_open_time_s[v]),
-            ("closes", t_close[v], design.valve_close_time_s[v]),
-        ):
-            if not math.isfinite(measured) or abs(measured - ref) <= 0.04 * ref:
-                continue
-            out.append(
-                f"{name} {kind} in {1e3 * measured:.0f} ms, the monitor's reference is "
-                f"{1e3 * ref:.0f} ms"
-            )
-    return out
+def twin_family_reference(card: str | os.PathLike[str]) -> StrokeReference:
+    """The stroke reference of a card's own nominal family: its detector's seeds on the twin."""
+    from propanom_sim.twin.settings import nominal_settings
+    from propanom_sim.twin.simulate import simulate
+
+    c = json.loads(Path(card).read_text())
+    design = PlantDesign.from_dict(c["design"]) if "design" in c else DEFAULT_DESIGN
+    trials = (simulate(nominal_settings(int(s), design)) for s in c["detector"]["nominal_seeds"])
+    durations = stroke_durations((ValveTelemetry.from_trial(t), t.sensors) for t in trials)
+    return fit_stroke_reference(durations, StrokeReference.from_design(design))
 
 
 # ---------------------------------------------------------------------- the command
@@ -543,13 +535,19 @@ def build_parser():
         prog="propanom-commission",
         description="Commission the monitor on a vehicle's nominal runs (bags), writing a card.",
     )
-    p.add_argument("bags", nargs="+", help="bag folders of the vehicle's nominal runs")
-    p.add_argument("--out", required=True, help="the commissioned card to write (CARD.json)")
+    p.add_argument("bags", nargs="*", help="bag folders of the vehicle's nominal runs")
+    p.add_argument("--out", help="the commissioned card to write (CARD.json)")
     p.add_argument("--map", dest="channel_map", help="channel map of bags of other types")
     p.add_argument(
         "--monitor",
         default=None,
         help="the card to commission (default: the shipped one; a commissioned card adds runs)",
+    )
+    p.add_argument(
+        "--twin-family",
+        metavar="CARD",
+        help="instead: fit CARD's stroke reference on its own nominal twin runs (the detector's "
+        "seeds) and write it into CARD (how the shipped card's was made)",
     )
     return p
 
@@ -562,8 +560,21 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(args) -> int:
+    from propanom_classify._cli import UsageError
     from propanom_classify.monitor import load_monitor
 
+    if args.twin_family:
+        path = Path(args.twin_family)
+        reference = twin_family_reference(path)
+        card = json.loads(path.read_text())
+        card["stroke_reference"] = reference.to_dict()
+        card["stroke_reference_made_by"] = f"propanom-commission --twin-family {path}"
+        path.write_text(json.dumps(card, indent=1) + "\n")
+        n = len(card["detector"]["nominal_seeds"])
+        print(f"wrote the stroke reference of {n} twin runs into {path}")
+        return 0
+    if not args.bags or not args.out:
+        raise UsageError("give the vehicle's bags and --out CARD (or --twin-family CARD)")
     out = Path(args.out)
     if out.exists():
         raise CommissioningError(f"{out} exists: commissioning writes a new card, never over one")
@@ -575,3 +586,7 @@ def _main(args) -> int:
         print(f"{name}: opens in {1e3 * t_open[v]:.1f} ms, closes in {1e3 * t_close[v]:.1f} ms")
     print(f"wrote {out} ({monitor.card['commissioning']['seconds']:.0f} s)")
     return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

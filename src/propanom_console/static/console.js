@@ -220,6 +220,12 @@ function runbar(status) {
     const rtf = status.real_time_factor;
     document.getElementById("rtf").textContent =
       rtf !== null && rtf !== undefined ? rtf.toFixed(rtf >= 10 ? 0 : 2) + "x" : "—";
+    // The monitor node's "vehicle" value: strokes off its reference (not the twin it was built
+    // on), said in the banner until the monitor is commissioned on this vehicle.
+    const vehicle = (status.health || []).map((h) => (h.values || {}).vehicle).find((v) => v);
+    const vel = document.getElementById("vehicle");
+    vel.hidden = !vehicle;
+    vel.textContent = vehicle ? "NOT THE MONITOR'S VEHICLE: " + vehicle : "";
     const box = document.getElementById("health");
     const key = JSON.stringify((status.health || []).map((h) => [h.name, h.level, h.age_s > 5, h.message]));
     if (box.dataset.key === key) return;
