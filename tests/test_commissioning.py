@@ -243,3 +243,18 @@ def test_commissioning_identifies_the_vehicle_saves_loads_and_adds_runs(
         assert more.card[key] == at_once.card[key], key
     with pytest.raises(CommissioningError, match="commissioned on already"):
         commission(vehicle_nominal[:1], loaded, calib_trials=20, say=_quiet)
+
+
+def test_bags_record_the_design_and_commissioning_reads_them_back(tmp_path):
+    from propanom_sim.batch import generate
+
+    generate.generate(
+        tmp_path / "set", 5, seed=3, classes=[0], shard_size=5, progress=False, design=VEHICLE
+    )
+    (bag,) = {p.parent for p in (tmp_path / "set").rglob("*.mcap")}
+    runs = commissioning.vehicle_runs([bag])
+    assert len(runs) == 5
+    assert all(r.settings is not None and r.settings.design == VEHICLE for r in runs)
+    again = simulate(runs[0].settings)
+    np.testing.assert_allclose(runs[0].sensors, again.sensors, rtol=1e-6)
+    assert runs[0].telemetry.event_time.size > 0

@@ -165,16 +165,18 @@ def _settings_of(run) -> TrialSettings | None:
     if run.info is None or not run.info.settings:
         return None
     flat: dict[str, Any] = {}
+    ints = ("seed", "class_id", "noise_seed")
     for s in run.info.settings:
-        flat[s.key] = s.value if s.value == s.value else (s.text or None)
+        if s.key in ints:  # 63-bit seeds: their text, not the float value
+            flat[s.key] = int(s.text)
+        else:
+            flat[s.key] = s.value if s.value == s.value else (s.text or None)
     data: dict[str, Any] = {}
     design: dict[str, Any] = {}
     for key, value in flat.items():
         if key.startswith("design."):
             name = key.removeprefix("design.")
             design[name] = json.loads(value) if isinstance(value, str) else value
-        elif key in ("seed", "class_id", "noise_seed"):
-            data[key] = int(value)
         else:
             data[key] = value
     if design:
