@@ -362,8 +362,18 @@ def _digest(tr) -> str:
     reason="digests recorded with numba 0.68.1, numpy 2.4.6 on x86_64",
 )
 def test_trained_classes_bit_identical_to_before():
+    """With the valves' run-to-run stroke scatter off (issue 20 turned it on, which moves every
+    stroke on purpose), every trained class is the bytes it was."""
+    import dataclasses
+
+    from propanom_sim.twin.design import DEFAULT_DESIGN
+
+    still = dataclasses.replace(DEFAULT_DESIGN, valve_stroke_run_sd=0.0)
     for seed, text in HEAD_DIGESTS.items():
-        got = [_digest(simulate(sample_settings(c, seed))) for c in range(catalog.N_CLASSES)]
+        got = [
+            _digest(simulate(sample_settings(c, seed, design=still)))
+            for c in range(catalog.N_CLASSES)
+        ]
         assert got == text.split(), seed
 
 
