@@ -12,7 +12,7 @@ import pytest
 
 from propanom_sim import catalog, sample_settings, simulate
 from propanom_sim.catalog import Component, FailureMode
-from propanom_sim.twin import plant_design as pd
+from propanom_sim.twin.design import run_stroke_times
 from propanom_sim.twin.simulate import SENSOR_NOISE_SIGMA
 
 SEEDS = (3, 11)
@@ -118,7 +118,8 @@ def _check_fault_in_valves(tr) -> None:
         assert (flow[closed & ~win] == 0.0).all(), "leak outside the window"
     elif mode in (FailureMode.SLOW_OPENING, FailureMode.SLOW_CLOSING):
         opening = mode is FailureMode.SLOW_OPENING
-        base = (pd.VALVE_OPEN_TIME_S if opening else pd.VALVE_CLOSE_TIME_S)[v]
+        # This run's stroke times: the unit's, scattered for the run (issue 20).
+        base = run_stroke_times(s.design, s.seed)[0 if opening else 1][v]
         delay = s.slow_opening_delay_s if opening else s.slow_closing_delay_s
         strokes = [
             (t, x0, x1, dur)
