@@ -190,7 +190,6 @@ def _settings_of(run) -> TrialSettings | None:
 # ---------------------------------------------------------------------- identification
 def _stage_outliers(runs: Sequence[VehicleRun]) -> None:
     """CommissioningError naming the run and valve of a stroke far outside the family."""
-    from propanom_sim.twin.stroke_reference import STAGES
     from propanom_sim.twin.valve_features import measure_stages
 
     logs = [measure_stages(r.telemetry, r.sensors) for r in runs]
@@ -211,7 +210,6 @@ def _stage_outliers(runs: Sequence[VehicleRun]) -> None:
                     f"{1e3 * d:.0f} ms, the other runs' median {1e3 * med:.0f} ms: a run with a "
                     "fault in it; commission on nominal runs only"
                 )
-    assert STAGES
 
 
 def open_times(telemetry: ValveTelemetry) -> np.ndarray:

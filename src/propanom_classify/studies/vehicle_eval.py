@@ -97,6 +97,78 @@ def summary(results: list[dict]) -> str:
         for mode in ("twin_only", "commissioned"):
             if mode in r:
                 lines.append(row(f"{r['vehicle']}, {mode.replace('_', '-')}", r[mode]))
+    vehicles = [r for r in results if r["vehicle"] != "twin"]
+    if len(vehicles) > 1:
+        for mode in ("twin_only", "commissioned"):
+            lines.append(row(f"pooled ({len(vehicles)} vehicles), {mode}", _pool(vehicles, mode)))
+    return "\n".join(lines)
+
+
+def _pool(results: list[dict], mode: str) -> dict:
+    """The overall and nominal figures of ``mode`` over several vehicles' trials (the faults
+    come first in each vehicle's per-trial lists, then the nominal runs)."""
+    alarmed, right, delays, nominal = [], [], [], []
+    for r in results:
+        s = r[mode]
+        n = s["overall"]["n_trials"]
+        t = s["per_trial"]
+        alarmed += t["alarmed"][:n]
+        right += t["right_confusable"][:n]
+        delays += [d for d in t["delay_s"][:n] if d is not None]
+        nominal += t["alarmed"][n:]
+    return {
+        "overall": {
+            "alarmed": float(np.mean(alarmed)),
+            "first_class_confusable": float(np.mean(right)),
+            "delay_s": {"median": float(np.median(delays)) if delays else float("nan")},
+        },
+        "nominal": {
+            "false_alarm_rate": float(np.mean(nominal)),
+            "n_alarmed": int(np.sum(nominal)),
+            "n_trials": len(nominal),
+        },
+    }
+
+
+def pooled(results: list[dict], mode: str) -> dict:
+    """Per class (1..24), over the vehicles: trials, alarmed and first class right
+    (confusable set), and the nominal runs alarmed."""
+    per = {}
+    nominal = [0, 0]
+    for r in results:
+        if mode not in r:
+            continue
+        for c in r[mode]["per_class"]:
+            p = per.setdefault(c["class_id"], {"name": c["name"], "n": 0, "alarmed": 0, "right": 0})
+            p["n"] += c["n_trials"]
+            p["alarmed"] += c["n_alarmed"]
+            p["right"] += round(c["first_class_confusable"] * c["n_trials"])
+        nominal[0] += r[mode]["nominal"]["n_alarmed"]
+        nominal[1] += r[mode]["nominal"]["n_trials"]
+    return {"per_class": per, "nominal_alarmed": nominal}
+
+
+def per_class_table(results: list[dict]) -> str:
+    """Per class, pooled over the vehicles: the twin-only and the commissioned monitor."""
+    vehicles = [r for r in results if r["vehicle"] != "twin"]
+    twin = [r for r in results if r["vehicle"] == "twin"]
+    modes = [("twin, shipped", pooled(twin, "twin_only"))] if twin else []
+    modes += [
+        ("vehicles, twin-only", pooled(vehicles, "twin_only")),
+        ("vehicles, commissioned", pooled(vehicles, "commissioned")),
+    ]
+    head = "| class | " + " | ".join(f"{m} (alarmed / right)" for m, _ in modes) + " |"
+    lines = [head, "|---|" + "---|" * len(modes)]
+    ids = sorted(modes[-1][1]["per_class"]) or sorted(modes[0][1]["per_class"])
+    for k in ids:
+        cells = []
+        for _, m in modes:
+            p = m["per_class"].get(k)
+            cells.append(f"{p['alarmed']}/{p['n']} / {p['right']}/{p['n']}" if p else "—")
+        name = next(m["per_class"][k]["name"] for _, m in modes if k in m["per_class"])
+        lines.append(f"| {k} {name} | " + " | ".join(cells) + " |")
+    cells = [f"{m['nominal_alarmed'][0]}/{m['nominal_alarmed'][1]}" for _, m in modes]
+    lines.append("| nominal runs alarmed | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -122,7 +194,10 @@ def _main(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     if args.report:
         files = sorted(args.out.glob("vehicle-*.json"))
-        print(summary([json.loads(f.read_text()) for f in files]))
+        results = [json.loads(f.read_text()) for f in files]
+        print(summary(results))
+        print()
+        print(per_class_table(results))
         return 0
     result = evaluate(args)
     path = args.out / f"vehicle-{args.vehicle}.json"
