@@ -258,3 +258,29 @@ def test_bags_record_the_design_and_commissioning_reads_them_back(tmp_path):
     again = simulate(runs[0].settings)
     np.testing.assert_allclose(runs[0].sensors, again.sensors, rtol=1e-6)
     assert runs[0].telemetry.event_time.size > 0
+
+
+def test_the_vehicle_report_pools_the_vehicles_trials():
+    from propanom_classify.metrics import operator_scores
+    from propanom_classify.studies import vehicle_eval
+
+    t = np.arange(4.0)
+    # Vehicle a: fault 3 named right, one nominal quiet; vehicle b: fault 3 missed, nominal alarms.
+    a = operator_scores(
+        np.array([[0, 0, 3, 3], [0, 0, 0, 0]]), np.array([3, 0]), np.array([1.0, np.nan]), t
+    )
+    b = operator_scores(
+        np.array([[0, 0, 0, 0], [0, -1, -1, -1]]), np.array([3, 0]), np.array([1.0, np.nan]), t
+    )
+    results = [
+        {"vehicle": "0", "twin_only": b.to_dict(), "commissioned": a.to_dict()},
+        {"vehicle": "1", "twin_only": b.to_dict(), "commissioned": b.to_dict()},
+    ]
+    pooled = vehicle_eval._pool(results, "commissioned")
+    assert pooled["overall"]["alarmed"] == 0.5
+    assert pooled["overall"]["first_class_confusable"] == 0.5
+    assert pooled["nominal"]["n_alarmed"] == 1 and pooled["nominal"]["n_trials"] == 2
+    assert "pooled (2 vehicles), commissioned | 50.0 % | 50.0 %" in vehicle_eval.summary(results)
+    table = vehicle_eval.per_class_table(results)
+    assert f"| 3 {catalog.class_by_id(3).name} | 0/2 / 0/2 | 1/2 / 1/2 |" in table
+    assert "| nominal runs alarmed | 2/2 | 1/2 |" in table

@@ -82,9 +82,11 @@ def summary(results: list[dict]) -> str:
 
     def row(name: str, s: dict) -> str:
         o, n = s["overall"], s["nominal"]
+        median = o["delay_s"].get("median")
+        delay = f"{median:.1f} s" if median is not None and np.isfinite(median) else "—"
         return (
             f"| {name} | {100 * o['alarmed']:.1f} % | {100 * o['first_class_confusable']:.1f} % "
-            f"| {o['delay_s']['median']:.1f} s | {100 * n['false_alarm_rate']:.1f} % "
+            f"| {delay} | {100 * n['false_alarm_rate']:.1f} % "
             f"({n['n_alarmed']}/{n['n_trials']}) |"
         )
 
@@ -139,6 +141,8 @@ def pooled(results: list[dict], mode: str) -> dict:
         if mode not in r:
             continue
         for c in r[mode]["per_class"]:
+            if not c["n_trials"]:
+                continue
             p = per.setdefault(c["class_id"], {"name": c["name"], "n": 0, "alarmed": 0, "right": 0})
             p["n"] += c["n_trials"]
             p["alarmed"] += c["n_alarmed"]
