@@ -332,6 +332,10 @@ def commission(
     say(f"identified the vehicle on {len(all_runs)} runs in {time.time() - t0:.0f} s")
     out = rebase(base, design, reference, calib_trials=calib_trials, say=say)
     out.commissioning_runs = all_runs
+    out.card["made_by"] = (
+        f"commission() of {len(all_runs)} nominal runs on the card made by: "
+        + str(base.card.get("made_by", "?"))
+    )
     out.card["commissioning"] = {
         "runs": [r.trial_id for r in all_runs],
         "twin_fit": fit_info,
@@ -580,6 +584,10 @@ def _main(args) -> int:
         raise CommissioningError(f"{out} exists: commissioning writes a new card, never over one")
     base = load_monitor(args.monitor)
     monitor = commission(args.bags, base, channel_map=args.channel_map)
+    monitor.card["commissioning"]["made_by"] = "propanom-commission " + " ".join(
+        [*map(str, args.bags), "--out", str(out)]
+        + (["--monitor", str(args.monitor)] if args.monitor else [])
+    )
     save_card(monitor, out)
     t_open, t_close = monitor.stroke_reference.stroke_times()
     for v, name in enumerate(catalog.VALVES):

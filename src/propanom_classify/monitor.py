@@ -335,7 +335,9 @@ class Monitor:
         unknown = sorted(set(changes) - set(parts))
         if unknown:
             raise TypeError(f"a monitor has no part {unknown}; its parts: {sorted(parts)}")
-        return Monitor(**(parts | changes))
+        out = Monitor(**(parts | changes))
+        out.card_dir = self.card_dir  # where its model file lies, whatever part changed
+        return out
 
     # ------------------------------------------------------------------ batch
     def causal_fraction(self, x: np.ndarray) -> np.ndarray:
