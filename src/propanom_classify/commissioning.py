@@ -332,12 +332,11 @@ def commission(
     say(f"identified the vehicle on {len(all_runs)} runs in {time.time() - t0:.0f} s")
     out = rebase(base, design, reference, calib_trials=calib_trials, say=say)
     out.commissioning_runs = all_runs
-    out.card["made_by"] = (
-        f"commission() of {len(all_runs)} nominal runs on the card made by: "
-        + str(base.card.get("made_by", "?"))
-    )
+    before = base.card.get("commissioning", {})
+    out.card["made_by"] = f"commission() of {len(all_runs)} nominal runs (see commissioning)"
     out.card["commissioning"] = {
         "runs": [r.trial_id for r in all_runs],
+        "base_made_by": before.get("base_made_by", base.card.get("made_by")),
         "twin_fit": fit_info,
         "seconds": round(time.time() - t0, 1),
     }
