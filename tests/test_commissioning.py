@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from propanom_classify import commissioning
-from propanom_classify.commissioning import CommissioningError, VehicleRun, commission
+from propanom_classify.commissioning import CommissioningError, commission
 from propanom_classify.monitor import ALL_INPUTS, ReferenceMismatch, mismatch_lines
+from propanom_classify.vehicle_runs import VehicleRun
 from propanom_sim import TrialSettings, catalog, sample_settings, simulate
 from propanom_sim.twin import plant_design as pd
 from propanom_sim.twin.design import DEFAULT_DESIGN, PlantDesign, run_stroke_times
@@ -20,9 +21,8 @@ from propanom_sim.twin.stroke_reference import (
     StrokeReference,
     fit_stroke_reference,
     identified_design,
-    stroke_durations,
 )
-from propanom_sim.twin.valve_features import trial_valve_features
+from propanom_sim.twin.valve_features import stroke_durations, trial_valve_features
 
 VEHICLE = DEFAULT_DESIGN.perturbed(4711)
 _TIMING = [i for i, n in enumerate(catalog.VALVE_FEATURES) if n.endswith("_excess")]

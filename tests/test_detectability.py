@@ -80,7 +80,10 @@ def test_bigger_leaks_are_never_less_detectable(small_detector, class_id):
     for k in range(2):
         det = sw.detected[0, :, k]
         assert (np.diff(det.astype(int)) >= 0).all(), det  # once detected, stays detected
-        assert (np.diff(sw.max_fraction[0, :, k]) >= -1e-9).all()
+        # Above the alarm level a bigger leak moves the fraction further; below it the
+        # fraction is the run's own nominal scatter (since issue 20 the valves' strokes
+        # scatter too, and a leak too small to see can shift a refill by a sample).
+        assert (np.diff(np.maximum(sw.max_fraction[0, :, k], 1.0)) >= -1e-9).all()
     assert not sw.detected[0, 0].any()  # 3e-5 is invisible
     assert sw.detected[0, -1].all()  # 5.6 % of the valve area is not
     md = dt.min_detectable(sw.share, sw.log10_fractions)

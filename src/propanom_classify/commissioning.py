@@ -29,7 +29,7 @@ import json
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +37,7 @@ import numpy as np
 
 from propanom_classify.errors import CommissioningError
 from propanom_classify.monitor import ALL_INPUTS, Monitor, cache_dir, classifier_score, run_inputs
+from propanom_classify.vehicle_runs import VehicleRun, save_runs
 from propanom_sim import catalog
 from propanom_sim.catalog import ValveEvent
 from propanom_sim.twin.design import DEFAULT_DESIGN, PlantDesign
@@ -46,8 +47,8 @@ from propanom_sim.twin.stroke_reference import (
     StrokeReference,
     fit_stroke_reference,
     identified_design,
-    stroke_durations,
 )
+from propanom_sim.twin.valve_features import stroke_durations
 
 MIN_RUNS, MAX_RUNS = 5, 30
 #: Runs the twin is fitted to (flow areas, offsets): the first ones with recorded conditions.
@@ -61,18 +62,6 @@ FAULT_SIGMAS = 12.0
 FAULT_MIN_S = 0.02
 #: The calibration runs' seeds (as the study's calibration set: 400 nominal runs).
 CALIB_TRIALS, CALIB_SEED = 400, 4242
-
-
-@dataclass(frozen=True)
-class VehicleRun:
-    """One nominal run of the vehicle, as commissioning uses it: its 7 sensors (T, 7) in
-    catalog.CHANNELS order (SI), its valve telemetry, and the run's operating conditions
-    where its source recorded them (simulated runs, the bags' TrialInfo)."""
-
-    trial_id: str
-    sensors: np.ndarray
-    telemetry: ValveTelemetry
-    settings: TrialSettings | None = None
 
 
 def vehicle_runs(runs: Sequence[Any], channel_map: str | os.PathLike | None = None) -> list:
@@ -474,48 +463,11 @@ def save_card(monitor: Monitor, path: str | os.PathLike[str]) -> Path:
         card["band"] = {**card.get("band", {}), "file": band_file.name}
     runs = getattr(monitor, "commissioning_runs", None) or []
     if runs:
-        _save_runs(runs, runs_file)
+        save_runs(runs, runs_file)
         card.setdefault("commissioning", {})["runs_file"] = runs_file.name
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(card, indent=1) + "\n")
     return path
-
-
-def _save_runs(runs: Sequence[VehicleRun], path: Path) -> None:
-    from dataclasses import fields
-
-    payload = {
-        "trial_id": np.array([r.trial_id for r in runs]),
-        "sensors": np.stack([r.sensors for r in runs]),
-        "settings": np.array(
-            [json.dumps(r.settings.to_dict()) if r.settings is not None else "" for r in runs]
-        ),
-    }
-    for i, r in enumerate(runs):  # the telemetry's arrays, run by run (events differ in count)
-        for f in fields(ValveTelemetry):
-            payload[f"telemetry{i}_{f.name}"] = getattr(r.telemetry, f.name)
-    np.savez_compressed(path, **payload)
-
-
-def load_runs(path: str | os.PathLike[str]) -> list[VehicleRun]:
-    """The commissioning runs kept beside a card."""
-    from dataclasses import fields
-
-    with np.load(path, allow_pickle=False) as z:
-        names = [f.name for f in fields(ValveTelemetry)]
-        telemetry = [
-            ValveTelemetry(**{n: z[f"telemetry{i}_{n}"] for n in names})
-            for i in range(len(z["trial_id"]))
-        ]
-        return [
-            VehicleRun(
-                str(t),
-                z["sensors"][i],
-                telemetry[i],
-                TrialSettings.from_dict(json.loads(str(s))) if str(s) else None,
-            )
-            for i, (t, s) in enumerate(zip(z["trial_id"], z["settings"], strict=True))
-        ]
 
 
 def twin_family_reference(card: str | os.PathLike[str]) -> StrokeReference:

@@ -613,7 +613,7 @@ def load_monitor(card: str | os.PathLike[str] | None = None, *, say=print) -> Mo
     m.card_dir = path.parent
     runs_file = c.get("commissioning", {}).get("runs_file")
     if runs_file is not None:
-        from propanom_classify.commissioning import load_runs
+        from propanom_classify.vehicle_runs import load_runs
 
         m.commissioning_runs = load_runs(path.parent / runs_file)
     return m

@@ -119,21 +119,22 @@ class PlantDesign:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> PlantDesign:
         """A design from a YAML (or JSON) file; ValueError naming the file on bad contents."""
-        import yaml
+        from ruamel.yaml import YAML, YAMLError
 
         p = Path(path)
         try:
-            data = yaml.safe_load(p.read_text())
+            data = YAML(typ="safe").load(p.read_text())
             return cls.from_dict(data if data is not None else {})
-        except (yaml.YAMLError, ValueError, TypeError) as exc:
+        except (YAMLError, ValueError, TypeError) as exc:
             raise ValueError(f"{p}: not a plant design: {exc}") from None
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the design as YAML (every field)."""
-        import yaml
+        from ruamel.yaml import YAML
 
         p = Path(path)
-        p.write_text(yaml.safe_dump(self.to_dict(), sort_keys=False))
+        with p.open("w") as f:
+            YAML(typ="safe").dump(self.to_dict(), f)
         return p
 
     def perturbed(

@@ -19,7 +19,7 @@ Stages, per valve: ``open_delay`` (open command -> closed switch breaks), ``open
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -131,38 +131,20 @@ class StrokeReference:
 DEFAULT_REFERENCE = StrokeReference.from_design(DEFAULT_DESIGN)
 
 
-def stroke_durations(runs: Iterable[tuple[object, np.ndarray]]) -> np.ndarray:
-    """Measured stage times of nominal runs given as (ValveTelemetry, (T, 7) sensors) pairs:
-    an object array (valves, stages) holding, per run, the float array (s) of every
-    completed stroke stage of that run."""
-    from propanom_sim.twin.valve_features import measure_stages
-
-    runs = list(runs)
-    out = np.empty((len(catalog.VALVES), len(STAGES)), dtype=object)
-    for v in range(len(catalog.VALVES)):
-        for j in range(len(STAGES)):
-            out[v, j] = []
-    for telemetry, sensors in runs:
-        per_run: list[list[list[float]]] = [[[] for _ in STAGES] for _ in catalog.VALVES]
-        for v, stage, duration in measure_stages(telemetry, sensors):
-            per_run[v][STAGES.index(stage)].append(duration)
-        for v in range(len(catalog.VALVES)):
-            for j in range(len(STAGES)):
-                out[v, j].append(np.asarray(per_run[v][j], dtype=np.float64))
-    return out
-
-
 def fit_stroke_reference(
     durations: np.ndarray, prior: StrokeReference = DEFAULT_REFERENCE
 ) -> StrokeReference:
     """The reference of a nominal family from its measured stage times
-    (:func:`stroke_durations`): per stage with at least :data:`MIN_STROKES` strokes, the mean
-    over the runs of each run's median (a valve's scatter is mostly from run to run, so runs
-    weigh alike), and a band of the largest deviation of a stroke from it times
-    1 + :data:`BAND_MARGIN`, at least :data:`BAND_SIGMAS` robust sigmas (1.4826 MAD), the
-    prior's band scaled to the measured stage and :data:`BAND_FLOOR_S`; the prior's entry
-    for a stage measured less often (an LRV unlock delay happens only when the tank stands
-    above its crack at unlock), its time scaled by the valve's measured travel."""
+    (:func:`~propanom_sim.twin.valve_features.stroke_durations`).
+
+    Per stage with at least :data:`MIN_STROKES` strokes: the mean over the runs of each run's
+    median (a valve's scatter is mostly from run to run, so runs weigh alike), and a band of
+    the largest deviation of a stroke from it times 1 + :data:`BAND_MARGIN`, at least
+    :data:`BAND_SIGMAS` robust sigmas (1.4826 MAD), the prior's band scaled to the measured
+    stage and :data:`BAND_FLOOR_S`. A stage measured less often (an LRV unlock delay happens
+    only when the tank stands above its crack at unlock) keeps the prior's entry, its time
+    scaled by the valve's measured travel.
+    """
     nominal = np.array(prior.nominal_s)
     band = np.array(prior.band_s)
     count = np.zeros(nominal.shape, dtype=np.int64)

@@ -394,6 +394,25 @@ def measure_stages(telemetry: ValveTelemetry, sensors: np.ndarray) -> list[tuple
     return log
 
 
+def stroke_durations(runs: Iterable[tuple[object, np.ndarray]]) -> np.ndarray:
+    """Measured stage times of nominal runs given as (ValveTelemetry, (T, 7) sensors) pairs:
+    an object array (valves, stages) holding, per run, the float array (s) of every
+    completed stroke stage of that run."""
+    runs = list(runs)
+    out = np.empty((len(catalog.VALVES), len(STAGES)), dtype=object)
+    for v in range(len(catalog.VALVES)):
+        for j in range(len(STAGES)):
+            out[v, j] = []
+    for telemetry, sensors in runs:
+        per_run: list[list[list[float]]] = [[[] for _ in STAGES] for _ in catalog.VALVES]
+        for v, stage, duration in measure_stages(telemetry, sensors):
+            per_run[v][STAGES.index(stage)].append(duration)
+        for v in range(len(catalog.VALVES)):
+            for j in range(len(STAGES)):
+                out[v, j].append(np.asarray(per_run[v][j], dtype=np.float64))
+    return out
+
+
 #: Valve features checked against limits rather than a nominal ensemble (all of them). The
 #: timing features read 0 inside their stage's band (the monitor's stroke reference, fitted on
 #: a nominal family), the uncommanded and partial-stroke ones are 0 in a nominal run, so any
