@@ -359,3 +359,35 @@ def test_a_sensor_dropout_is_published_as_a_sensor_fault_equal_to_assess(
     assert {m.sensor_channel for m in faulty} == {"tower_temperature"}
     assert faulty[0].state_name == "sensor fault on tower_temperature"
     assert all(m.sensor_channel == "" for m in msgs if m.state != SENSOR_FAULT)
+
+
+def test_another_build_of_the_plant_is_said_once_and_never_a_class(
+    ros_context, executor, spin_until, card
+):
+    """Issue 20: a nominal run of a second build (strokes +-15 %) under a monitor made for
+    the twin: a /diagnostics WARN naming the valve and the fix, no valve class."""
+    from propanom_sim.twin.design import DEFAULT_DESIGN
+
+    vehicle = simulate(sample_settings(0, 921, design=DEFAULT_DESIGN.perturbed(4711)))
+    node, pubs, got = _graph(ros_context, executor, card)
+    spin_until(
+        lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()),
+        what="the monitor to subscribe",
+    )
+    run = _encode(vehicle, "vehicle")
+    _publish_run(executor, spin_until, node, pubs, run)
+    n = run.n_samples
+    spin_until(lambda: len(_states(got, "vehicle")) >= n, timeout=180, what=f"{n} states")
+    assert not any(m.state > 0 for m in _states(got, "vehicle"))
+    said = [m for m in _errors(got) if "commission it on this vehicle's nominal runs" in m]
+    assert said and all(m.startswith("trial vehicle: ") for m in said)
+    assert any(v in said[0] for v in catalog.VALVES)
+    # Said once per stage (the 1 Hz status repeats the last one): the same lines as batch.
+    from propanom_classify.monitor import load_monitor
+
+    (batch,) = load_monitor(card).assess([vehicle])
+    assert sorted({m.removeprefix("trial vehicle: ") for m in said}) == sorted(
+        set(batch.vehicle_warnings)
+    )
+    values = [dict((kv.key, kv.value) for kv in s.values) for s in got["diag"]]
+    assert any(v.get("vehicle") == "; ".join(batch.vehicle_warnings) for v in values)
