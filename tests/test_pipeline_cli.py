@@ -122,3 +122,70 @@ def test_every_recorded_run_holds_one_final_detection_per_sample(
                     sensors += channel.topic == interfaces.SENSORS.name
         assert sensors == n, f"run {k}: {sensors} sensor frames recorded"
         assert sorted(finals) == list(range(n)), f"run {k}: {len(finals)} finals recorded"
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _consoles_on(port: int) -> list[int]:
+    """Pids of console processes serving ``port`` (from /proc: no psutil here)."""
+    found = []
+    for proc in Path("/proc").iterdir():
+        try:
+            cmd = (proc / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"propanom_console.node" in cmd and f"port:={port}".encode() in cmd:
+            found.append(int(proc.name))
+    return found
+
+
+def _listening(port: int) -> bool:
+    import socket
+
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP", "SIGKILL"])
+@pytest.mark.timeout(240)
+def test_the_console_ends_with_the_pipeline(sig, twin_detector_file, ros_domain_id, tmp_path):
+    """Issue 21 item 5: a service manager's SIGTERM, a closed terminal's SIGHUP, or a SIGKILL
+    the pipeline cannot catch: its console process ends and frees its port within 5 s."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    port, fox = _free_port(), _free_port()
+    argv = [sys.executable, "-m", "propanom_classify.app.pipeline", "--no-monitor"]
+    argv += ["--no-classifier", "--detector", str(twin_detector_file), "--console"]
+    argv += ["--rate", "1", "--no-view", "--ros-args", "-p", f"port:={port}"]
+    argv += ["-p", f"foxglove_port:={fox}"]
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id), PYTHONUNBUFFERED="1")
+    err = tmp_path / "err.txt"
+    with err.open("w") as f:
+        proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=f)
+    try:
+        deadline = time.monotonic() + 180
+        while not (_listening(port) and _consoles_on(port)):
+            assert proc.poll() is None, err.read_text()[-2000:]
+            assert time.monotonic() < deadline, "the console did not start in 180 s"
+            time.sleep(0.2)
+        proc.send_signal(getattr(signal, sig))
+        t0 = time.monotonic()
+        while _listening(port) or _consoles_on(port):
+            assert time.monotonic() - t0 < 5.0, f"console still up 5 s after {sig}"
+            time.sleep(0.05)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for pid in _consoles_on(port):
+            os.kill(pid, signal.SIGKILL)

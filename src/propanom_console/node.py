@@ -236,7 +236,12 @@ class ConsoleProcess:
         self.errors: list[str] = []
         self._lines: queue.Queue[str | None] = queue.Queue()
         self._process = subprocess.Popen(
-            args, env=env, stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+            args,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            preexec_fn=_die_with_parent if sys.platform == "linux" else None,
         )
         self._reader = threading.Thread(target=self._read, name="console-stderr", daemon=True)
         self._reader.start()
@@ -285,7 +290,7 @@ class ConsoleProcess:
         while (line := self._lines.get()) is not None:
             print(line, end="", file=sys.stderr, flush=True)
 
-    def close(self, timeout_s: float = 10.0) -> int:
+    def close(self, timeout_s: float = 4.0) -> int:
         """Stop the child as Ctrl-C does (SIGINT), then SIGKILL past ``timeout_s``; its exit
         status."""
         if self._process.poll() is None:
@@ -299,6 +304,15 @@ class ConsoleProcess:
         if not self._reader.is_alive() and self._process.stderr is not None:
             self._process.stderr.close()
         return self._process.returncode
+
+
+def _die_with_parent() -> None:
+    """In the child before it runs: a SIGINT (its Ctrl-C) when the parent dies, however it
+    dies (Linux ``PR_SET_PDEATHSIG``), so no console outlives its graph holding the ports."""
+    import ctypes
+
+    pr_set_pdeathsig = 1
+    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGINT))
 
 
 def ros_sections(argv: Sequence[str]) -> list[str]:

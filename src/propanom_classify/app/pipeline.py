@@ -13,6 +13,7 @@ each sample before the source publishes the next.
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -571,6 +572,9 @@ def run_once(
 
     context = Context()
     rclpy.init(args=list(ros_args) if ros_args else None, context=context)
+    # A service manager's SIGTERM, a closed terminal's SIGHUP: Ctrl-C's way out, so the
+    # console process and the recorder close with the graph (issue 21 item 5).
+    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGTERM, signal.SIGHUP)}
     try:
         pipeline = Pipeline(context, detector_file=detector_file, model_file=model_file, **kwargs)
         try:
@@ -585,7 +589,13 @@ def run_once(
         finally:
             pipeline.close()
     finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         rclpy.try_shutdown(context=context)
+
+
+def _interrupt(signum: int, _frame) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
 def plot_result(result: PipelineResult, path: Path) -> Path:
