@@ -44,6 +44,7 @@ from propanom_sim.twin.design import DEFAULT_DESIGN, PlantDesign
 from propanom_sim.twin.instruments import ValveTelemetry
 from propanom_sim.twin.settings import TrialSettings
 from propanom_sim.twin.stroke_reference import (
+    BAND_MARGIN,
     StrokeReference,
     fit_stroke_reference,
     identified_design,
@@ -355,6 +356,11 @@ def rebase(
     t0 = time.time()
     say(f"simulating {len(seeds)} nominal runs of the identified design")
     x_nom = _twin_inputs(seeds, design, reference)
+    # The LRV's partial strokes: nominal as long as the family's longest (a simmering relief).
+    longest = float(np.max(x_nom[..., ALL_INPUTS.index("lrv_partial_stroke")]))
+    reference = replace(
+        reference, partial_s=max(reference.partial_s, longest * (1.0 + BAND_MARGIN))
+    )
     det_cols = [ALL_INPUTS.index(c) for c in recipe["channels"]]
     detector = MDistanceDetector(**recipe["settings"]).fit(
         x_nom[..., det_cols], channels=recipe["channels"]

@@ -53,6 +53,13 @@ BAND_FLOOR_S = 0.005
 BAND_MARGIN = 0.25
 #: Fewest measured strokes of a stage for a fitted reference (fewer: the design prior).
 MIN_STROKES = 5
+#: What the stroke log calls an LRV partial stroke (it left its seat and reseated without
+#: reaching full open): a relief that simmers. Logged beside the stages.
+PARTIAL = "partial"
+MEASURED: tuple[str, ...] = (*STAGES, PARTIAL)
+#: The LRV partial-stroke limit where no nominal family has shown one (s): shorter excursions
+#: are switch chatter (valve_features.UNCOMMANDED_MIN_S).
+PARTIAL_FLOOR_S = 0.01
 
 
 @dataclass(frozen=True)
@@ -64,6 +71,10 @@ class StrokeReference:
     nominal_s: tuple[tuple[float, ...], ...]
     band_s: tuple[tuple[float, ...], ...]
     strokes: tuple[tuple[int, ...], ...] | None = None
+    #: The longest LRV partial stroke that is nominal (s): the family's longest by
+    #: :data:`BAND_MARGIN`, at least :data:`PARTIAL_FLOOR_S` (a second build of the LRV
+    #: simmers when it relieves: 0.57 s partial strokes in 2 % of a vehicle's nominal runs).
+    partial_s: float = PARTIAL_FLOOR_S
 
     def __post_init__(self) -> None:
         shape = (len(catalog.VALVES), len(STAGES))
@@ -79,6 +90,9 @@ class StrokeReference:
             raise ValueError("stroke reference bands must be positive")
         n = np.zeros(shape, dtype=np.int64) if self.strokes is None else np.asarray(self.strokes)
         object.__setattr__(self, "strokes", tuple(tuple(int(v) for v in r) for r in n))
+        if not (np.isfinite(self.partial_s) and self.partial_s > 0):
+            raise ValueError(f"stroke reference partial_s must be positive, got {self.partial_s}")
+        object.__setattr__(self, "partial_s", float(self.partial_s))
 
     @classmethod
     def from_design(cls, design: PlantDesign = DEFAULT_DESIGN) -> StrokeReference:
@@ -115,6 +129,7 @@ class StrokeReference:
             "nominal_s": [list(r) for r in self.nominal_s],
             "band_s": [list(r) for r in self.band_s],
             "strokes": [list(r) for r in self.strokes],
+            "partial_s": self.partial_s,
         }
 
     @classmethod
@@ -125,6 +140,7 @@ class StrokeReference:
             tuple(map(tuple, data["nominal_s"])),
             tuple(map(tuple, data["band_s"])),
             tuple(map(tuple, data.get("strokes") or [[0] * len(STAGES)] * len(catalog.VALVES))),
+            float(data.get("partial_s", PARTIAL_FLOOR_S)),
         )
 
 
@@ -175,8 +191,14 @@ def fit_stroke_reference(
             k = i_open if stage.startswith(("open", "unlock")) else i_close
             if count[v, k] >= MIN_STROKES and prior.nominal_s[v][k] > 0:
                 nominal[v, j] = prior.nominal_s[v][j] * nominal[v, k] / prior.nominal_s[v][k]
+    partial = prior.partial_s
+    if durations.shape[1] > len(STAGES):  # the LRV's partial strokes, logged beside
+        lrv = catalog.VALVES.index("LRV")
+        d = [np.asarray(x, dtype=np.float64) for x in durations[lrv, MEASURED.index(PARTIAL)]]
+        longest = max((float(x.max()) for x in d if x.size), default=0.0)
+        partial = max(partial, longest * (1.0 + BAND_MARGIN))
     return StrokeReference(
-        tuple(map(tuple, nominal)), tuple(map(tuple, band)), tuple(map(tuple, count))
+        tuple(map(tuple, nominal)), tuple(map(tuple, band)), tuple(map(tuple, count)), partial
     )
 
 

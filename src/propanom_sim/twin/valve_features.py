@@ -47,6 +47,8 @@ from propanom_sim.twin.instruments import ValveTelemetry
 from propanom_sim.twin.stroke_reference import (
     BAND_FLOOR_S,
     DEFAULT_REFERENCE,
+    MEASURED,
+    PARTIAL,
     STAGES,
     StrokeReference,
     timing_feature_bands,
@@ -163,6 +165,8 @@ class _Valve:
             t0 = self.pending.pop("open_travel", None)
             if t0 is not None:
                 self.held["partial"] = t - t0
+                if self.log is not None:
+                    self.log.append((self.v, PARTIAL, t - t0))
             if lrv or not self.cmd:
                 self._end_uncommanded(t)
 
@@ -396,19 +400,19 @@ def measure_stages(telemetry: ValveTelemetry, sensors: np.ndarray) -> list[tuple
 
 def stroke_durations(runs: Iterable[tuple[object, np.ndarray]]) -> np.ndarray:
     """Measured stage times of nominal runs given as (ValveTelemetry, (T, 7) sensors) pairs:
-    an object array (valves, stages) holding, per run, the float array (s) of every
-    completed stroke stage of that run."""
+    an object array (valves, stroke_reference.MEASURED: the stages and the LRV's partial
+    strokes) holding, per run, the float array (s) of every completed one in that run."""
     runs = list(runs)
-    out = np.empty((len(catalog.VALVES), len(STAGES)), dtype=object)
+    out = np.empty((len(catalog.VALVES), len(MEASURED)), dtype=object)
     for v in range(len(catalog.VALVES)):
-        for j in range(len(STAGES)):
+        for j in range(len(MEASURED)):
             out[v, j] = []
     for telemetry, sensors in runs:
-        per_run: list[list[list[float]]] = [[[] for _ in STAGES] for _ in catalog.VALVES]
+        per_run: list[list[list[float]]] = [[[] for _ in MEASURED] for _ in catalog.VALVES]
         for v, stage, duration in measure_stages(telemetry, sensors):
-            per_run[v][STAGES.index(stage)].append(duration)
+            per_run[v][MEASURED.index(stage)].append(duration)
         for v in range(len(catalog.VALVES)):
-            for j in range(len(STAGES)):
+            for j in range(len(MEASURED)):
                 out[v, j].append(np.asarray(per_run[v][j], dtype=np.float64))
     return out
 
@@ -440,13 +444,13 @@ _TIMING_POS = np.array([_BANDED.index(n) for n in _TIMING])
 
 
 def feature_bands(reference: StrokeReference | None = None) -> np.ndarray:
-    """The band of each banded feature (:data:`_BAND_INDEX` order): the timing features'
-    from ``reference`` (default: the twin design's prior), the rest
+    """The band of each banded feature (:data:`_BAND_INDEX` order): the timing features' and
+    the LRV partial stroke's from ``reference`` (default: the twin design's prior), the rest
     :data:`UNCOMMANDED_MIN_S`."""
+    reference = DEFAULT_REFERENCE if reference is None else reference
     bands = np.full(len(_BANDED), UNCOMMANDED_MIN_S)
-    bands[_TIMING_POS] = timing_feature_bands(
-        DEFAULT_REFERENCE if reference is None else reference, _TIMING
-    )
+    bands[_TIMING_POS] = timing_feature_bands(reference, _TIMING)
+    bands[_BANDED.index("lrv_partial_stroke")] = reference.partial_s
     return bands
 
 
