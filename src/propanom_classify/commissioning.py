@@ -36,7 +36,13 @@ from typing import Any
 import numpy as np
 
 from propanom_classify.errors import CommissioningError
-from propanom_classify.monitor import ALL_INPUTS, Monitor, cache_dir, classifier_score, run_inputs
+from propanom_classify.monitor import (
+    ALL_INPUTS,
+    Monitor,
+    cache_detector,
+    classifier_score,
+    run_inputs,
+)
 from propanom_classify.vehicle_runs import VehicleRun, save_runs
 from propanom_sim import catalog
 from propanom_sim.catalog import ValveEvent
@@ -365,7 +371,7 @@ def rebase(
     detector = MDistanceDetector(**recipe["settings"]).fit(
         x_nom[..., det_cols], channels=recipe["channels"]
     )
-    _cache_detector(detector, recipe)
+    cache_detector(detector, recipe)
     features = x_nom[..., len(catalog.CHANNELS) :]
     shift_bounds, slope_bounds = fit_shift_bounds(features), fit_slope_bounds(features)
     calib_seeds = [s for _, _, s in class_plan(calib_trials, CALIB_SEED, classes=[0])]
@@ -426,22 +432,6 @@ def _twin_inputs(
     return np.stack(
         [run_inputs(simulate(nominal_settings(int(s), design)), reference)[1] for s in seeds]
     )
-
-
-def _cache_detector(detector, recipe: dict) -> Path:
-    """Put a detector fitted here where :func:`monitor.fitted_detector_file` looks for it."""
-    import hashlib
-
-    from propanom_classify.monitor import TWIN_VERSION
-
-    keyed = {"twin": TWIN_VERSION, **recipe}
-    key = hashlib.sha256(json.dumps(keyed, sort_keys=True).encode()).hexdigest()[:16]
-    path = cache_dir() / f"detector-{key}.npz"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    detector.save(tmp)
-    os.replace(tmp, path)
-    return path
 
 
 # ---------------------------------------------------------------------- cards

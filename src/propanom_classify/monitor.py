@@ -624,13 +624,28 @@ def fitted_detector(recipe: dict, *, say=print) -> MDistanceDetector:
     return MDistanceDetector.load(fitted_detector_file(recipe, say=say))
 
 
-def fitted_detector_file(recipe: dict, *, say=print) -> Path:
-    """The cached file of the detector of ``recipe``, fitted from the twin if not there yet."""
+def detector_cache_file(recipe: dict) -> Path:
+    """Where the detector of ``recipe`` is cached (keyed by the recipe and the twin's version)."""
     import hashlib
 
     keyed = {"twin": TWIN_VERSION, **recipe}
     key = hashlib.sha256(json.dumps(keyed, sort_keys=True).encode()).hexdigest()[:16]
-    path = cache_dir() / f"detector-{key}.npz"
+    return cache_dir() / f"detector-{key}.npz"
+
+
+def cache_detector(detector: MDistanceDetector, recipe: dict) -> Path:
+    """Save a detector fitted elsewhere (commissioning) where ``recipe``'s is looked for."""
+    path = detector_cache_file(recipe)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    detector.save(tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def fitted_detector_file(recipe: dict, *, say=print) -> Path:
+    """The cached file of the detector of ``recipe``, fitted from the twin if not there yet."""
+    path = detector_cache_file(recipe)
     if path.is_file():
         return path
     seeds = [int(s) for s in recipe["nominal_seeds"]]
@@ -639,12 +654,9 @@ def fitted_detector_file(recipe: dict, *, say=print) -> Path:
     )
     design = PlantDesign.from_dict(recipe["design"]) if "design" in recipe else None
     x = nominal_inputs(seeds, recipe["channels"], design)
-    det = MDistanceDetector(**recipe["settings"]).fit(x, channels=recipe["channels"])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    det.save(tmp)
-    os.replace(tmp, path)
-    return path
+    return cache_detector(
+        MDistanceDetector(**recipe["settings"]).fit(x, channels=recipe["channels"]), recipe
+    )
 
 
 def card_detector_file(card: str | os.PathLike[str] | None = None, *, say=print) -> Path:
