@@ -188,7 +188,10 @@ def _stage_outliers(runs: Sequence[VehicleRun]) -> None:
     """CommissioningError naming the run and valve of a stroke far outside the family."""
     from propanom_sim.twin.valve_features import measure_stages
 
-    logs = [measure_stages(r.telemetry, r.sensors) for r in runs]
+    from propanom_sim.twin.stroke_reference import PARTIAL
+
+    # Stroke stages only: a partial stroke's length is the relief's, not a stroke time.
+    logs = [[e for e in measure_stages(r.telemetry, r.sensors) if e[1] != PARTIAL] for r in runs]
     pooled: dict[tuple[int, str], list[float]] = {}
     for log in logs:
         for v, stage, d in log:
