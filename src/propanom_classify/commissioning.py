@@ -186,9 +186,8 @@ def _settings_of(run) -> TrialSettings | None:
 # ---------------------------------------------------------------------- identification
 def _stage_outliers(runs: Sequence[VehicleRun]) -> None:
     """CommissioningError naming the run and valve of a stroke far outside the family."""
-    from propanom_sim.twin.valve_features import measure_stages
-
     from propanom_sim.twin.stroke_reference import PARTIAL
+    from propanom_sim.twin.valve_features import measure_stages
 
     # Stroke stages only: a partial stroke's length is the relief's, not a stroke time.
     logs = [[e for e in measure_stages(r.telemetry, r.sensors) if e[1] != PARTIAL] for r in runs]
