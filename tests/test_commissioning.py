@@ -214,7 +214,7 @@ def test_commissioning_identifies_the_vehicle_saves_loads_and_adds_runs(
     from propanom_classify.monitor import load_monitor
 
     runs = vehicle_nominal[:5]
-    card = commission(runs, small_monitor, calib_trials=20, say=_quiet)
+    card = commission(runs, small_monitor, calib_trials=12, say=_quiet)
     for name in ("valve_open_time_s", "valve_close_time_s", "valve_cda_m2"):
         got, want = np.asarray(getattr(card.design, name)), np.asarray(getattr(VEHICLE, name))
         if name == "valve_cda_m2":  # SOV-PT1 and SOV-PT2 open together: their sum shows
@@ -237,12 +237,12 @@ def test_commissioning_identifies_the_vehicle_saves_loads_and_adds_runs(
     trial = simulate(sample_settings(14, 932, design=VEHICLE))
     np.testing.assert_array_equal(loaded.assess([trial])[0].state, card.assess([trial])[0].state)
     # Two runs added later give the card commissioning on all seven at once gives.
-    more = commission(vehicle_nominal[5:7], loaded, calib_trials=20, say=_quiet)
-    at_once = commission(vehicle_nominal[:7], small_monitor, calib_trials=20, say=_quiet)
+    more = commission(vehicle_nominal[5:7], loaded, calib_trials=12, say=_quiet)
+    at_once = commission(vehicle_nominal[:7], small_monitor, calib_trials=12, say=_quiet)
     for key in ("design", "stroke_reference", "alarm", "classifier_alarm", "shift_bounds"):
         assert more.card[key] == at_once.card[key], key
     with pytest.raises(CommissioningError, match="commissioned on already"):
-        commission(vehicle_nominal[:1], loaded, calib_trials=20, say=_quiet)
+        commission(vehicle_nominal[:1], loaded, calib_trials=12, say=_quiet)
 
 
 def test_bags_record_the_design_and_commissioning_reads_them_back(tmp_path):

@@ -152,7 +152,7 @@ def _listening(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
-@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP", "SIGKILL"])
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGKILL"])  # SIGHUP: SIGTERM's handler
 @pytest.mark.timeout(240)
 def test_the_console_ends_with_the_pipeline(sig, twin_detector_file, ros_domain_id, tmp_path):
     """Issue 21 item 5: a service manager's SIGTERM, a closed terminal's SIGHUP, or a SIGKILL
