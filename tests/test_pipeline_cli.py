@@ -155,8 +155,9 @@ def _listening(port: int) -> bool:
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGKILL"])  # SIGHUP: SIGTERM's handler
 @pytest.mark.timeout(240)
 def test_the_console_ends_with_the_pipeline(sig, twin_detector_file, ros_domain_id, tmp_path):
-    """Issue 21 item 5: a service manager's SIGTERM, a closed terminal's SIGHUP, or a SIGKILL
-    the pipeline cannot catch: its console process ends and frees its port within 5 s."""
+    """Issue 21 item 5: a service manager's SIGTERM (a closed terminal's SIGHUP has the same
+    handler) or a SIGKILL the pipeline cannot catch: its console process ends and frees its
+    port within 5 s."""
     import os
     import signal
     import subprocess
