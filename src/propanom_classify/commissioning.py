@@ -40,7 +40,6 @@ from propanom_classify.monitor import (
     ALL_INPUTS,
     Monitor,
     cache_detector,
-    classifier_score,
     run_inputs,
 )
 from propanom_classify.vehicle_runs import VehicleRun, save_runs
@@ -51,6 +50,7 @@ from propanom_sim.twin.instruments import ValveTelemetry
 from propanom_sim.twin.settings import TrialSettings
 from propanom_sim.twin.stroke_reference import (
     BAND_MARGIN,
+    STAGES,
     StrokeReference,
     fit_stroke_reference,
     identified_design,
@@ -158,55 +158,38 @@ def _bag_runs(path: Path) -> list[VehicleRun]:
 
 def _settings_of(run) -> TrialSettings | None:
     """The run's TrialSettings from its TrialInfo's settings, None where they are not whole."""
+    from propanom_sim.bag.telemetry import settings_of_pairs
+
     if run.info is None or not run.info.settings:
         return None
-    flat: dict[str, Any] = {}
-    ints = ("seed", "class_id", "noise_seed")
-    for s in run.info.settings:
-        if s.key in ints:  # 63-bit seeds: their text, not the float value
-            flat[s.key] = int(s.text)
-        else:
-            flat[s.key] = s.value if s.value == s.value else (s.text or None)
-    data: dict[str, Any] = {}
-    design: dict[str, Any] = {}
-    for key, value in flat.items():
-        if key.startswith("design."):
-            name = key.removeprefix("design.")
-            design[name] = json.loads(value) if isinstance(value, str) else value
-        else:
-            data[key] = value
-    if design:
-        data["design"] = design
     try:
-        return TrialSettings.from_dict(data)
+        return TrialSettings.from_dict(settings_of_pairs(run.info.settings))
     except (ValueError, TypeError):
         return None
 
 
 # ---------------------------------------------------------------------- identification
-def _stage_outliers(runs: Sequence[VehicleRun]) -> None:
-    """CommissioningError naming the run and valve of a stroke far outside the family."""
-    from propanom_sim.twin.stroke_reference import PARTIAL
-    from propanom_sim.twin.valve_features import measure_stages
-
-    # Stroke stages only: a partial stroke's length is the relief's, not a stroke time.
-    logs = [[e for e in measure_stages(r.telemetry, r.sensors) if e[1] != PARTIAL] for r in runs]
-    pooled: dict[tuple[int, str], list[float]] = {}
-    for log in logs:
-        for v, stage, d in log:
-            pooled.setdefault((v, stage), []).append(d)
-    for run, log in zip(runs, logs, strict=True):
-        for v, stage, d in log:
-            family = np.asarray(pooled[(v, stage)])
+def _stage_outliers(runs: Sequence[VehicleRun], durations: np.ndarray) -> None:
+    """CommissioningError naming the first run (and its valve and stage) with a stroke far
+    outside the family, from the runs' :func:`stroke_durations`."""
+    n_stages = len(STAGES)  # stroke stages only: a partial stroke's length is its relief's
+    limits = {}
+    for v in range(durations.shape[0]):
+        for j in range(n_stages):
+            family = np.concatenate(durations[v, j])
             if family.size < 5:
                 continue
             med = float(np.median(family))
             sigma = 1.4826 * float(np.median(np.abs(family - med)))
-            if d - med > max(FAULT_SIGMAS * sigma, FAULT_MIN_S):
+            limits[v, j] = med, med + max(FAULT_SIGMAS * sigma, FAULT_MIN_S)
+    for r, run in enumerate(runs):
+        for (v, j), (med, limit) in limits.items():
+            d = durations[v, j][r]
+            if d.size and d.max() > limit:
                 raise CommissioningError(
-                    f"run {run.trial_id}: {catalog.VALVES[v]} {stage.replace('_', ' ')} took "
-                    f"{1e3 * d:.0f} ms, the other runs' median {1e3 * med:.0f} ms: a run with a "
-                    "fault in it; commission on nominal runs only"
+                    f"run {run.trial_id}: {catalog.VALVES[v]} {STAGES[j].replace('_', ' ')} "
+                    f"took {1e3 * d.max():.0f} ms, the other runs' median {1e3 * med:.0f} ms: "
+                    "a run with a fault in it; commission on nominal runs only"
                 )
 
 
@@ -282,9 +265,13 @@ def _fit_plant(runs: Sequence[VehicleRun], base: PlantDesign) -> tuple[PlantDesi
     return replace(design, sensor_offset=offset, sensor_gain=base.sensor_gain), info
 
 
-def identify(runs: Sequence[VehicleRun]) -> tuple[PlantDesign, StrokeReference, dict]:
-    """The vehicle's design and stroke reference from its nominal runs."""
-    durations = stroke_durations((r.telemetry, r.sensors) for r in runs)
+def identify(
+    runs: Sequence[VehicleRun], durations: np.ndarray | None = None
+) -> tuple[PlantDesign, StrokeReference, dict]:
+    """The vehicle's design and stroke reference from its nominal runs (and their
+    :func:`stroke_durations`, when measured already)."""
+    if durations is None:
+        durations = stroke_durations((r.telemetry, r.sensors) for r in runs)
     reference = fit_stroke_reference(durations)
     design, info = _fit_plant(runs, identified_design(reference))
     return design, reference, info
@@ -324,9 +311,10 @@ def commission(
                 f"run {r.trial_id}: {r.sensors.shape[0]} samples of {r.sensors.shape[1]} "
                 f"channels; a whole run is {catalog.N_SAMPLES} x {len(catalog.CHANNELS)}"
             )
-    _stage_outliers(all_runs)
     t0 = time.time()
-    design, reference, fit_info = identify(all_runs)
+    durations = stroke_durations((r.telemetry, r.sensors) for r in all_runs)
+    _stage_outliers(all_runs, durations)
+    design, reference, fit_info = identify(all_runs, durations)
     say(f"identified the vehicle on {len(all_runs)} runs in {time.time() - t0:.0f} s")
     out = rebase(base, design, reference, calib_trials=calib_trials, say=say)
     out.commissioning_runs = all_runs
@@ -392,15 +380,8 @@ def rebase(
     rule = calibrate(probe.causal_fraction(x_cal), study.ALARM_BUDGET, study.PERSISTENCE)
     out = probe.replace(rule=rule)
     if base.classifier_rule is not None:
-        model = base.classifier
-        cols = [ALL_INPUTS.index(c) for c in model.inputs]
-        scores = np.concatenate(
-            [
-                classifier_score(model.predict_proba(x_cal[i : i + 32][..., cols]))
-                for i in range(0, len(x_cal), 32)
-            ]
-        )
-        out = out.replace(classifier_rule=calibrate(scores, study.ALARM_BUDGET, study.PERSISTENCE))
+        cols = [ALL_INPUTS.index(c) for c in base.classifier.inputs]
+        out = out.replace(classifier_rule=study.classifier_rule(base.classifier, x_cal[..., cols]))
     if base.band is not None:
         band_cols = [catalog.CHANNELS.index(c) for c in base.band.channels_]
         band = study.fit_band_arrays(

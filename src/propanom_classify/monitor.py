@@ -46,7 +46,7 @@ from propanom_detect.redlines import Redlines
 from propanom_detect.sensor_checks import SensorChecks
 from propanom_sim import catalog
 from propanom_sim.twin.design import DEFAULT_DESIGN, PlantDesign
-from propanom_sim.twin.stroke_reference import StrokeReference
+from propanom_sim.twin.stroke_reference import STAGES, TIMING_FEATURES, StrokeReference
 from propanom_sim.twin.valve_features import (
     feature_bands,
     limit_fractions,
@@ -63,10 +63,8 @@ NO_CHANNEL = -1
 #: (the catalog's slowest-to-see opening, 25 ms on SOV-PT, is half its stroke; a second
 #: build strokes within +-15 %): the stage is set aside for the run and said once.
 MISMATCH_FRACTION = 0.3
-_N_SENSORS = len(catalog.CHANNELS)
-_TIMING_COLUMNS = np.array(
-    [_N_SENSORS + i for i, n in enumerate(catalog.VALVE_FEATURES) if n.endswith("_excess")]
-)
+_TIMING_NAMES = [n for n in catalog.VALVE_FEATURES if n in TIMING_FEATURES]
+_TIMING_COLUMNS = np.array([ALL_INPUTS.index(n) for n in _TIMING_NAMES])
 
 
 class ReferenceMismatch:
@@ -75,17 +73,13 @@ class ReferenceMismatch:
     ``push(x)`` takes one sample's inputs (len(ALL_INPUTS),) and returns them with the timing
     features of such stages set to 0 from then on (neither their limit check nor the
     classifier sees a build difference as a failure); :attr:`found` lists them as
-    (feature name, first excess s). The same loop in batch and live.
+    (feature name, first excess s). :meth:`apply` is the same over a whole run at once.
     """
 
     def __init__(self, reference: StrokeReference) -> None:
         t_open, t_close = reference.stroke_times()
-        scale = []
-        for n in catalog.VALVE_FEATURES:
-            if n.endswith("_excess"):
-                v = next(i for i, name in enumerate(catalog.VALVES) if n.startswith(_key(name)))
-                scale.append(max(t_open[v], t_close[v]))
-        self._limit = MISMATCH_FRACTION * np.asarray(scale)
+        v = [TIMING_FEATURES[n][0] for n in _TIMING_NAMES]
+        self._limit = MISMATCH_FRACTION * np.maximum(np.take(t_open, v), np.take(t_close, v))
         self.reset()
 
     def reset(self) -> None:
@@ -99,7 +93,7 @@ class ReferenceMismatch:
         if first.any():
             new = first & (np.abs(t) <= self._limit)
             for j in np.flatnonzero(new):
-                self.found.append((ALL_INPUTS[_TIMING_COLUMNS[j]], float(t[j])))
+                self.found.append((_TIMING_NAMES[j], float(t[j])))
             self._masked |= new
             self._seen |= first
         if self._masked.any():
@@ -107,20 +101,34 @@ class ReferenceMismatch:
             x[_TIMING_COLUMNS[self._masked]] = 0.0
         return x
 
-
-def _key(valve: str) -> str:
-    return valve.lower().replace("-", "_") + "_"
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        """:meth:`push` over every sample of a fresh run ``x (T, len(ALL_INPUTS))``: each
+        stage's first nonzero sample decides it, so no loop over the samples."""
+        self.reset()
+        t = x[:, _TIMING_COLUMNS]
+        nonzero = t != 0.0
+        seen = nonzero.any(axis=0)
+        k = nonzero.argmax(axis=0)  # the first nonzero sample of each stage
+        first = t[k, np.arange(t.shape[1])]
+        masked = seen & (np.abs(first) <= self._limit)
+        for j in sorted(np.flatnonzero(masked), key=lambda j: (k[j], j)):
+            self.found.append((_TIMING_NAMES[j], float(first[j])))
+        self._seen, self._masked = seen, masked
+        if not masked.any():
+            return x
+        x = x.copy()
+        later = np.arange(t.shape[0])[:, None] >= k[None, :]
+        cols = _TIMING_COLUMNS[masked]
+        x[:, cols] = np.where(later[:, masked], 0.0, x[:, cols])
+        return x
 
 
 def mismatch_lines(found: Sequence[tuple[str, float]], reference: StrokeReference) -> list[str]:
     """What an operator reads of :attr:`ReferenceMismatch.found`: per valve and stroke, how
     long it took against the monitor's reference, and what to do."""
-    from propanom_sim.twin.stroke_reference import STAGES
-
     out = []
     for name, excess in found:
-        v = next(i for i, valve in enumerate(catalog.VALVES) if name.startswith(_key(valve)))
-        stage = name.removeprefix(_key(catalog.VALVES[v])).removesuffix("_excess")
+        v, stage = TIMING_FEATURES[name]
         ref = reference.nominal_s[v][STAGES.index(stage)]
         out.append(
             f"{catalog.VALVES[v]} {stage.replace('_', ' ')} takes {1e3 * (ref + excess):.0f} ms, "
@@ -411,12 +419,12 @@ class Monitor:
         x = hold_last_good(x)
         warnings = []
         if self.shift_bounds is not None:  # valve features: build differences set aside
-            x = x.copy()
-            for i in range(x.shape[0]):
-                mismatch = ReferenceMismatch(self.stroke_reference)
-                for t in range(x.shape[1]):
-                    x[i, t] = mismatch.push(x[i, t])
+            mismatch = ReferenceMismatch(self.stroke_reference)
+            runs = []
+            for run in x:
+                runs.append(mismatch.apply(run))
                 warnings.append(mismatch_lines(mismatch.found, self.stroke_reference))
+            x = np.stack(runs)
         rest = self.fraction_without_band(x)
         band = np.full(rest.shape, np.nan) if self.band is None else self.band_fraction(x)
         overall = np.fmax(rest, band)
@@ -484,6 +492,11 @@ class LiveMonitor:
     def vehicle_warnings(self) -> list[str]:
         """The run's stroke stages off the monitor's reference so far (see Assessment)."""
         return mismatch_lines(self._mismatch.found, self.monitor.stroke_reference)
+
+    @property
+    def n_vehicle_warnings(self) -> int:
+        """How many :attr:`vehicle_warnings` there are (without writing them)."""
+        return len(self._mismatch.found)
 
     @property
     def sensor_channel(self) -> int:

@@ -281,9 +281,9 @@ class MonitorNode(rosnode.SensorNode):
     def _say_vehicle(self, trial_id: str) -> None:
         """A WARN, once per valve stroke and run, where the vehicle's strokes are not the
         monitor's reference (kept in the ``vehicle`` value of /diagnostics)."""
-        lines = self.live.vehicle_warnings
-        if len(lines) == self._vehicle_said:
+        if self.live.n_vehicle_warnings == self._vehicle_said:  # every sample: no text
             return
+        lines = self.live.vehicle_warnings
         for line in lines[self._vehicle_said :]:
             self.health.diagnostics.update(rosnode.WARN, f"trial {trial_id}: {line}")
         self._vehicle_said = len(lines)

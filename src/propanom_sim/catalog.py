@@ -414,10 +414,15 @@ ISOLATED_VOLUMES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
 )
 
 
+def valve_key(valve: str) -> str:
+    """A valve's name as it prefixes its features and parameters ("SOV-PT1" -> "sov_pt1")."""
+    return valve.lower().replace("-", "_")
+
+
 def _valve_feature_names() -> tuple[tuple[str, str], ...]:
     out: list[tuple[str, str]] = []
     for v in COMMANDED_VALVES:
-        key = v.lower().replace("-", "_")
+        key = valve_key(v)
         out += [
             (f"{key}_open_delay_excess", "s"),
             (f"{key}_open_travel_excess", "s"),

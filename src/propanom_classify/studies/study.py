@@ -181,13 +181,18 @@ def run(args: argparse.Namespace) -> dict:
 
 def calibrate_classifier(model, calib: Dataset) -> dict:
     """The classifier's alarm rule, calibrated on the calibration runs to the budget."""
+    return classifier_rule(model, calib.inputs(model.input_set)).to_dict()
+
+
+def classifier_rule(model, x) -> AlarmRule:
+    """The classifier's alarm rule calibrated to the budget on nominal runs ``x (M, T, the
+    model's inputs)`` (an array, or a dataset's lazy inputs: read 32 runs at a time)."""
     from propanom_classify.monitor import classifier_score
 
-    x = calib.inputs(model.input_set)
     scores = np.concatenate(
         [classifier_score(model.predict_proba(x[i : i + 32])) for i in range(0, len(x), 32)]
     )
-    return calibrate(scores, ALARM_BUDGET, PERSISTENCE).to_dict()
+    return calibrate(scores, ALARM_BUDGET, PERSISTENCE)
 
 
 def write_card(

@@ -51,7 +51,8 @@ def evaluate(args: argparse.Namespace) -> dict:
     design = vehicle_design(args.seed, args.vehicle)
     # The test runs share seeds across vehicles (stream 1): the twin's runs are the same
     # draws on the twin's build. Commissioning runs are the vehicle's own (stream 0).
-    test_seeds = _seeds(args.seed, args.vehicle, args.per_class * 24 + args.nominal, 1)
+    n_faults = args.per_class * (catalog.N_CLASSES - 1)
+    test_seeds = _seeds(args.seed, args.vehicle, n_faults + args.nominal, 1)
     plan = [c for c in range(1, catalog.N_CLASSES) for _ in range(args.per_class)]
     plan += [0] * args.nominal
     trials = [

@@ -18,8 +18,9 @@ The valve telemetry of decoded messages (rclpy or rosbags objects) converts here
 
 from __future__ import annotations
 
+import json
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -459,6 +460,37 @@ def settings_pairs(values: Mapping[str, Any], prefix: str = "") -> list[tuple[st
         else:
             pairs.append((name, math.nan, str(value)))
     return pairs
+
+
+def settings_of_pairs(settings: Iterable[Any]) -> dict[str, Any]:
+    """The nested settings that :func:`settings_pairs` flattened, from TrialInfo ``Setting``
+    messages (key, value, text): ints from their digits (a 63-bit seed does not survive the
+    float value), floats from the value, lists from their text, "" as None."""
+    out: dict[str, Any] = {}
+    for s in settings:
+        *path, name = str(s.key).split(".")
+        node = out
+        for part in path:
+            node = node.setdefault(part, {})
+        node[name] = _setting_value(float(s.value), str(s.text))
+    return out
+
+
+def _setting_value(value: float, text: str) -> Any:
+    if text in ("true", "false"):
+        return text == "true"
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    if value == value:
+        return value
+    if text == "":
+        return None
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
 
 
 @dataclass(frozen=True)

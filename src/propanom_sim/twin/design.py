@@ -92,6 +92,10 @@ class PlantDesign:
         if not 0.9 <= min(self.sensor_gain) <= max(self.sensor_gain) <= 1.1:
             raise ValueError(f"sensor_gain must be within 0.9-1.1, got {self.sensor_gain}")
 
+    def _heat(self) -> tuple[float, ...]:
+        """The heat-transfer coefficients (W/K), in :data:`HEAT_FIELDS` order."""
+        return tuple(getattr(self, n) for n in HEAT_FIELDS)
+
     @property
     def is_default(self) -> bool:
         """True for the design numbers themselves (what the twin was built on)."""
@@ -162,10 +166,7 @@ class PlantDesign:
             valve_open_time_s=scale(self.valve_open_time_s, stroke),
             valve_close_time_s=scale(self.valve_close_time_s, stroke),
             valve_cda_m2=scale(self.valve_cda_m2, cda),
-            tower_external_ua_w_k=scale((self.tower_external_ua_w_k,), heat)[0],
-            bottle_external_ua_w_k=scale((self.bottle_external_ua_w_k,), heat)[0],
-            tank_external_ua_w_k=scale((self.tank_external_ua_w_k,), heat)[0],
-            tank_wall_to_liquid_ua_w_k=scale((self.tank_wall_to_liquid_ua_w_k,), heat)[0],
+            **dict(zip(HEAT_FIELDS, scale(self._heat(), heat), strict=True)),
             sensor_gain=scale(self.sensor_gain, gain),
             sensor_offset=tuple(
                 float(o + s * offset_sigmas * rng.standard_normal())

@@ -131,7 +131,7 @@ def build_params(settings: TrialSettings, fault: bool = True) -> np.ndarray:
         vals["anomaly_value"] = getattr(s, name) if name else 0.0
     t_open, t_close = run_stroke_times(design, s.seed)
     for i, valve in enumerate(catalog.VALVES):
-        key = valve.lower().replace("-", "_")
+        key = catalog.valve_key(valve)
         vals[f"cda_{key}_m2"] = design.valve_cda_m2[i]
         vals[f"open_time_{key}_s"] = float(t_open[i])
         vals[f"close_time_{key}_s"] = float(t_close[i])

@@ -35,6 +35,8 @@ STAGES: tuple[str, ...] = (
     "unlock_delay",
 )
 _SPAN = catalog.OPEN_SWITCH_POSITION - catalog.CLOSED_SWITCH_POSITION
+#: The stages timed on the opening stroke (the rest on the closing one).
+OPENING_STAGES = frozenset({"open_delay", "open_travel", "unlock_delay"})
 #: Fraction of a stroke each stage spans (open from the closed end, close from the open end).
 STAGE_SPAN = {
     "open_delay": catalog.CLOSED_SWITCH_POSITION,
@@ -60,6 +62,13 @@ MEASURED: tuple[str, ...] = (*STAGES, PARTIAL)
 #: The LRV partial-stroke limit where no nominal family has shown one (s): shorter excursions
 #: are switch chatter (valve_features.UNCOMMANDED_MIN_S).
 PARTIAL_FLOOR_S = 0.01
+#: The valve features that time a stage, by name: (valve index, stage).
+TIMING_FEATURES: dict[str, tuple[int, str]] = {
+    f"{catalog.valve_key(valve)}_{stage}_excess": (v, stage)
+    for v, valve in enumerate(catalog.VALVES)
+    for stage in STAGES
+    if f"{catalog.valve_key(valve)}_{stage}_excess" in catalog.VALVE_FEATURES
+}
 
 
 @dataclass(frozen=True)
@@ -103,7 +112,7 @@ class StrokeReference:
             t_open, t_close = design.valve_open_time_s[v], design.valve_close_time_s[v]
             row = []
             for stage in STAGES:
-                t = t_open if stage.startswith(("open", "unlock")) else t_close
+                t = t_open if stage in OPENING_STAGES else t_close
                 row.append(STAGE_SPAN[stage] * t)
             nominal.append(row)
             band.append([BAND_FLOOR_S + BAND_SIGMAS * sd * t for t in row])
@@ -121,7 +130,8 @@ class StrokeReference:
     def tolerance(self, v: int) -> float:
         """How long past its reference a stroke of valve ``v`` may run before it shows as in
         progress (s): the longer of its strokes."""
-        return max(self.stroke_times()[0][v], self.stroke_times()[1][v])
+        t_open, t_close = self.stroke_times()
+        return max(t_open[v], t_close[v])
 
     def to_dict(self) -> dict:
         return {
@@ -188,7 +198,7 @@ def fit_stroke_reference(
         for j, stage in enumerate(STAGES):
             if count[v, j] >= MIN_STROKES:
                 continue
-            k = i_open if stage.startswith(("open", "unlock")) else i_close
+            k = i_open if stage in OPENING_STAGES else i_close
             if count[v, k] >= MIN_STROKES and prior.nominal_s[v][k] > 0:
                 nominal[v, j] = prior.nominal_s[v][j] * nominal[v, k] / prior.nominal_s[v][k]
     partial = prior.partial_s
@@ -227,9 +237,6 @@ def identified_design(
 
 def timing_feature_bands(reference: StrokeReference, names: Sequence[str]) -> np.ndarray:
     """The band (s) of each timing feature in ``names`` (``<valve>_<stage>_excess``)."""
-    keys = {
-        f"{v.lower().replace('-', '_')}_{stage}_excess": reference.band_s[i][j]
-        for i, v in enumerate(catalog.VALVES)
-        for j, stage in enumerate(STAGES)
-    }
-    return np.array([keys[n] for n in names])
+    return np.array(
+        [reference.band_s[v][STAGES.index(stage)] for v, stage in map(TIMING_FEATURES.get, names)]
+    )

@@ -45,7 +45,6 @@ from propanom_sim import catalog
 from propanom_sim.catalog import ValveEvent
 from propanom_sim.twin.instruments import ValveTelemetry
 from propanom_sim.twin.stroke_reference import (
-    BAND_FLOOR_S,
     DEFAULT_REFERENCE,
     MEASURED,
     PARTIAL,
@@ -65,11 +64,6 @@ _N_FEATURES = len(catalog.VALVE_FEATURES)
 UNLOCK_RELIEF_S = 1.0
 #: Uncommanded excursions shorter than this are switch chatter, not a moving valve (s).
 UNCOMMANDED_MIN_S = 0.01
-#: The smallest acceptance band of a stroke stage (s): an excess within a stage's band (its
-#: :class:`~propanom_sim.twin.stroke_reference.StrokeReference`, fitted on a nominal family) is
-#: reported as 0. Ten times the switch jitter; the smallest injected slow opening (25 ms on
-#: SOV-PT) is five times it.
-TIMING_DEADBAND_S = BAND_FLOOR_S
 #: Samples in the isolated-volume pressure slope (9 s): the noise floor of the slope is
 #: 0.84 kPa/s at the transducers' 10 kPa noise, a twentieth of a typical leak's.
 SLOPE_SAMPLES = 20
@@ -402,18 +396,14 @@ def stroke_durations(runs: Iterable[tuple[object, np.ndarray]]) -> np.ndarray:
     """Measured stage times of nominal runs given as (ValveTelemetry, (T, 7) sensors) pairs:
     an object array (valves, stroke_reference.MEASURED: the stages and the LRV's partial
     strokes) holding, per run, the float array (s) of every completed one in that run."""
-    runs = list(runs)
+    logs = [measure_stages(telemetry, sensors) for telemetry, sensors in runs]
     out = np.empty((len(catalog.VALVES), len(MEASURED)), dtype=object)
     for v in range(len(catalog.VALVES)):
-        for j in range(len(MEASURED)):
-            out[v, j] = []
-    for telemetry, sensors in runs:
-        per_run: list[list[list[float]]] = [[[] for _ in MEASURED] for _ in catalog.VALVES]
-        for v, stage, duration in measure_stages(telemetry, sensors):
-            per_run[v][MEASURED.index(stage)].append(duration)
-        for v in range(len(catalog.VALVES)):
-            for j in range(len(MEASURED)):
-                out[v, j].append(np.asarray(per_run[v][j], dtype=np.float64))
+        for j, stage in enumerate(MEASURED):
+            out[v, j] = [
+                np.array([d for w, s, d in log if w == v and s == stage], dtype=np.float64)
+                for log in logs
+            ]
     return out
 
 
