@@ -141,6 +141,32 @@ def test_a_build_difference_is_set_aside_and_said_a_failure_is_not(vehicle_nomin
     assert mismatch.found == []
 
 
+def test_an_lrv_of_another_build_has_its_partial_strokes_set_aside_too():
+    """A simmer (a nominal partial stroke) of an LRV that strokes off the reference is not
+    judged by the reference's partial-stroke limit; on an LRV that strokes as the reference
+    says, the same partial stroke stays a fault. Live and batch agree."""
+    ref = StrokeReference.from_design(DEFAULT_DESIGN)
+    x = _inputs(simulate(sample_settings(0, 5)))
+    open_travel = ALL_INPUTS.index("lrv_open_travel_excess")
+    partial = ALL_INPUTS.index("lrv_partial_stroke")
+    assert np.all(x[:, open_travel] == 0) and np.all(x[:, partial] == 0)
+    simmer = x.copy()
+    simmer[900:, partial] = 0.55  # a simmer at sample 900, held after it
+    slow_lrv = simmer.copy()
+    slow_lrv[300:, open_travel] = 0.03  # the LRV opens 12 % slower than the reference, at 300
+    for run, set_aside in ((slow_lrv, True), (simmer, False)):
+        mismatch = ReferenceMismatch(ref)
+        live = np.stack([mismatch.push(row) for row in run])
+        assert mismatch.partial_set_aside is set_aside
+        np.testing.assert_array_equal(ReferenceMismatch(ref).apply(run), live)
+        assert bool(np.all(live[:, partial] == 0)) is set_aside
+    assert mismatch.found == []
+    mismatch = ReferenceMismatch(ref)
+    mismatch.apply(slow_lrv)
+    (line,) = mismatch_lines(mismatch.found, ref)
+    assert line.startswith("LRV open travel") and "partial strokes are not judged" in line
+
+
 def test_commissioning_refuses_bad_input(vehicle_nominal, tmp_path):
     with pytest.raises(CommissioningError, match="5 to 30 nominal runs, got 3"):
         commission(vehicle_nominal[:3], monitor=_NoMonitor())

@@ -65,6 +65,10 @@ NO_CHANNEL = -1
 MISMATCH_FRACTION = 0.3
 _TIMING_NAMES = [n for n in catalog.VALVE_FEATURES if n in TIMING_FEATURES]
 _TIMING_COLUMNS = np.array([ALL_INPUTS.index(n) for n in _TIMING_NAMES])
+_LRV_TIMING = np.array(
+    [TIMING_FEATURES[n][0] == catalog.VALVES.index("LRV") for n in _TIMING_NAMES]
+)
+_PARTIAL_COLUMN = ALL_INPUTS.index("lrv_partial_stroke")
 
 
 class ReferenceMismatch:
@@ -74,6 +78,13 @@ class ReferenceMismatch:
     features of such stages set to 0 from then on (neither their limit check nor the
     classifier sees a build difference as a failure); :attr:`found` lists them as
     (feature name, first excess s). :meth:`apply` is the same over a whole run at once.
+
+    An LRV that strokes off the reference is another build of the relief valve, and its
+    partial strokes (a simmer: off the seat and back without reaching full open) are not
+    what the reference's partial-stroke limit was fitted on: a slower or larger LRV simmers
+    where the twin's does not, with partial strokes as long as a low crack's or a high
+    reseat's. From the first such LRV stage on, the partial-stroke feature is set aside too
+    (:attr:`partial_set_aside`); the crack and reseat shifts stay watched.
     """
 
     def __init__(self, reference: StrokeReference) -> None:
@@ -86,6 +97,8 @@ class ReferenceMismatch:
         self._seen = np.zeros(len(_TIMING_COLUMNS), dtype=bool)
         self._masked = np.zeros(len(_TIMING_COLUMNS), dtype=bool)
         self.found: list[tuple[str, float]] = []
+        #: Whether the LRV's partial strokes are set aside (an LRV stage was, earlier).
+        self.partial_set_aside = False
 
     def push(self, x: np.ndarray) -> np.ndarray:
         t = x[_TIMING_COLUMNS]
@@ -96,9 +109,12 @@ class ReferenceMismatch:
                 self.found.append((_TIMING_NAMES[j], float(t[j])))
             self._masked |= new
             self._seen |= first
+            self.partial_set_aside = bool((self._masked & _LRV_TIMING).any())
         if self._masked.any():
             x = x.copy()
             x[_TIMING_COLUMNS[self._masked]] = 0.0
+            if self.partial_set_aside:
+                x[_PARTIAL_COLUMN] = 0.0
         return x
 
     def apply(self, x: np.ndarray) -> np.ndarray:
@@ -114,12 +130,15 @@ class ReferenceMismatch:
         for j in sorted(np.flatnonzero(masked), key=lambda j: (k[j], j)):
             self.found.append((_TIMING_NAMES[j], float(first[j])))
         self._seen, self._masked = seen, masked
+        self.partial_set_aside = bool((masked & _LRV_TIMING).any())
         if not masked.any():
             return x
         x = x.copy()
         later = np.arange(t.shape[0])[:, None] >= k[None, :]
         cols = _TIMING_COLUMNS[masked]
         x[:, cols] = np.where(later[:, masked], 0.0, x[:, cols])
+        if self.partial_set_aside:
+            x[k[masked & _LRV_TIMING].min() :, _PARTIAL_COLUMN] = 0.0
         return x
 
 
@@ -130,10 +149,13 @@ def mismatch_lines(found: Sequence[tuple[str, float]], reference: StrokeReferenc
     for name, excess in found:
         v, stage = TIMING_FEATURES[name]
         ref = reference.nominal_s[v][STAGES.index(stage)]
+        lrv = (
+            " (its partial strokes are not judged until then)" if catalog.VALVES[v] == "LRV" else ""
+        )
         out.append(
             f"{catalog.VALVES[v]} {stage.replace('_', ' ')} takes {1e3 * (ref + excess):.0f} ms, "
             f"the monitor's reference is {1e3 * ref:.0f} ms: commission it on this vehicle's "
-            "nominal runs"
+            f"nominal runs{lrv}"
         )
     return out
 

@@ -13,7 +13,8 @@ What an engineer reads off discrete valve telemetry, as numbers a detector and a
   *unlock delay* excess (unlock -> seat switch breaks, when the tank stands above the crack
   pressure the run has shown: the relief must open at once), the uncommanded excursion (off
   its seat while locked up), the length of the last *partial
-  stroke* (it left the seat and reseated without reaching full open), and the *crack* and
+  stroke* (it left the seat and reseated without reaching full open; 0 when no longer than
+  the reference's ``partial_s``, the nominal family's own simmer), and the *crack* and
   *reseat shifts* (Pa): the ullage pressure at the last crack (seat switch breaks) or reseat
   (seat switch makes) minus that at the run's first. The ullage pressure moves slowly before a
   crack and after a reseat and fast in between, so a crack is read from the last analog
@@ -90,6 +91,8 @@ class _Valve:
         self.nominal = dict(zip(STAGES, reference.nominal_s[v], strict=True))
         self.band = dict(zip(STAGES, reference.band_s[v], strict=True))
         self.tol = reference.tolerance(v)
+        #: A partial stroke no longer than this is the family's own simmer and reads 0 (s).
+        self.partial_limit = reference.partial_s
         #: Where completed stages are logged as (valve, stage, duration s), if anywhere.
         self.log = log
         self.pending: dict[str, float] = {}  # stage -> time it started
@@ -158,7 +161,7 @@ class _Valve:
             self._finish("close_travel", t)
             t0 = self.pending.pop("open_travel", None)
             if t0 is not None:
-                self.held["partial"] = t - t0
+                self.held["partial"] = t - t0 if t - t0 > self.partial_limit else 0.0
                 if self.log is not None:
                     self.log.append((self.v, PARTIAL, t - t0))
             if lrv or not self.cmd:
