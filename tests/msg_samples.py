@@ -102,6 +102,7 @@ def sample_messages() -> dict[str, object]:
             first_reported_class=7,
             first_report_elapsed=520.25,
             confidence=0.625,
+            reason="valve check: SOV-HB open travel 210 ms beyond its reference, 7.0x its limit",
         ),
     }
 

@@ -71,7 +71,7 @@ def _store_msg(msgtype: str, **fields):
     store = interfaces.typestore()
     cls = store.types[msgtype]
     for name, _ in store.fielddefs[msgtype][1]:  # fields a newer definition added
-        if name == "sensor_channel":
+        if name in ("sensor_channel", "reason"):
             fields.setdefault(name, "")
     header = store.types["std_msgs/msg/Header"](
         stamp=store.types["builtin_interfaces/msg/Time"](sec=12, nanosec=5), frame_id="stand"

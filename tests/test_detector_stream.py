@@ -87,6 +87,17 @@ def test_provisional_is_the_backward_window(fitted) -> None:
     assert not np.isnan(prov.overall).any()
 
 
+def test_causal_channel_fractions_are_the_streams_provisional_per_channel(fitted) -> None:
+    det, x = fitted
+    batch = det.causal_channel_fractions(x, channels=CHANNELS)
+    assert batch.shape == x.shape
+    for m in range(x.shape[0]):
+        prov, _, _ = _run(det, x[m])
+        np.testing.assert_array_equal(batch[m], prov.per_channel)
+        # The overall causal fraction is the largest channel's (per-channel cutoffs).
+        np.testing.assert_array_equal(np.nanmax(batch[m], axis=-1)[200:], prov.overall[200:])
+
+
 def test_early_flush_treats_run_as_ending_there(fitted) -> None:
     det, x = fitted
     _, fin, stream = _run(det, x[0], flush_at=60)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from propanom_classify.confidence import ConfidenceCalibration
 from propanom_classify.model import Classifier, LSTMNet
 from propanom_classify.monitor import (
     ALL_INPUTS,
@@ -108,6 +109,7 @@ def test_assess_equals_the_live_path(monitor):
     ]
     trials = [simulate(s) for s in settings]
     x = np.stack([run_inputs(t)[1] for t in trials])
+    monitor = monitor.replace(confidence=ConfidenceCalibration((0.0, 1.0), (0.2, 0.9)))
     batch = monitor.assess_inputs(["nominal", "slow-opening", "fail-open"], x)
     torch.set_num_threads(1)
     for i, a in enumerate(batch):
@@ -116,6 +118,8 @@ def test_assess_equals_the_live_path(monitor):
             state, proba, fraction, alarm = live.push(k, x[i, k])
             assert state == a.state[k], (a.trial_id, k)
             assert alarm == a.alarm[k]
+            np.testing.assert_allclose(live.confidence, a.confidence[k], rtol=1e-5)  # NaN = NaN
+            assert live.reason == a.reason[k], (a.trial_id, k)
             np.testing.assert_allclose(proba, a.proba[k], rtol=1e-5, atol=1e-7)  # float32 LSTM
             assert fraction == a.overall[k] or (np.isnan(fraction) and np.isnan(a.overall[k]))
     # Both faults show in the valve limit checks once exercised: the alarm is up, not before.
@@ -124,6 +128,11 @@ def test_assess_equals_the_live_path(monitor):
         assert not a.alarm[:start].any()
         assert a.alarm[-1]
         assert a.state[-1] != 0
+        assert a.reason[-1].startswith("valve check: "), a.reason[-1]
+        assert np.all(a.reason[~a.alarm] == "") and np.all(a.reason[a.alarm] != "")
+        named = a.state > 0
+        assert np.all((a.confidence[named] >= 0.2) & (a.confidence[named] <= 0.9))
+        assert np.all(np.isnan(a.confidence[~named]))
 
 
 def test_run_inputs_rejects_wrong_shapes():

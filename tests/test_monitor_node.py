@@ -176,10 +176,12 @@ def test_one_state_per_sample_equal_to_assess(
     if k >= 0:
         assert last.first_reported_class == expected.reported_class
         assert last.first_report_elapsed == trial.time[k]
-        assert msgs[k].confidence == pytest.approx(expected.proba[k, state[k]], rel=1e-5)
+        assert msgs[k].confidence == pytest.approx(expected.confidence[k], rel=1e-5)
     else:
         assert last.first_reported_class == 0 and math.isnan(last.first_report_elapsed)
-    assert msgs[0].confidence == pytest.approx(expected.proba[0].max(), rel=1e-5)
+    assert math.isnan(msgs[0].confidence)  # no class reported: no confidence
+    assert [m.reason for m in msgs] == list(expected.reason)
+    assert msgs[-1].reason  # every alarmed state says why
     assert msgs[0].header.stamp.sec == 1_700_000_000
     assert not _errors(got), _errors(got)
 

@@ -39,7 +39,9 @@ from typing import Any
 
 import numpy as np
 
+from propanom_classify.confidence import ConfidenceCalibration, state_confidence
 from propanom_classify.metrics import SENSOR_FAULT, UNKNOWN
+from propanom_classify.reasons import alarm_reason, sensor_reason
 from propanom_detect.alarm import AlarmRule, AlarmTracker
 from propanom_detect.detector import MDistanceDetector
 from propanom_detect.redlines import Redlines
@@ -173,6 +175,12 @@ class Assessment:
     #: Stroke stages off the monitor's reference from their first stroke (another build of the
     #: valve: set aside, never a class), in operator's words (:func:`mismatch_lines`).
     vehicle_warnings: list[str] | None = None
+    #: (T,) the probability that the reported class is right (the card's calibration,
+    #: :mod:`propanom_classify.confidence`); NaN where no class is reported.
+    confidence: np.ndarray | None = None
+    #: (T,) why the alarm stands (:mod:`propanom_classify.reasons`): "" before the alarm, then
+    #: the part that raised it and what it saw, a sensor check's once one fails.
+    reason: np.ndarray | None = None
 
     @property
     def first_report(self) -> int:
@@ -310,8 +318,12 @@ class Monitor:
         card: dict | None = None,
         design: PlantDesign | None = None,
         stroke_reference: StrokeReference | None = None,
+        confidence: ConfidenceCalibration | None = None,
     ) -> None:
         self.classifier = classifier
+        #: The classifier's probability of the reported class -> the probability that it is
+        #: right (None: the probability itself, a card made before the calibration).
+        self.confidence = confidence
         #: The build of the plant the monitor was made for (the twin's unless commissioned).
         self.design = DEFAULT_DESIGN if design is None else design
         #: What the valve features' strokes are measured against (the design's prior unless
@@ -361,6 +373,7 @@ class Monitor:
             "card": self.card,
             "design": self.design,
             "stroke_reference": self.stroke_reference,
+            "confidence": self.confidence,
         }
         unknown = sorted(set(changes) - set(parts))
         if unknown:
@@ -462,6 +475,15 @@ class Monitor:
                 channel[t] = sm.sensor_channel
             state = np.array([s for s, _ in steps], dtype=np.int64)
             alarm = np.array([a for _, a in steps], dtype=bool)
+            reason = np.full(x.shape[1], "", dtype=object)
+            if alarm.any():
+                k = int(np.argmax(alarm))
+                reason[k:] = self.alarm_reason(
+                    k, x[i, k], self._detector_channels(x[i], k), proba[i, k]
+                )
+            faulty = np.flatnonzero(state == SENSOR_FAULT)
+            if faulty.size:
+                reason[faulty[0] :] = sensor_reason(int(channel[faulty[0]]))
             out.append(
                 Assessment(
                     str(trial_id),
@@ -471,9 +493,37 @@ class Monitor:
                     alarm,
                     channel,
                     warnings[i] if warnings else [],
+                    state_confidence(state, proba[i], self.confidence),
+                    reason,
                 )
             )
         return out
+
+    def _detector_channels(self, run: np.ndarray, index: int) -> np.ndarray:
+        """(P,) each detector channel's causal fraction at sample ``index`` of one run."""
+        return self.detector.causal_channel_fractions(run[None, :, self._det_cols])[0, index]
+
+    def alarm_reason(
+        self, index: int, x: np.ndarray, detector_channels: np.ndarray, proba: np.ndarray
+    ) -> str:
+        """Why the alarm stands at sample ``index``: ``x (len(ALL_INPUTS),)`` the sample's
+        inputs as the monitor saw them (build differences set aside), ``detector_channels``
+        the detector's per-channel causal fractions there, ``proba`` the classifier's."""
+        assert self.detector.channels is not None
+        valve = self.limit_fractions(x) if self.shift_bounds is not None else None
+        band = None
+        if self.band is not None and index < self.band.n_samples_:
+            e = self.band.excess_at(index, x[self._band_cols])
+            band = (1.0 + e) / (1.0 + self.band.margin)
+        return alarm_reason(
+            np.asarray(detector_channels) / self.rule.threshold,
+            self.detector.channels,
+            valve,
+            None if valve is None else x[len(catalog.CHANNELS) :],
+            band,
+            [] if self.band is None else self.band.channels_,
+            proba,
+        )
 
     def assess(self, runs: Sequence[Any]) -> list[Assessment]:
         """Assess simulated Trials (or (trial_id, inputs) pairs); one Assessment per run."""
@@ -509,6 +559,11 @@ class LiveMonitor:
         self._mismatch = ReferenceMismatch(m.stroke_reference)
         self._last_good: np.ndarray | None = None
         self.next_index = 0
+        #: The last pushed sample's confidence (see Assessment.confidence).
+        self.confidence = float("nan")
+        #: Why the alarm stands (see Assessment.reason); "" before it.
+        self.reason = ""
+        self._sensor_said = False
 
     @property
     def vehicle_warnings(self) -> list[str]:
@@ -586,6 +641,12 @@ class LiveMonitor:
         band = m.band_fraction_at(i, x) if m.band is not None else float("nan")
         proba = self._classifier.push(clf, i)
         state, alarm = self._states.step(fraction, proba, sensor, band)
+        self.confidence = float(state_confidence(state, proba, m.confidence))
+        if state == SENSOR_FAULT and not self._sensor_said:
+            self.reason = sensor_reason(self._states.sensor_channel)
+            self._sensor_said = True
+        elif alarm and not self.reason:
+            self.reason = m.alarm_reason(i, x, provisional.per_channel[-1], proba)
         return state, proba, float(np.fmax(fraction, band)), alarm
 
 
@@ -644,6 +705,7 @@ def load_monitor(card: str | os.PathLike[str] | None = None, *, say=print) -> Mo
         stroke_reference=StrokeReference.from_dict(c["stroke_reference"])
         if "stroke_reference" in c
         else None,
+        confidence=ConfidenceCalibration.from_dict(c["confidence"]) if "confidence" in c else None,
     )
     m.card_dir = path.parent
     runs_file = c.get("commissioning", {}).get("runs_file")

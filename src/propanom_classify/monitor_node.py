@@ -274,7 +274,8 @@ class MonitorNode(rosnode.SensorNode):
         msg.first_alarm_elapsed = self._first_alarm
         msg.first_reported_class = self._first_class
         msg.first_report_elapsed = self._first_report
-        msg.confidence = float(proba[state] if state > 0 else proba.max())
+        msg.confidence = self.live.confidence
+        msg.reason = self.live.reason
         self._pub.publish(msg)
         self.published += 1
 

@@ -286,6 +286,24 @@ class MDistanceDetector(DetectorState):
                 progress(hi - lo)
         return out
 
+    def causal_channel_fractions(
+        self, x: np.ndarray, channels: Sequence[str] | None = None, allow_nan: bool = False
+    ) -> np.ndarray:
+        """``(M, n, P)`` causal fraction of each channel of trials ``x (M, n, P)``: the
+        stream's provisional ``per_channel`` (which channel is far from its nominal family,
+        where the alarm says why)."""
+        x = self._check_input(x, channels)
+        n = x.shape[1]
+        has_b = np.stack([np.arange(n) >= s.span for s in self.specs])
+        chunk = np.asarray(x, dtype=np.float64)
+        if not allow_nan:
+            _check_finite("x", chunk)
+        wf = self._window_fractions(self.normalize(chunk), per_channel=True)
+        back = np.stack(
+            [_win.backward(w.channel, w.spec.span, n) for w in wf], axis=-2
+        )  # (M, P, n_windows, n)
+        return overall_fraction(back, has_b).transpose(0, 2, 1)
+
     def anomalous(
         self,
         x: np.ndarray,

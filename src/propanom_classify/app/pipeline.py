@@ -406,7 +406,8 @@ class ConsoleView:
             operator = ""
         else:
             color = "red" if state.alarm else "green"
-            operator = f"  state: [bold {color}]{state.state_name}[/] ({state.confidence:.2f})"
+            named = f" ({state.confidence:.2f})" if state.state > 0 else ""
+            operator = f"  state: [bold {color}]{state.state_name}[/]{named}"
         self.live.update(
             f"{phase_at(t):<26} sample {i + 1:>5}/{c.n}  t={t:7.1f} s  F_ovr={f:7.3f} {alarm}  "
             f"top: {top} ({conf:.2f})  alarms: {c.alarms}{operator}"

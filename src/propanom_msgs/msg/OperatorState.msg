@@ -19,4 +19,5 @@ float64 alarm_fraction         # causal alarm fraction (detector over its thresh
 float64 first_alarm_elapsed    # elapsed of the run's first alarmed sample; NaN until the alarm is up
 int16 first_reported_class     # the run's first reported class (1..24); 0 until a class is reported
 float64 first_report_elapsed   # elapsed of the first reported class; NaN until a class is reported
-float32 confidence             # probability of the reported class, or of the most likely class when none is reported
+float32 confidence             # the calibrated probability that the reported class is right (propanom_classify.confidence); NaN when no class is reported
+string reason                  # why the alarm stands (propanom_classify.reasons): the part that raised it and what it saw, a sensor check's once one fails; empty before the alarm
