@@ -769,7 +769,9 @@ if (c && c.width) {
 return {connected: !!p.connected, samples: p.samples || 0, renders: p.renders || 0,
         state: document.getElementById('state').textContent,
         counter: document.getElementById('samples').textContent, pixels: h,
-        run: p.runId || '', cursor: document.getElementById('cursor-info').textContent};
+        run: p.runId || '', cursor: document.getElementById('cursor-info').textContent,
+        reason: document.getElementById('reason').textContent,
+        confidence: document.getElementById('confidence').textContent};
 """
 
 
@@ -890,6 +892,9 @@ def test_the_page_follows_a_live_graph_and_a_replayed_bag(
     assert moving[-1]["renders"] > moving[0]["renders"]
     assert last_state.state > 0, f"the system reports a class ({last_state.state_name})"
     assert final["state"] == _banner_for(last_state), (final["state"], last_state.state_name)
+    # Why, and how sure: the graph's reason and confidence on the page.
+    assert last_state.reason and final["reason"] == last_state.reason
+    assert final["confidence"] == f"{last_state.confidence:.2f}"
     assert shot.stat().st_size > 20_000
     if os.environ.get("PROPANOM_CONSOLE_SCREENSHOT"):  # docs/figures/console.png is made so
         shutil.copyfile(shot, os.environ["PROPANOM_CONSOLE_SCREENSHOT"])

@@ -311,7 +311,11 @@ def test_pipeline_summary_carries_the_operator_state(ros_context, card, tmp_path
     if a.first_report >= 0:
         assert op["first_reported_class"] == catalog.CLASSES[a.reported_class]
         assert op["first_report_s"] == trial.time[a.first_report]
-    assert any(line.startswith("operator state") for line in summary_lines(summary))
+    lines = summary_lines(summary)
+    at = {line.split(" ")[0]: i for i, line in reversed(list(enumerate(lines)))}
+    assert at["operator"] < at["paper"]  # the product leads, paper mode under its heading
+    if alarm_at is not None:
+        assert op["reason"] == a.reason[-1] and f"why: {op['reason']}" in lines[at["operator"] + 1]
 
     from rosbags.highlevel import AnyReader  # the recorded bag holds the state topic
 

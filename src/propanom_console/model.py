@@ -15,7 +15,7 @@ Row layouts (JSON arrays, NaN as null; the page reads them by position):
 - detection: ``[sample, F_ovr, anomalous, per_channel_0 ..]`` (final values only)
 - classification: ``[sample, predicted, confidence, p_0 .. p_24]`` (4 decimals)
 - state: ``[sample, state, alarm, alarm_fraction, first_alarm_elapsed, first_reported_class,
-  first_report_elapsed, confidence, state_name]`` (state -2, a sensor fault, where the
+  first_report_elapsed, confidence, state_name, reason]`` (state -2, a sensor fault, where the
   OperatorState definition has it: its ``state_name`` names the channel)
 - valves: ``[sample, commanded_mask, lrv_lockup, open_switch_mask, closed_switch_mask,
   [position ..], [[event_elapsed, valve, kind] ..]]`` (masks: bit k = valve k; -1 without
@@ -457,9 +457,10 @@ class ConsoleModel:
                 np.round(c["confidence"].astype(np.float64), 4),
             ]
         ).tolist()
-        name = str(batch.template.state_name)  # one state name per layout
+        name = str(batch.template.state_name)  # one state name (and reason) per layout
+        reason = str(getattr(batch.template, "reason", ""))  # "" in bags before it
         for row in rows:
-            row.append(name)
+            row.extend((name, reason))
         run.add("state", rows)
         alarm = c["alarm"].astype(bool)
         previous = run.last_state
@@ -479,7 +480,8 @@ class ConsoleModel:
                 float(c["elapsed"][k]),
                 int(c["sample_index"][k]),
                 LOG_ALARM,
-                f"ALARM latched (alarm fraction {c['alarm_fraction'][k]:.2f})",
+                f"ALARM latched (alarm fraction {c['alarm_fraction'][k]:.2f})"
+                + (f": {reason}" if reason else ""),
             )
         run.last_state = int(state[-1])
 

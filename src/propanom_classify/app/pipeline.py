@@ -55,6 +55,8 @@ class PipelineResult:
     state_alarm: np.ndarray | None = None  # (n,) bool, the operator alarm (latched)
     state_fraction: np.ndarray | None = None  # (n,) causal alarm fraction, 1 = alarm level
     sensor_channel: str = ""  # the channel a sensor-fault state named ("" none)
+    state_confidence: np.ndarray | None = None  # (n,) P(reported class right); NaN none
+    reason: str = ""  # why the operator alarm stands (the last state's reason; "" none)
 
     @property
     def n_samples(self) -> int:
@@ -77,7 +79,9 @@ class Collector(Node):
         self.state = np.full(n_samples, NO_STATE, dtype=int)
         self.state_alarm = np.zeros(n_samples, dtype=bool)
         self.state_fraction = np.full(n_samples, np.nan)
+        self.state_confidence = np.full(n_samples, np.nan)
         self.sensor_channel = ""
+        self.reason = ""
         self.sent_at = np.full(n_samples, np.nan)  # wall time a sensor frame was seen
         self.latency = np.full(n_samples, np.nan)
         # System time at receipt minus the sensor stamp: end-to-end latency when the source
@@ -157,7 +161,9 @@ class Collector(Node):
             self.state[i] = msg.state
             self.state_alarm[i] = msg.alarm
             self.state_fraction[i] = msg.alarm_fraction
+            self.state_confidence[i] = msg.confidence
             self.sensor_channel = msg.sensor_channel or self.sensor_channel
+            self.reason = getattr(msg, "reason", "") or self.reason
             self.last["state"] = msg
 
 
@@ -351,6 +357,8 @@ class Pipeline:
             state=c.state[:n].copy() if self.monitor is not None else None,
             state_alarm=c.state_alarm[:n].copy() if self.monitor is not None else None,
             state_fraction=c.state_fraction[:n].copy() if self.monitor is not None else None,
+            state_confidence=c.state_confidence[:n].copy() if self.monitor is not None else None,
+            reason=c.reason,
             sensor_channel=c.sensor_channel,
         )
 
@@ -492,6 +500,10 @@ def operator_summary(result: PipelineResult, anomaly_start: float | None) -> dic
         "first_alarm_s": float(elapsed[alarmed[0]]) if len(alarmed) else None,
         "first_reported_class": catalog.CLASSES[state[reported[0]]] if len(reported) else None,
         "first_report_s": float(elapsed[reported[0]]) if len(reported) else None,
+        "first_report_confidence": float(result.state_confidence[reported[0]])
+        if len(reported) and result.state_confidence is not None
+        else None,
+        "reason": result.reason or None,
         "alarmed_samples": len(alarmed),
     }
     if anomaly_start is not None:
@@ -502,24 +514,46 @@ def operator_summary(result: PipelineResult, anomaly_start: float | None) -> dic
 
 
 def summary_lines(summary: dict) -> list[str]:
+    """The run in lines: the operator state first (what a control room acts on), then the
+    paper's mode (the detector and classifier topics) under a heading that says so."""
     lines = [
         f"trial {summary['trial_id']}: class {summary['class_id']} ({summary['class_name']}), "
         f"{summary['samples']} samples in {summary['wall_s']:.1f} s "
         f"({summary['samples_per_s']:.0f} samples/s)",
-        "messages: "
-        + ", ".join(
-            f"{k} {v}" for k, v in summary["messages"].items() if k != interfaces.DIAGNOSTICS.name
-        ),
     ]
     if summary.get("anomaly_start_s") is not None:
         lines.append(
             f"injected: {summary['anomaly_start_s']:.2f} s to {summary['anomaly_end_s']:.2f} s"
         )
+    if "operator" in summary:
+        op = summary["operator"]
+        lines.append(f"operator state: {op['final_state']}")
+        alarm = op["first_alarm_s"]
+        text = "  alarm: " + ("none" if alarm is None else f"at {alarm:.2f} s")
+        if op.get("alarm_delay_s") is not None:
+            text += f" (delay {op['alarm_delay_s']:.2f} s)"
+        lines.append(text + (f"; why: {op['reason']}" if op.get("reason") else ""))
+        report = op["first_report_s"]
+        text = "  first reported class: "
+        text += "none" if report is None else f"{op['first_reported_class']} at {report:.2f} s"
+        if op.get("report_delay_s") is not None:
+            text += f" (delay {op['report_delay_s']:.2f} s)"
+        conf = op.get("first_report_confidence")
+        if conf is not None and np.isfinite(conf):
+            text += f", confidence {conf:.2f}"
+        lines.append(text)
+    lines.append(
+        "messages: "
+        + ", ".join(
+            f"{k} {v}" for k, v in summary["messages"].items() if k != interfaces.DIAGNOSTICS.name
+        )
+    )
+    paper = []
     first = summary["first_alarm_s"]
-    lines.append(f"first alarm: {'none' if first is None else f'{first:.2f} s'}")
+    paper.append(f"  detector first alarm: {'none' if first is None else f'{first:.2f} s'}")
     if "detection_delay_s" in summary:
         d = summary["detection_delay_s"]
-        lines.append(f"detection delay: {'not detected' if d is None else f'{d:.2f} s'}")
+        paper.append(f"  detector delay: {'not detected' if d is None else f'{d:.2f} s'}")
     for key, what in (
         ("first_report", "classifier alone (--model), first reported class"),
         ("first_gated_report", "classifier alone, gated by the detector (F_ovr > 1)"),
@@ -527,27 +561,19 @@ def summary_lines(summary: dict) -> list[str]:
         if f"{key}_s" in summary:
             at = summary[f"{key}_s"]
             name = summary["first_reported_class" if key == "first_report" else "first_gated_class"]
-            lines.append(f"{what}: none" if at is None else f"{what}: {name} at {at:.2f} s")
+            paper.append(f"  {what}: none" if at is None else f"  {what}: {name} at {at:.2f} s")
     for key in ("detector_vs_truth", "classifier_vs_truth_macro"):
         if key in summary:
             s = summary[key]
-            lines.append(
-                f"{key.replace('_', ' ')}: precision {s['precision']:.3f} "
+            paper.append(
+                f"  {key.replace('_', ' ')}: precision {s['precision']:.3f} "
                 f"recall {s['recall']:.3f} F1 {s['f1']:.3f}"
             )
-    if "operator" in summary:
-        op = summary["operator"]
-        alarm = op["first_alarm_s"]
-        text = f"operator state: final {op['final_state']}; alarm "
-        text += "none" if alarm is None else f"at {alarm:.2f} s"
-        if op.get("alarm_delay_s") is not None:
-            text += f" (delay {op['alarm_delay_s']:.2f} s)"
-        report = op["first_report_s"]
-        text += "; first reported class "
-        text += "none" if report is None else f"{op['first_reported_class']} at {report:.2f} s"
-        if op.get("report_delay_s") is not None:
-            text += f" (delay {op['report_delay_s']:.2f} s)"
-        lines.append(text)
+    lines.append(
+        "paper mode (the /propanom/detection and /propanom/classification topics; not the "
+        "operator state):"
+    )
+    lines += paper
     if "latency_ms" in summary:
         lines.append(
             f"sensor-to-classification latency: p50 {summary['latency_ms']['p50']:.2f} ms"

@@ -20,7 +20,7 @@ let fast = false;
 
 // What tests and the bench read back (window.__propanom).
 const probe = {
-  connected: false, messages: 0, samples: 0, lastSample: -1, runId: "", stateName: "",
+  connected: false, messages: 0, samples: 0, lastSample: -1, runId: "", stateName: "", reason: "",
   renders: 0, latency: [], receiveLatency: [], snapshots: 0,
 };
 window.__propanom = probe;
@@ -54,6 +54,7 @@ function allocate(run, cap) {
     state: () => new Int16Array(cap).fill(-99), alarm: () => new Uint8Array(cap),
     afrac: () => nan(cap), firstAlarm: () => nan(cap), firstClass: () => new Int16Array(cap),
     firstReport: () => nan(cap), sconf: () => nan(cap), sname: () => new Array(cap).fill(""),
+    sreason: () => new Array(cap).fill(""),
     vcmd: () => new Int32Array(cap).fill(-1), vlock: () => new Uint8Array(cap),
     vopen: () => new Int32Array(cap).fill(-1), vclosed: () => new Int32Array(cap).fill(-1),
     vpos: () => new Float32Array(cap * run.V).fill(NaN),
@@ -122,6 +123,7 @@ function takeRows(streams) {
     a.firstReport[i] = num(row[6]);
     a.sconf[i] = num(row[7]);
     a.sname[i] = row[8] || "";
+    a.sreason[i] = row[9] || "";
     R.hasState = true;
   }
   for (const row of streams.valves || []) {
@@ -163,12 +165,13 @@ function banner() {
   const a = R.arrays;
   const i = cursor < 0 ? R.last : cursor;
   let kind = "nominal", text = "NOMINAL";
-  let firstAlarm = NaN, firstReport = NaN, firstClass = 0, conf = NaN;
+  let firstAlarm = NaN, firstReport = NaN, firstClass = 0, conf = NaN, reason = "";
   const k = R.hasState ? lastWith(a.state, i, -99) : -1;
   if (k >= 0) {
     const s = a.state[k];
     firstAlarm = a.firstAlarm[k]; firstReport = a.firstReport[k]; firstClass = a.firstClass[k];
     conf = a.sconf[k];
+    reason = a.sreason[k];
     if (s > 0) { kind = "class"; text = "ANOMALY: " + className(s); }
     else if (s === -2) { kind = "fault"; text = "SENSOR FAULT: " + a.sname[k]; }
     else if (s < 0) { kind = "unknown"; text = "UNKNOWN ANOMALY"; }
@@ -190,6 +193,8 @@ function banner() {
   document.getElementById("first-report").textContent =
     firstClass > 0 ? className(firstClass) + " at " + fmtTime(firstReport) : "—";
   document.getElementById("confidence").textContent = Number.isFinite(conf) ? conf.toFixed(2) : "—";
+  document.getElementById("reason").textContent = reason || "—";
+  probe.reason = reason;
 }
 
 function channelName(j) {
