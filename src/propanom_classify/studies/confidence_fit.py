@@ -130,6 +130,7 @@ def evaluate(args: argparse.Namespace) -> dict:
         "bins": ECE_BINS,
         "per_class": per_class,
         "reliability": reliability(conf, right),
+        "reliability_uncalibrated": reliability(p, right),
     }
 
 
@@ -147,6 +148,41 @@ def reliability(confidence: np.ndarray, right: np.ndarray) -> list[dict]:
     ]
 
 
+def reliability_figure(out: dict, path: Path) -> Path:
+    """The reliability diagram of an evaluation: per confidence bin, the fraction right."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.2, 4.6))
+    ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="perfectly calibrated")
+    for key, label, style in (
+        (
+            "reliability_uncalibrated",
+            f"classifier's P(class), ECE {out['ece_uncalibrated']:.3f}",
+            "s-",
+        ),
+        ("reliability", f"calibrated confidence, ECE {out['ece']:.3f}", "o-"),
+    ):
+        rows = out[key]
+        ax.plot([r["confidence"] for r in rows], [r["right"] for r in rows], style, label=label)
+    ax.set_xlabel("confidence shown (mean per bin of 0.1)")
+    ax.set_ylabel("fraction of named samples right (confusable set)")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.02)
+    ax.set_title(
+        f"{out['n_named']} named samples of {out['n_runs']} fresh runs (seed {out['seed']})",
+        fontsize=9,
+    )
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def build_parser():
     p = Parser(prog="propanom-confidence", description=__doc__.splitlines()[0])
     p.add_argument("--card", default=str(DEFAULT_CARD), help="the monitor card")
@@ -160,6 +196,7 @@ def build_parser():
     p.add_argument("--nominal", type=int, default=60)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, default=None, help="write the figures here (JSON)")
+    p.add_argument("--figure", type=Path, default=None, help="--evaluate: the reliability diagram")
     return p
 
 
@@ -170,6 +207,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main(args: argparse.Namespace) -> int:
     out = fit(args) if args.fit else evaluate(args)
+    if args.figure is not None and not args.fit:
+        reliability_figure(out, args.figure)
     text = json.dumps(out, indent=1, default=json_default)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
