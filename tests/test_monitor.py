@@ -209,3 +209,38 @@ def test_the_band_redline_raises_the_alarm_in_batch_and_live(monitor):
     longer = np.concatenate([x[:1], x[:1, -20:]], axis=1)
     assert np.isnan(mon.band_fraction(longer)[0, -20:]).all()
     assert np.isnan(mon.band_fraction_at(len(x[0]) + 3, x[0, 0]))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_compiled_state_loop_is_the_state_machine(seed):
+    """``state_kernel.run_states`` (batch) against ``StateMachine.step`` (live), sample for
+    sample, on runs with NaN fractions, band alarms, a classifier rule and sensor faults."""
+    from propanom_classify.state_kernel import run_states
+
+    rng = np.random.default_rng(seed)
+    n = 400
+    fraction = rng.gamma(0.6, 1.0, n)
+    fraction[rng.uniform(size=n) < 0.05] = np.nan
+    band = np.where(rng.uniform(size=n) < 0.5, rng.gamma(0.5, 1.5, n), np.nan)
+    proba = rng.dirichlet(np.full(catalog.N_CLASSES, 0.3), n)
+    blocks = rng.integers(1, catalog.N_CLASSES, n // 10).repeat(10)  # a class held 10 samples
+    proba[np.arange(n), blocks] += rng.uniform(0.0, 2.0, n)
+    proba[: n // 3, 0] += 3.0  # nominal likeliest early on
+    proba /= proba.sum(-1, keepdims=True)
+    sensor = np.full(n, -1)
+    if seed % 2:
+        sensor[rng.integers(n // 2, n)] = int(rng.integers(7))
+    clf = AlarmRule(threshold=1.6, persistence=2) if seed % 3 else None
+    sm = StateMachine(AlarmRule(1.0, 3), debounce=3, classifier_rule=clf)
+    live, latched = [], []
+    for f, p, c, b in zip(fraction, proba, sensor, band, strict=True):
+        live.append(sm.step(f, p, int(c), b))
+        latched.append(sm.sensor_channel)
+    state, alarm, channel = run_states(
+        fraction, band, classifier_score(proba), np.argmax(proba, -1), sensor, 3,
+        clf.threshold if clf else np.inf, clf.persistence if clf else 0, 3,
+    )  # fmt: skip
+    np.testing.assert_array_equal(state, [s for s, _ in live])
+    np.testing.assert_array_equal(alarm, [a for _, a in live])
+    np.testing.assert_array_equal(channel, latched)
+    assert alarm.any() and (state > 0).any()

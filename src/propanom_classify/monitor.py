@@ -42,6 +42,7 @@ import numpy as np
 from propanom_classify.confidence import ConfidenceCalibration, state_confidence
 from propanom_classify.metrics import SENSOR_FAULT, UNKNOWN
 from propanom_classify.reasons import alarm_reason, sensor_reason
+from propanom_classify.state_kernel import run_states
 from propanom_detect.alarm import AlarmRule, AlarmTracker
 from propanom_detect.detector import MDistanceDetector
 from propanom_detect.redlines import Redlines
@@ -464,44 +465,56 @@ class Monitor:
         band = np.full(rest.shape, np.nan) if self.band is None else self.band_fraction(x)
         overall = np.fmax(rest, band)
         proba = self.classifier.predict_proba(x[..., self._clf_cols])
-        out = []
-        for i, trial_id in enumerate(trial_ids):
-            sm = self.state_machine()
-            steps = []
-            channel = np.empty(x.shape[1], dtype=np.int64)
-            parts = zip(rest[i], proba[i], sensor[i], band[i], strict=True)
-            for t, (f, p, c, b) in enumerate(parts):
-                steps.append(sm.step(f, p, int(c), b))
-                channel[t] = sm.sensor_channel
-            state = np.array([s for s, _ in steps], dtype=np.int64)
-            alarm = np.array([a for _, a in steps], dtype=bool)
-            reason = np.full(x.shape[1], "", dtype=object)
-            if alarm.any():
-                k = int(np.argmax(alarm))
-                reason[k:] = self.alarm_reason(
-                    k, x[i, k], self._detector_channels(x[i], k), proba[i, k]
-                )
+        score = classifier_score(proba)
+        top = np.argmax(proba, axis=-1)
+        clf_rule = self.classifier_rule
+        states = [
+            run_states(
+                rest[i],
+                band[i],
+                score[i],
+                top[i],
+                sensor[i].astype(np.int64),
+                self.rule.persistence,
+                clf_rule.threshold if clf_rule is not None else np.inf,
+                clf_rule.persistence if clf_rule is not None else 0,
+                self.debounce,
+            )
+            for i in range(len(trial_ids))
+        ]
+        reasons = self._reasons(x, proba, states)
+        return [
+            Assessment(
+                str(trial_id),
+                state,
+                proba[i],
+                overall[i],
+                alarm,
+                channel,
+                warnings[i] if warnings else [],
+                state_confidence(state, proba[i], self.confidence),
+                reasons[i],
+            )
+            for i, (trial_id, (state, alarm, channel)) in enumerate(
+                zip(trial_ids, states, strict=True)
+            )
+        ]
+
+    def _reasons(self, x: np.ndarray, proba: np.ndarray, states: list) -> list[np.ndarray]:
+        """(T,) reason per sample of each run (:attr:`Assessment.reason`): the detector's
+        per-channel fractions taken in one pass over the alarmed runs."""
+        out = [np.full(x.shape[1], "", dtype=object) for _ in states]
+        alarmed = [i for i, (_, alarm, _) in enumerate(states) if alarm.any()]
+        if alarmed:
+            per_channel = self.detector.causal_channel_fractions(x[alarmed][..., self._det_cols])
+            for j, i in enumerate(alarmed):
+                k = int(np.argmax(states[i][1]))
+                out[i][k:] = self.alarm_reason(k, x[i, k], per_channel[j, k], proba[i, k])
+        for i, (state, _, channel) in enumerate(states):
             faulty = np.flatnonzero(state == SENSOR_FAULT)
             if faulty.size:
-                reason[faulty[0] :] = sensor_reason(int(channel[faulty[0]]))
-            out.append(
-                Assessment(
-                    str(trial_id),
-                    state,
-                    proba[i],
-                    overall[i],
-                    alarm,
-                    channel,
-                    warnings[i] if warnings else [],
-                    state_confidence(state, proba[i], self.confidence),
-                    reason,
-                )
-            )
+                out[i][faulty[0] :] = sensor_reason(int(channel[faulty[0]]))
         return out
-
-    def _detector_channels(self, run: np.ndarray, index: int) -> np.ndarray:
-        """(P,) each detector channel's causal fraction at sample ``index`` of one run."""
-        return self.detector.causal_channel_fractions(run[None, :, self._det_cols])[0, index]
 
     def alarm_reason(
         self, index: int, x: np.ndarray, detector_channels: np.ndarray, proba: np.ndarray

@@ -287,22 +287,30 @@ class MDistanceDetector(DetectorState):
         return out
 
     def causal_channel_fractions(
-        self, x: np.ndarray, channels: Sequence[str] | None = None, allow_nan: bool = False
+        self,
+        x: np.ndarray,
+        channels: Sequence[str] | None = None,
+        chunk_size: int = 64,
+        allow_nan: bool = False,
     ) -> np.ndarray:
         """``(M, n, P)`` causal fraction of each channel of trials ``x (M, n, P)``: the
         stream's provisional ``per_channel`` (which channel is far from its nominal family,
-        where the alarm says why)."""
+        where the alarm says why). Scored in chunks of ``chunk_size`` trials."""
         x = self._check_input(x, channels)
-        n = x.shape[1]
+        n_trials, n, n_channels = x.shape
         has_b = np.stack([np.arange(n) >= s.span for s in self.specs])
-        chunk = np.asarray(x, dtype=np.float64)
-        if not allow_nan:
-            _check_finite("x", chunk)
-        wf = self._window_fractions(self.normalize(chunk), per_channel=True)
-        back = np.stack(
-            [_win.backward(w.channel, w.spec.span, n) for w in wf], axis=-2
-        )  # (M, P, n_windows, n)
-        return overall_fraction(back, has_b).transpose(0, 2, 1)
+        out = np.empty((n_trials, n, n_channels))
+        for lo in range(0, n_trials, chunk_size):
+            hi = min(lo + chunk_size, n_trials)
+            chunk = np.asarray(x[lo:hi], dtype=np.float64)
+            if not allow_nan:
+                _check_finite("x", chunk, offset=lo)
+            wf = self._window_fractions(self.normalize(chunk), per_channel=True)
+            back = np.stack(
+                [_win.backward(w.channel, w.spec.span, n) for w in wf], axis=-2
+            )  # (C, P, n_windows, n)
+            out[lo:hi] = overall_fraction(back, has_b).transpose(0, 2, 1)
+        return out
 
     def anomalous(
         self,
