@@ -150,8 +150,10 @@ def test_an_lrv_of_another_build_has_its_partial_strokes_set_aside_too():
     open_travel = ALL_INPUTS.index("lrv_open_travel_excess")
     partial = ALL_INPUTS.index("lrv_partial_stroke")
     assert np.all(x[:, open_travel] == 0) and np.all(x[:, partial] == 0)
+    reseat = ALL_INPUTS.index("lrv_reseat_shift")
     simmer = x.copy()
     simmer[900:, partial] = 0.55  # a simmer at sample 900, held after it
+    simmer[900:, reseat] = -12500.0  # its reseat, lower than a full stroke's
     slow_lrv = simmer.copy()
     slow_lrv[300:, open_travel] = 0.03  # the LRV opens 12 % slower than the reference, at 300
     for run, set_aside in ((slow_lrv, True), (simmer, False)):
@@ -160,11 +162,14 @@ def test_an_lrv_of_another_build_has_its_partial_strokes_set_aside_too():
         assert mismatch.partial_set_aside is set_aside
         np.testing.assert_array_equal(ReferenceMismatch(ref).apply(run), live)
         assert bool(np.all(live[:, partial] == 0)) is set_aside
+        assert bool(np.all(live[:, reseat] == 0)) is set_aside
     assert mismatch.found == []
     mismatch = ReferenceMismatch(ref)
     mismatch.apply(slow_lrv)
     (line,) = mismatch_lines(mismatch.found, ref)
-    assert line.startswith("LRV open travel") and "partial strokes are not judged" in line
+    assert (
+        line.startswith("LRV open travel") and "partial strokes and reseats are not judged" in line
+    )
 
 
 def test_commissioning_refuses_bad_input(vehicle_nominal, tmp_path):

@@ -71,7 +71,11 @@ _TIMING_COLUMNS = np.array([ALL_INPUTS.index(n) for n in _TIMING_NAMES])
 _LRV_TIMING = np.array(
     [TIMING_FEATURES[n][0] == catalog.VALVES.index("LRV") for n in _TIMING_NAMES]
 )
-_PARTIAL_COLUMN = ALL_INPUTS.index("lrv_partial_stroke")
+#: An LRV of another build: its simmer (partial strokes, and the reseats that end them) is
+#: not the reference family's.
+_SIMMER_COLUMNS = np.array(
+    [ALL_INPUTS.index(n) for n in ("lrv_partial_stroke", "lrv_reseat_shift")]
+)
 
 
 class ReferenceMismatch:
@@ -83,11 +87,12 @@ class ReferenceMismatch:
     (feature name, first excess s). :meth:`apply` is the same over a whole run at once.
 
     An LRV that strokes off the reference is another build of the relief valve, and its
-    partial strokes (a simmer: off the seat and back without reaching full open) are not
-    what the reference's partial-stroke limit was fitted on: a slower or larger LRV simmers
-    where the twin's does not, with partial strokes as long as a low crack's or a high
-    reseat's. From the first such LRV stage on, the partial-stroke feature is set aside too
-    (:attr:`partial_set_aside`); the crack and reseat shifts stay watched.
+    simmer (off the seat and back without reaching full open) is not what the reference's
+    limits were fitted on: a slower or larger LRV simmers where the twin's does not, with
+    partial strokes as long as a low crack's or a high reseat's, and a simmer's reseat reads
+    up to 12 kPa below a full stroke's (beyond the twin family's reseat range). From the
+    first such LRV stage on, the partial-stroke and reseat-shift features are set aside too
+    (:attr:`partial_set_aside`); the crack shift stays watched.
     """
 
     def __init__(self, reference: StrokeReference) -> None:
@@ -100,7 +105,7 @@ class ReferenceMismatch:
         self._seen = np.zeros(len(_TIMING_COLUMNS), dtype=bool)
         self._masked = np.zeros(len(_TIMING_COLUMNS), dtype=bool)
         self.found: list[tuple[str, float]] = []
-        #: Whether the LRV's partial strokes are set aside (an LRV stage was, earlier).
+        #: Whether the LRV's simmer features are set aside (an LRV stage was, earlier).
         self.partial_set_aside = False
 
     def push(self, x: np.ndarray) -> np.ndarray:
@@ -117,7 +122,7 @@ class ReferenceMismatch:
             x = x.copy()
             x[_TIMING_COLUMNS[self._masked]] = 0.0
             if self.partial_set_aside:
-                x[_PARTIAL_COLUMN] = 0.0
+                x[_SIMMER_COLUMNS] = 0.0
         return x
 
     def apply(self, x: np.ndarray) -> np.ndarray:
@@ -141,7 +146,7 @@ class ReferenceMismatch:
         cols = _TIMING_COLUMNS[masked]
         x[:, cols] = np.where(later[:, masked], 0.0, x[:, cols])
         if self.partial_set_aside:
-            x[k[masked & _LRV_TIMING].min() :, _PARTIAL_COLUMN] = 0.0
+            x[k[masked & _LRV_TIMING].min() :, _SIMMER_COLUMNS] = 0.0
         return x
 
 
@@ -153,7 +158,9 @@ def mismatch_lines(found: Sequence[tuple[str, float]], reference: StrokeReferenc
         v, stage = TIMING_FEATURES[name]
         ref = reference.nominal_s[v][STAGES.index(stage)]
         lrv = (
-            " (its partial strokes are not judged until then)" if catalog.VALVES[v] == "LRV" else ""
+            " (its partial strokes and reseats are not judged until then)"
+            if catalog.VALVES[v] == "LRV"
+            else ""
         )
         out.append(
             f"{catalog.VALVES[v]} {stage.replace('_', ' ')} takes {1e3 * (ref + excess):.0f} ms, "

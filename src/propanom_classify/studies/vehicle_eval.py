@@ -62,7 +62,7 @@ def evaluate(args: argparse.Namespace) -> dict:
     shipped = load_monitor(args.card)
     out: dict = {"vehicle": args.vehicle, "seed": args.seed, "design": design.to_dict()}
     out["twin_only"] = score_runs(shipped, trials)
-    if args.vehicle != "twin":
+    if args.vehicle != "twin" and not args.twin_only:
         import time
 
         from propanom_classify.commissioning import commission
@@ -103,7 +103,9 @@ def summary(results: list[dict]) -> str:
     vehicles = [r for r in results if r["vehicle"] != "twin"]
     if len(vehicles) > 1:
         for mode in ("twin_only", "commissioned"):
-            lines.append(row(f"pooled ({len(vehicles)} vehicles), {mode}", _pool(vehicles, mode)))
+            if all(mode in r for r in vehicles):
+                pool = _pool(vehicles, mode)
+                lines.append(row(f"pooled ({len(vehicles)} vehicles), {mode}", pool))
     return "\n".join(lines)
 
 
@@ -186,6 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--nominal", type=int, default=300)
     p.add_argument("--commission-runs", type=int, default=20)
     p.add_argument("--card", default=None, help="the monitor card (default: the shipped one)")
+    p.add_argument(
+        "--twin-only", action="store_true", help="score the card as it is, no commissioning"
+    )
     p.add_argument("--report", action="store_true", help="pool the vehicle files in --out")
     return p
 
