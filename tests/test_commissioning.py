@@ -160,9 +160,16 @@ def test_an_lrv_of_another_build_has_its_partial_strokes_set_aside_too():
         mismatch = ReferenceMismatch(ref)
         live = np.stack([mismatch.push(row) for row in run])
         assert mismatch.partial_set_aside is set_aside
-        np.testing.assert_array_equal(ReferenceMismatch(ref).apply(run), live)
+        batch = ReferenceMismatch(ref)
+        np.testing.assert_array_equal(batch.apply(run), live)
         assert bool(np.all(live[:, partial] == 0)) is set_aside
-        assert bool(np.all(live[:, reseat] == 0)) is set_aside
+        np.testing.assert_array_equal(live[:, reseat], run[:, reseat])  # the classifier's
+        limits = batch.for_limits(live)  # what the valve checks see
+        assert bool(np.all(limits[300:, reseat] == 0)) is set_aside
+        live_limits = np.stack(
+            [m.for_limits(m.push(row)) for m in [ReferenceMismatch(ref)] for row in run]
+        )
+        np.testing.assert_array_equal(live_limits[300:], limits[300:])
     assert mismatch.found == []
     mismatch = ReferenceMismatch(ref)
     mismatch.apply(slow_lrv)

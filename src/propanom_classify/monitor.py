@@ -71,11 +71,11 @@ _TIMING_COLUMNS = np.array([ALL_INPUTS.index(n) for n in _TIMING_NAMES])
 _LRV_TIMING = np.array(
     [TIMING_FEATURES[n][0] == catalog.VALVES.index("LRV") for n in _TIMING_NAMES]
 )
-#: An LRV of another build: its simmer (partial strokes, and the reseats that end them) is
-#: not the reference family's.
-_SIMMER_COLUMNS = np.array(
-    [ALL_INPUTS.index(n) for n in ("lrv_partial_stroke", "lrv_reseat_shift")]
-)
+#: An LRV of another build: its partial strokes (the classifier sees 0, as in a nominal run)
+#: and the limit on the reseats that end them (the classifier keeps the reseat shift: a crack
+#: shift without its reseat shift is what a high crack looks like to it).
+_PARTIAL_COLUMN = ALL_INPUTS.index("lrv_partial_stroke")
+_RESEAT_COLUMN = ALL_INPUTS.index("lrv_reseat_shift")
 
 
 class ReferenceMismatch:
@@ -91,8 +91,9 @@ class ReferenceMismatch:
     limits were fitted on: a slower or larger LRV simmers where the twin's does not, with
     partial strokes as long as a low crack's or a high reseat's, and a simmer's reseat reads
     up to 12 kPa below a full stroke's (beyond the twin family's reseat range). From the
-    first such LRV stage on, the partial-stroke and reseat-shift features are set aside too
-    (:attr:`partial_set_aside`); the crack shift stays watched.
+    first such LRV stage on, the partial-stroke feature is set aside too
+    (:attr:`partial_set_aside`) and the reseat shift's limit (:meth:`for_limits`; the
+    classifier still sees it); the crack shift stays watched.
     """
 
     def __init__(self, reference: StrokeReference) -> None:
@@ -105,8 +106,9 @@ class ReferenceMismatch:
         self._seen = np.zeros(len(_TIMING_COLUMNS), dtype=bool)
         self._masked = np.zeros(len(_TIMING_COLUMNS), dtype=bool)
         self.found: list[tuple[str, float]] = []
-        #: Whether the LRV's simmer features are set aside (an LRV stage was, earlier).
+        #: Whether the LRV's simmer is set aside (an LRV stage was, earlier).
         self.partial_set_aside = False
+        self._lrv_from = 0  # the sample it was, in a run given to apply
 
     def push(self, x: np.ndarray) -> np.ndarray:
         t = x[_TIMING_COLUMNS]
@@ -122,7 +124,7 @@ class ReferenceMismatch:
             x = x.copy()
             x[_TIMING_COLUMNS[self._masked]] = 0.0
             if self.partial_set_aside:
-                x[_SIMMER_COLUMNS] = 0.0
+                x[_PARTIAL_COLUMN] = 0.0
         return x
 
     def apply(self, x: np.ndarray) -> np.ndarray:
@@ -146,7 +148,20 @@ class ReferenceMismatch:
         cols = _TIMING_COLUMNS[masked]
         x[:, cols] = np.where(later[:, masked], 0.0, x[:, cols])
         if self.partial_set_aside:
-            x[k[masked & _LRV_TIMING].min() :, _SIMMER_COLUMNS] = 0.0
+            self._lrv_from = int(k[masked & _LRV_TIMING].min())
+            x[self._lrv_from :, _PARTIAL_COLUMN] = 0.0
+        return x
+
+    def for_limits(self, x: np.ndarray) -> np.ndarray:
+        """What the valve limit checks see of inputs :meth:`push` or :meth:`apply` returned
+        (one sample, or the whole run): with the LRV's simmer set aside, no reseat shift."""
+        if not self.partial_set_aside:
+            return x
+        x = x.copy()
+        if x.ndim == 1:
+            x[_RESEAT_COLUMN] = 0.0
+        else:
+            x[self._lrv_from :, _RESEAT_COLUMN] = 0.0
         return x
 
 
@@ -400,12 +415,16 @@ class Monitor:
         f = self.fraction_without_band(x)
         return f if self.band is None else np.fmax(f, self.band_fraction(x))
 
-    def fraction_without_band(self, x: np.ndarray) -> np.ndarray:
+    def fraction_without_band(
+        self, x: np.ndarray, limits_x: np.ndarray | None = None
+    ) -> np.ndarray:
         """(M, T) the larger of the detector's causal fraction over the rule's calibrated
-        threshold and the valve limit fractions (whose limits need no calibration)."""
+        threshold and the valve limit fractions (whose limits need no calibration) of
+        ``limits_x`` (default ``x``: what :meth:`ReferenceMismatch.for_limits` gives)."""
         f = self.detector.causal_fractions(x[..., self._det_cols]) / self.rule.threshold
         if self.shift_bounds is not None:
-            f = np.fmax(f, self.limit_fractions(x).max(axis=-1))
+            lim = x if limits_x is None else limits_x
+            f = np.fmax(f, self.limit_fractions(lim).max(axis=-1))
         return f
 
     def band_fraction(self, x: np.ndarray) -> np.ndarray:
@@ -461,14 +480,16 @@ class Monitor:
         sensor = self.sensor_faults(x)
         x = hold_last_good(x)
         warnings = []
+        limits_x = x
         if self.shift_bounds is not None:  # valve features: build differences set aside
             mismatch = ReferenceMismatch(self.stroke_reference)
-            runs = []
+            runs, limit_runs = [], []
             for run in x:
                 runs.append(mismatch.apply(run))
+                limit_runs.append(mismatch.for_limits(runs[-1]))
                 warnings.append(mismatch_lines(mismatch.found, self.stroke_reference))
-            x = np.stack(runs)
-        rest = self.fraction_without_band(x)
+            x, limits_x = np.stack(runs), np.stack(limit_runs)
+        rest = self.fraction_without_band(x, limits_x)
         band = np.full(rest.shape, np.nan) if self.band is None else self.band_fraction(x)
         overall = np.fmax(rest, band)
         proba = self.classifier.predict_proba(x[..., self._clf_cols])
@@ -489,7 +510,7 @@ class Monitor:
             )
             for i in range(len(trial_ids))
         ]
-        reasons = self._reasons(x, proba, states)
+        reasons = self._reasons(x, limits_x, proba, states)
         return [
             Assessment(
                 str(trial_id),
@@ -507,7 +528,9 @@ class Monitor:
             )
         ]
 
-    def _reasons(self, x: np.ndarray, proba: np.ndarray, states: list) -> list[np.ndarray]:
+    def _reasons(
+        self, x: np.ndarray, limits_x: np.ndarray, proba: np.ndarray, states: list
+    ) -> list[np.ndarray]:
         """(T,) reason per sample of each run (:attr:`Assessment.reason`): the detector's
         per-channel fractions taken in one pass over the alarmed runs."""
         out = [np.full(x.shape[1], "", dtype=object) for _ in states]
@@ -516,7 +539,9 @@ class Monitor:
             per_channel = self.detector.causal_channel_fractions(x[alarmed][..., self._det_cols])
             for j, i in enumerate(alarmed):
                 k = int(np.argmax(states[i][1]))
-                out[i][k:] = self.alarm_reason(k, x[i, k], per_channel[j, k], proba[i, k])
+                out[i][k:] = self.alarm_reason(
+                    k, x[i, k], per_channel[j, k], proba[i, k], limits_x[i, k]
+                )
         for i, (state, _, channel) in enumerate(states):
             faulty = np.flatnonzero(state == SENSOR_FAULT)
             if faulty.size:
@@ -524,13 +549,20 @@ class Monitor:
         return out
 
     def alarm_reason(
-        self, index: int, x: np.ndarray, detector_channels: np.ndarray, proba: np.ndarray
+        self,
+        index: int,
+        x: np.ndarray,
+        detector_channels: np.ndarray,
+        proba: np.ndarray,
+        limits_x: np.ndarray | None = None,
     ) -> str:
         """Why the alarm stands at sample ``index``: ``x (len(ALL_INPUTS),)`` the sample's
-        inputs as the monitor saw them (build differences set aside), ``detector_channels``
-        the detector's per-channel causal fractions there, ``proba`` the classifier's."""
+        inputs as the monitor saw them (build differences set aside; ``limits_x``: as its
+        valve checks saw them, default ``x``), ``detector_channels`` the detector's
+        per-channel causal fractions there, ``proba`` the classifier's."""
         assert self.detector.channels is not None
-        valve = self.limit_fractions(x) if self.shift_bounds is not None else None
+        lim = x if limits_x is None else limits_x
+        valve = self.limit_fractions(lim) if self.shift_bounds is not None else None
         band = None
         if self.band is not None and index < self.band.n_samples_:
             e = self.band.excess_at(index, x[self._band_cols])
@@ -539,7 +571,7 @@ class Monitor:
             np.asarray(detector_channels) / self.rule.threshold,
             self.detector.channels,
             valve,
-            None if valve is None else x[len(catalog.CHANNELS) :],
+            None if valve is None else lim[len(catalog.CHANNELS) :],
             band,
             [] if self.band is None else self.band.channels_,
             proba,
@@ -657,7 +689,8 @@ class LiveMonitor:
         self._last_good = x[:n_sensors].copy()
         fraction = float(provisional.overall[-1]) / m.rule.threshold
         if m.shift_bounds is not None:
-            fraction = float(np.fmax(fraction, m.limit_fractions(x).max()))
+            limits_x = self._mismatch.for_limits(x)
+            fraction = float(np.fmax(fraction, m.limit_fractions(limits_x).max()))
         band = m.band_fraction_at(i, x) if m.band is not None else float("nan")
         proba = self._classifier.push(clf, i)
         state, alarm = self._states.step(fraction, proba, sensor, band)
@@ -666,7 +699,9 @@ class LiveMonitor:
             self.reason = sensor_reason(self._states.sensor_channel)
             self._sensor_said = True
         elif alarm and not self.reason:
-            self.reason = m.alarm_reason(i, x, provisional.per_channel[-1], proba)
+            self.reason = m.alarm_reason(
+                i, x, provisional.per_channel[-1], proba, self._mismatch.for_limits(x)
+            )
         return state, proba, float(np.fmax(fraction, band)), alarm
 
 
