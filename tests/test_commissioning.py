@@ -144,7 +144,8 @@ def test_a_build_difference_is_set_aside_and_said_a_failure_is_not(vehicle_nomin
 def test_an_lrv_of_another_build_has_its_partial_strokes_set_aside_too():
     """A simmer (a nominal partial stroke) of an LRV that strokes off the reference is not
     judged by the reference's partial-stroke limit; on an LRV that strokes as the reference
-    says, the same partial stroke stays a fault. Live and batch agree."""
+    says, a run's first two partial strokes are a simmer and the third is judged. Live and
+    batch agree."""
     ref = StrokeReference.from_design(DEFAULT_DESIGN)
     x = _inputs(simulate(sample_settings(0, 5)))
     open_travel = ALL_INPUTS.index("lrv_open_travel_excess")
@@ -153,6 +154,8 @@ def test_an_lrv_of_another_build_has_its_partial_strokes_set_aside_too():
     reseat = ALL_INPUTS.index("lrv_reseat_shift")
     simmer = x.copy()
     simmer[900:, partial] = 0.55  # a simmer at sample 900, held after it
+    simmer[1000:, partial] = 0.54  # and another
+    simmer[1100:, partial] = 0.56  # a third partial stroke: no longer a simmer
     simmer[900:, reseat] = -12500.0  # its reseat, lower than a full stroke's
     slow_lrv = simmer.copy()
     slow_lrv[300:, open_travel] = 0.03  # the LRV opens 12 % slower than the reference, at 300
@@ -163,6 +166,9 @@ def test_an_lrv_of_another_build_has_its_partial_strokes_set_aside_too():
         batch = ReferenceMismatch(ref)
         np.testing.assert_array_equal(batch.apply(run), live)
         assert bool(np.all(live[:, partial] == 0)) is set_aside
+        if not set_aside:  # the first two partial strokes are a simmer, the third is judged
+            assert np.all(live[:1100, partial] == 0) and np.all(live[1100:, partial] == 0.56)
+            assert mismatch.simmers == batch.simmers == 3
         np.testing.assert_array_equal(live[:, reseat], run[:, reseat])  # the classifier's
         limits = batch.for_limits(live)  # what the valve checks see
         assert bool(np.all(limits[300:, reseat] == 0)) is set_aside

@@ -75,6 +75,12 @@ _LRV_TIMING = np.array(
 #: and the limit on the reseats that end them (the classifier keeps the reseat shift: a crack
 #: shift without its reseat shift is what a high crack looks like to it).
 _PARTIAL_COLUMN = ALL_INPUTS.index("lrv_partial_stroke")
+#: A relief valve may simmer a time or two as it relieves (nominal vehicles: at most 3
+#: partial strokes in a run, most 1); a shifted crack or reseat makes it cycle without ever
+#: reaching full open, stroke after stroke (3 to 22 in a run, measured on the twin's LRV low
+#: crack and high reseat). The partial strokes of a run before this many are a simmer: not
+#: judged (the classifier and the limit check see 0), the rest are.
+SIMMER_PARTIAL_STROKES = 3
 _RESEAT_COLUMN = ALL_INPUTS.index("lrv_reseat_shift")
 
 
@@ -94,6 +100,9 @@ class ReferenceMismatch:
     first such LRV stage on, the partial-stroke feature is set aside too
     (:attr:`partial_set_aside`) and the reseat shift's limit (:meth:`for_limits`; the
     classifier still sees it); the crack shift stays watched.
+
+    On any LRV, a run's first :data:`SIMMER_PARTIAL_STROKES` - 1 partial strokes are a
+    simmer and read 0 (:attr:`simmers` counts them).
     """
 
     def __init__(self, reference: StrokeReference) -> None:
@@ -109,8 +118,37 @@ class ReferenceMismatch:
         #: Whether the LRV's simmer is set aside (an LRV stage was, earlier).
         self.partial_set_aside = False
         self._lrv_from = 0  # the sample it was, in a run given to apply
+        #: Partial strokes of the run so far (each a new nonzero value of the feature).
+        self.simmers = 0
+        self._partial = 0.0
+
+    def _simmer(self, x: np.ndarray) -> np.ndarray:
+        """One sample: its partial stroke read 0 while the run has had too few."""
+        p = x[_PARTIAL_COLUMN]
+        if p != 0.0 and p != self._partial:
+            self.simmers += 1
+        self._partial = p
+        if p != 0.0 and self.simmers < SIMMER_PARTIAL_STROKES:
+            x = x.copy()
+            x[_PARTIAL_COLUMN] = 0.0
+        return x
+
+    def _simmers(self, x: np.ndarray) -> np.ndarray:
+        """:meth:`_simmer` over a whole run."""
+        p = x[:, _PARTIAL_COLUMN]
+        new = (p != 0.0) & (p != np.concatenate(([0.0], p[:-1])))
+        count = np.cumsum(new)
+        self.simmers = int(count[-1]) if len(count) else 0
+        self._partial = float(p[-1]) if len(p) else 0.0
+        early = (p != 0.0) & (count < SIMMER_PARTIAL_STROKES)
+        if not early.any():
+            return x
+        x = x.copy()
+        x[early, _PARTIAL_COLUMN] = 0.0
+        return x
 
     def push(self, x: np.ndarray) -> np.ndarray:
+        x = self._simmer(x)
         t = x[_TIMING_COLUMNS]
         first = ~self._seen & (t != 0.0)
         if first.any():
@@ -131,6 +169,7 @@ class ReferenceMismatch:
         """:meth:`push` over every sample of a fresh run ``x (T, len(ALL_INPUTS))``: each
         stage's first nonzero sample decides it, so no loop over the samples."""
         self.reset()
+        x = self._simmers(x)
         t = x[:, _TIMING_COLUMNS]
         nonzero = t != 0.0
         seen = nonzero.any(axis=0)
