@@ -176,6 +176,13 @@ def test_an_lrv_of_another_build_has_its_partial_strokes_set_aside_too():
             [m.for_limits(m.push(row)) for m in [ReferenceMismatch(ref)] for row in run]
         )
         np.testing.assert_array_equal(live_limits[300:], limits[300:])
+    # A partial stroke far longer than the LRV's travel out and back is no simmer: an LRV
+    # that fails open leaves its seat for over a second.
+    stuck = x.copy()
+    stuck[900:, partial] = 1.4
+    assert ReferenceMismatch(ref).simmer_s < 0.7
+    kept = ReferenceMismatch(ref).apply(stuck)[:, partial]
+    np.testing.assert_array_equal(kept, stuck[:, partial])
     assert mismatch.found == []
     mismatch = ReferenceMismatch(ref)
     mismatch.apply(slow_lrv)

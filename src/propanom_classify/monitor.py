@@ -49,7 +49,12 @@ from propanom_detect.redlines import Redlines
 from propanom_detect.sensor_checks import SensorChecks
 from propanom_sim import catalog
 from propanom_sim.twin.design import DEFAULT_DESIGN, PlantDesign
-from propanom_sim.twin.stroke_reference import STAGES, TIMING_FEATURES, StrokeReference
+from propanom_sim.twin.stroke_reference import (
+    BAND_MARGIN,
+    STAGES,
+    TIMING_FEATURES,
+    StrokeReference,
+)
 from propanom_sim.twin.valve_features import (
     feature_bands,
     limit_fractions,
@@ -79,7 +84,9 @@ _PARTIAL_COLUMN = ALL_INPUTS.index("lrv_partial_stroke")
 #: partial strokes in a run, most 1); a shifted crack or reseat makes it cycle without ever
 #: reaching full open, stroke after stroke (3 to 22 in a run, measured on the twin's LRV low
 #: crack and high reseat). The partial strokes of a run before this many are a simmer: not
-#: judged (the classifier and the limit check see 0), the rest are.
+#: judged (the classifier and the limit check see 0), the rest are. Only partial strokes
+#: about as long as the LRV's travel out and back are a simmer (the reference's open and
+#: close travel, by 1 + BAND_MARGIN): an LRV that fails open leaves its seat for 1.3-1.5 s.
 SIMMER_PARTIAL_STROKES = 3
 _RESEAT_COLUMN = ALL_INPUTS.index("lrv_reseat_shift")
 
@@ -101,14 +108,19 @@ class ReferenceMismatch:
     (:attr:`partial_set_aside`) and the reseat shift's limit (:meth:`for_limits`; the
     classifier still sees it); the crack shift stays watched.
 
-    On any LRV, a run's first :data:`SIMMER_PARTIAL_STROKES` - 1 partial strokes are a
-    simmer and read 0 (:attr:`simmers` counts them).
+    On any LRV, a run's first :data:`SIMMER_PARTIAL_STROKES` - 1 partial strokes no longer
+    than :attr:`simmer_s` are a simmer and read 0 (:attr:`simmers` counts the run's partial
+    strokes).
     """
 
     def __init__(self, reference: StrokeReference) -> None:
         t_open, t_close = reference.stroke_times()
         v = [TIMING_FEATURES[n][0] for n in _TIMING_NAMES]
         self._limit = MISMATCH_FRACTION * np.maximum(np.take(t_open, v), np.take(t_close, v))
+        lrv = reference.nominal_s[catalog.VALVES.index("LRV")]
+        travel = lrv[STAGES.index("open_travel")] + lrv[STAGES.index("close_travel")]
+        #: The longest partial stroke that may be a simmer (s).
+        self.simmer_s = (1.0 + BAND_MARGIN) * travel
         self.reset()
 
     def reset(self) -> None:
@@ -128,7 +140,7 @@ class ReferenceMismatch:
         if p != 0.0 and p != self._partial:
             self.simmers += 1
         self._partial = p
-        if p != 0.0 and self.simmers < SIMMER_PARTIAL_STROKES:
+        if 0.0 < p <= self.simmer_s and self.simmers < SIMMER_PARTIAL_STROKES:
             x = x.copy()
             x[_PARTIAL_COLUMN] = 0.0
         return x
@@ -140,7 +152,7 @@ class ReferenceMismatch:
         count = np.cumsum(new)
         self.simmers = int(count[-1]) if len(count) else 0
         self._partial = float(p[-1]) if len(p) else 0.0
-        early = (p != 0.0) & (count < SIMMER_PARTIAL_STROKES)
+        early = (p > 0.0) & (p <= self.simmer_s) & (count < SIMMER_PARTIAL_STROKES)
         if not early.any():
             return x
         x = x.copy()
