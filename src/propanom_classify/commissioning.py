@@ -17,8 +17,8 @@ of its nominal runs and re-bases every part of ``monitor`` that depends on it:
    isolated-volume slope limits, the alarm thresholds (the study's budgets), the classifier's
    alarm rule and the band check (its margin calibrated with the rest of the alarm).
 
-The classifier itself and the sensor checks are kept (on one of three measured vehicles the
-classifier fell 12 points short of the twin: docs/commissioning.md). The runs are kept with the card
+The classifier itself and the sensor checks are kept (measured not to need adapting once the
+LRV's simmer reads as one: docs/commissioning.md). The runs are kept with the card
 (``<card>-runs.npz``), so ``commission(more, monitor=commissioned)`` refits on all of them
 and gives the card commissioning on all at once would.
 """
