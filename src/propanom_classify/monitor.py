@@ -739,8 +739,8 @@ class LiveMonitor:
         self.next_index = i + 1
         self._last_good = x[:n_sensors].copy()
         fraction = float(provisional.overall[-1]) / m.rule.threshold
+        limits_x = self._mismatch.for_limits(x)
         if m.shift_bounds is not None:
-            limits_x = self._mismatch.for_limits(x)
             fraction = float(np.fmax(fraction, m.limit_fractions(limits_x).max()))
         band = m.band_fraction_at(i, x) if m.band is not None else float("nan")
         proba = self._classifier.push(clf, i)
@@ -750,9 +750,7 @@ class LiveMonitor:
             self.reason = sensor_reason(self._states.sensor_channel)
             self._sensor_said = True
         elif alarm and not self.reason:
-            self.reason = m.alarm_reason(
-                i, x, provisional.per_channel[-1], proba, self._mismatch.for_limits(x)
-            )
+            self.reason = m.alarm_reason(i, x, provisional.per_channel[-1], proba, limits_x)
         return state, proba, float(np.fmax(fraction, band)), alarm
 
 

@@ -16,26 +16,20 @@ from collections.abc import Sequence
 import numpy as np
 
 from propanom_sim import catalog
+from propanom_sim.twin.stroke_reference import TIMING_FEATURES
 
-_STAGE_WORDS = {
-    "open_delay": "open delay",
-    "open_travel": "open travel",
-    "close_delay": "close delay",
-    "close_travel": "close travel",
-    "unlock_delay": "unlock delay",
+#: The valve each per-valve feature belongs to (its name starts with the valve's key).
+_VALVE_OF = {
+    name: valve
+    for valve in catalog.VALVES
+    for name in catalog.VALVE_FEATURES
+    if name.startswith(catalog.valve_key(valve) + "_")
 }
 
 
 def channel_words(channel: str) -> str:
     """``"ullage_pressure"`` -> ``"ullage pressure"``."""
     return channel.replace("_", " ")
-
-
-def _valve_of(feature: str) -> str:
-    key = feature.split("_")[0] + (
-        "_" + feature.split("_")[1] if feature.startswith("sov_") else ""
-    )
-    return next(v for v in catalog.VALVES if catalog.valve_key(v) == key)
 
 
 def valve_check_words(feature: str, value: float, fraction: float) -> str:
@@ -47,12 +41,12 @@ def valve_check_words(feature: str, value: float, fraction: float) -> str:
             f"valve check: {volume} pressure moves {value / 1e3:+.1f} kPa/s while its valves hold "
             f"it closed, {over}"
         )
-    valve = _valve_of(feature)
-    if feature.endswith("_excess"):
-        stage = feature.removeprefix(catalog.valve_key(valve) + "_").removesuffix("_excess")
+    valve = _VALVE_OF.get(feature, "")
+    if feature in TIMING_FEATURES:
+        stage = TIMING_FEATURES[feature][1]
         side = "beyond" if value > 0 else "short of"
         return (
-            f"valve check: {valve} {_STAGE_WORDS.get(stage, stage)} {1e3 * abs(value):.0f} ms "
+            f"valve check: {valve} {stage.replace('_', ' ')} {1e3 * abs(value):.0f} ms "
             f"{side} its reference, {over}"
         )
     if feature.endswith("_uncommanded"):

@@ -269,22 +269,7 @@ class MDistanceDetector(DetectorState):
         ``overall``, bit for bit. It needs no future sample, unlike ``F_FB`` (up to the
         largest span later). NaN where a window that exists touches bad data.
         """
-        x = self._check_input(x, channels)
-        n_trials, n, _ = x.shape
-        out = np.empty((n_trials, n))
-        spans = [s.span for s in self.specs]
-        has_b = np.stack([np.arange(n) >= span for span in spans])
-        for lo in range(0, n_trials, chunk_size):
-            hi = min(lo + chunk_size, n_trials)
-            chunk = np.asarray(x[lo:hi], dtype=np.float64)
-            if not allow_nan:
-                _check_finite("x", chunk, offset=lo)
-            wf = self._window_fractions(self.normalize(chunk), per_channel=False)
-            back = np.stack([_win.backward(w.fraction, w.spec.span, n) for w in wf], axis=1)
-            out[lo:hi] = overall_fraction(back, has_b)
-            if progress is not None:
-                progress(hi - lo)
-        return out
+        return self._causal(x, channels, chunk_size, progress, allow_nan, per_channel=False)
 
     def causal_channel_fractions(
         self,
@@ -296,20 +281,36 @@ class MDistanceDetector(DetectorState):
         """``(M, n, P)`` causal fraction of each channel of trials ``x (M, n, P)``: the
         stream's provisional ``per_channel`` (which channel is far from its nominal family,
         where the alarm says why). Scored in chunks of ``chunk_size`` trials."""
+        return self._causal(x, channels, chunk_size, None, allow_nan, per_channel=True)
+
+    def _causal(
+        self,
+        x: np.ndarray,
+        channels: Sequence[str] | None,
+        chunk_size: int,
+        progress: Progress | None,
+        allow_nan: bool,
+        per_channel: bool,
+    ) -> np.ndarray:
+        """The backward windows' fractions, overall (M, n) or per channel (M, n, P)."""
         x = self._check_input(x, channels)
         n_trials, n, n_channels = x.shape
+        out = np.empty((n_trials, n, n_channels) if per_channel else (n_trials, n))
         has_b = np.stack([np.arange(n) >= s.span for s in self.specs])
-        out = np.empty((n_trials, n, n_channels))
         for lo in range(0, n_trials, chunk_size):
             hi = min(lo + chunk_size, n_trials)
             chunk = np.asarray(x[lo:hi], dtype=np.float64)
             if not allow_nan:
                 _check_finite("x", chunk, offset=lo)
-            wf = self._window_fractions(self.normalize(chunk), per_channel=True)
-            back = np.stack(
-                [_win.backward(w.channel, w.spec.span, n) for w in wf], axis=-2
-            )  # (C, P, n_windows, n)
-            out[lo:hi] = overall_fraction(back, has_b).transpose(0, 2, 1)
+            wf = self._window_fractions(self.normalize(chunk), per_channel=per_channel)
+            if per_channel:  # (C, P, n_windows, n)
+                back = np.stack([_win.backward(w.channel, w.spec.span, n) for w in wf], axis=-2)
+                out[lo:hi] = overall_fraction(back, has_b).transpose(0, 2, 1)
+            else:  # (C, n_windows, n)
+                back = np.stack([_win.backward(w.fraction, w.spec.span, n) for w in wf], axis=1)
+                out[lo:hi] = overall_fraction(back, has_b)
+            if progress is not None:
+                progress(hi - lo)
         return out
 
     def anomalous(
