@@ -40,8 +40,9 @@ from typing import Any
 import numpy as np
 
 from propanom_classify.confidence import ConfidenceCalibration, state_confidence
+from propanom_classify.evidence import Evidence
 from propanom_classify.metrics import SENSOR_FAULT, UNKNOWN
-from propanom_classify.reasons import alarm_reason, sensor_reason
+from propanom_classify.reasons import sensor_reason
 from propanom_classify.state_kernel import run_states
 from propanom_detect.alarm import AlarmRule, AlarmTracker
 from propanom_detect.detector import MDistanceDetector
@@ -338,6 +339,41 @@ class StateMachine:
         return (self._reported if self._reported else UNKNOWN), True
 
 
+@dataclass(frozen=True)
+class StateRules:
+    """What turns evidence and probabilities into the operator state: a card's alarm rule
+    (its threshold is what the detector's fraction is over; the state machine takes the
+    fraction at 1 = alarm level with its persistence), the classifier's rule, the debounce
+    and the confidence calibration. All a monitor node loads of a card."""
+
+    rule: AlarmRule
+    classifier_rule: AlarmRule | None = None
+    debounce: int = 3
+    confidence: ConfidenceCalibration | None = None
+
+    @classmethod
+    def from_card(cls, card: dict) -> StateRules:
+        """The rules of a card's JSON (KeyError, TypeError or ValueError where it has none)."""
+        return cls(
+            AlarmRule.from_dict(card["alarm"]),
+            AlarmRule.from_dict(card["classifier_alarm"]) if "classifier_alarm" in card else None,
+            int(card.get("debounce", 3)),
+            ConfidenceCalibration.from_dict(card["confidence"]) if "confidence" in card else None,
+        )
+
+    def state_machine(self) -> StateMachine:
+        level = AlarmRule(threshold=1.0, persistence=self.rule.persistence)
+        return StateMachine(level, self.debounce, self.classifier_rule)
+
+
+def load_state_rules(card: str | os.PathLike[str]) -> StateRules:
+    """The :class:`StateRules` of the monitor card at ``card`` (nothing else is loaded)."""
+    path = Path(card)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no monitor card")
+    return StateRules.from_card(json.loads(path.read_text()))
+
+
 def hold_last_good(x: np.ndarray) -> np.ndarray:
     """``x (..., T, C)`` with each non-finite value replaced by the channel's last finite one
     (the first finite one before any): what a ground system shows for a dropped sensor."""
@@ -590,42 +626,52 @@ class Monitor:
             per_channel = self.detector.causal_channel_fractions(x[alarmed][..., self._det_cols])
             for j, i in enumerate(alarmed):
                 k = int(np.argmax(states[i][1]))
-                out[i][k:] = self.alarm_reason(
-                    k, x[i, k], per_channel[j, k], proba[i, k], limits_x[i, k]
-                )
+                evidence = self.evidence_at(k, x[i, k], limits_x[i, k], np.nan, per_channel[j, k])
+                out[i][k:] = evidence.reason(proba[i, k], self.rule.threshold)
         for i, (state, _, channel) in enumerate(states):
             faulty = np.flatnonzero(state == SENSOR_FAULT)
             if faulty.size:
                 out[i][faulty[0] :] = sensor_reason(int(channel[faulty[0]]))
         return out
 
-    def alarm_reason(
+    def evidence_at(
         self,
         index: int,
         x: np.ndarray,
-        detector_channels: np.ndarray,
-        proba: np.ndarray,
-        limits_x: np.ndarray | None = None,
-    ) -> str:
-        """Why the alarm stands at sample ``index``: ``x (len(ALL_INPUTS),)`` the sample's
+        limits_x: np.ndarray,
+        detector_overall: float,
+        detector_per_channel: np.ndarray,
+        sensor_channel: int = NO_CHANNEL,
+        detection: Any = None,
+    ) -> Evidence:
+        """What the checks see at sample ``index`` of a run: ``x (len(ALL_INPUTS),)`` its
         inputs as the monitor saw them (build differences set aside; ``limits_x``: as its
-        valve checks saw them, default ``x``), ``detector_channels`` the detector's
-        per-channel causal fractions there, ``proba`` the classifier's."""
+        valve checks saw them), the detector's causal fractions there (overall and per
+        channel, over its cutoff), the channel failing its sensor checks, and the
+        detector's one-sample StreamFractions (``detection``, kept for its node)."""
         assert self.detector.channels is not None
-        lim = x if limits_x is None else limits_x
-        valve = self.limit_fractions(lim) if self.shift_bounds is not None else None
-        band = None
+        fraction = float(detector_overall) / self.rule.threshold
+        valve = valve_x = None
+        if self.shift_bounds is not None:
+            valve = self.limit_fractions(limits_x)
+            valve_x = limits_x[len(catalog.CHANNELS) :]
+            fraction = float(np.fmax(fraction, valve.max()))
+        band, band_channels = float("nan"), None
         if self.band is not None and index < self.band.n_samples_:
             e = self.band.excess_at(index, x[self._band_cols])
-            band = (1.0 + e) / (1.0 + self.band.margin)
-        return alarm_reason(
-            np.asarray(detector_channels) / self.rule.threshold,
-            self.detector.channels,
-            valve,
-            None if valve is None else lim[len(catalog.CHANNELS) :],
+            band_channels = (1.0 + e) / (1.0 + self.band.margin)
+            band = float(band_channels.max())
+        return Evidence(
+            fraction,
             band,
-            [] if self.band is None else self.band.channels_,
-            proba,
+            int(sensor_channel),
+            tuple(self.detector.channels),
+            np.asarray(detector_per_channel),
+            valve,
+            valve_x,
+            () if self.band is None else tuple(self.band.channels_),
+            band_channels,
+            detection,
         )
 
     def assess(self, runs: Sequence[Any]) -> list[Assessment]:
@@ -636,122 +682,20 @@ class Monitor:
             return [a for p in pairs for a in self.assess_inputs([p[0]], p[1][None])]
         return self.assess_inputs([p[0] for p in pairs], np.stack([x for _, x in pairs]))
 
+    @property
+    def state_rules(self) -> StateRules:
+        """The rules that turn this monitor's evidence and probabilities into the state."""
+        return StateRules(self.rule, self.classifier_rule, self.debounce, self.confidence)
+
     def state_machine(self) -> StateMachine:
-        level = AlarmRule(threshold=1.0, persistence=self.rule.persistence)
-        return StateMachine(level, self.debounce, self.classifier_rule)
+        return self.state_rules.state_machine()
 
     # ------------------------------------------------------------------ live
-    def live(self, n_samples: int = catalog.N_SAMPLES) -> LiveMonitor:
+    def live(self, n_samples: int = catalog.N_SAMPLES):
+        """The same state one sample at a time (:class:`propanom_classify.live.LiveMonitor`)."""
+        from propanom_classify.live import LiveMonitor
+
         return LiveMonitor(self, n_samples)
-
-
-class LiveMonitor:
-    """The same state, one sample at a time (what the monitor node runs)."""
-
-    def __init__(self, monitor: Monitor, n_samples: int) -> None:
-        self.monitor = monitor
-        self.n_samples = int(n_samples)
-        self.reset()
-
-    def reset(self) -> None:
-        m = self.monitor
-        self._stream = m.detector.stream()
-        self._classifier = m.classifier.window_stream(self.n_samples)
-        self._states = m.state_machine()
-        self._sensors = m.sensor_checks.stream() if m.sensor_checks is not None else None
-        self._mismatch = ReferenceMismatch(m.stroke_reference)
-        self._last_good: np.ndarray | None = None
-        self.next_index = 0
-        #: The last pushed sample's confidence (see Assessment.confidence).
-        self.confidence = float("nan")
-        #: Why the alarm stands (see Assessment.reason); "" before it.
-        self.reason = ""
-        self._sensor_said = False
-
-    @property
-    def vehicle_warnings(self) -> list[str]:
-        """The run's stroke stages off the monitor's reference so far (see Assessment)."""
-        return mismatch_lines(self._mismatch.found, self.monitor.stroke_reference)
-
-    @property
-    def n_vehicle_warnings(self) -> int:
-        """How many :attr:`vehicle_warnings` there are (without writing them)."""
-        return len(self._mismatch.found)
-
-    @property
-    def sensor_channel(self) -> int:
-        """The latched faulty channel (index into catalog.CHANNELS), NO_CHANNEL if none."""
-        return self._states.sensor_channel
-
-    @property
-    def end(self) -> int:
-        """One past the last sample index of the run (its length, or the detector's horizon)."""
-        return min(self.n_samples, self._stream.n_samples)
-
-    def push(self, sample_index: int, inputs: np.ndarray) -> tuple[int, np.ndarray, float, bool]:
-        """(state, proba, causal fraction, alarm) of sample ``sample_index``.
-
-        Samples come in order. Skipped samples (a gap, or bad samples the caller dropped) are
-        unavailable to the detector (its windows touching them are NaN), restart the
-        classifier's window at this sample, and are no steps of the state machine (a latched
-        alarm and a reported class stay). With sensor checks, a non-finite sensor value is a
-        dropout: it fails the checks and the channel's last good value stands in for it.
-        ValueError, with nothing changed, for other non-finite inputs (or classifier inputs
-        beyond float32), a sample out of order or past the run.
-        """
-        from propanom_detect.errors import SampleGapError
-
-        m = self.monitor
-        i = int(sample_index)
-        x = np.asarray(inputs, dtype=np.float64)
-        n_sensors = len(catalog.CHANNELS)
-        if x.shape != (len(ALL_INPUTS),):
-            raise ValueError(f"sample {i}: inputs must be {len(ALL_INPUTS)} values, got {x.shape}")
-        raw = x[:n_sensors]  # what the transducers read, before a dropout is held
-        dropped = ~np.isfinite(raw)
-        held = m.sensor_checks is not None and self._last_good is not None
-        if not np.isfinite(x[n_sensors:]).all() or (dropped.any() and not held):
-            raise ValueError(f"sample {i}: inputs must be {len(ALL_INPUTS)} finite values")
-        if dropped.any():  # a sensor dropout: its last good value for detector and classifier
-            x = x.copy()
-            x[:n_sensors][dropped] = self._last_good[dropped]
-        with np.errstate(over="ignore"):
-            clf = x[m._clf_cols].astype(np.float32)  # what the classifier computes in
-        if not np.isfinite(clf).all():
-            raise ValueError(f"sample {i}: classifier inputs beyond float32 range")
-        if i < self.next_index or i >= self.end:
-            raise ValueError(f"sample {i}: expected {self.next_index} or later, before {self.end}")
-        if m.shift_bounds is not None:  # valve features: build differences set aside
-            x = self._mismatch.push(x)
-            clf = x[m._clf_cols].astype(np.float32)
-        try:
-            provisional, _ = self._stream.push(i, x[m._det_cols])
-        except SampleGapError as exc:  # the skipped samples are recorded as unavailable
-            provisional, _ = exc.result
-        if i != self._classifier.next_index:
-            self._classifier = m.classifier.window_stream(self.n_samples, i)
-        sensor = NO_CHANNEL
-        if m.sensor_checks is not None:
-            if i != self.next_index:  # differences across a gap say nothing of a sensor
-                self._sensors = m.sensor_checks.stream()
-            flags = self._sensors.push(raw) > 0
-            sensor = int(flags.argmax()) if flags.any() else NO_CHANNEL
-        self.next_index = i + 1
-        self._last_good = x[:n_sensors].copy()
-        fraction = float(provisional.overall[-1]) / m.rule.threshold
-        limits_x = self._mismatch.for_limits(x)
-        if m.shift_bounds is not None:
-            fraction = float(np.fmax(fraction, m.limit_fractions(limits_x).max()))
-        band = m.band_fraction_at(i, x) if m.band is not None else float("nan")
-        proba = self._classifier.push(clf, i)
-        state, alarm = self._states.step(fraction, proba, sensor, band)
-        self.confidence = float(state_confidence(state, proba, m.confidence))
-        if state == SENSOR_FAULT and not self._sensor_said:
-            self.reason = sensor_reason(self._states.sensor_channel)
-            self._sensor_said = True
-        elif alarm and not self.reason:
-            self.reason = m.alarm_reason(i, x, provisional.per_channel[-1], proba, limits_x)
-        return state, proba, float(np.fmax(fraction, band)), alarm
 
 
 def _columns(names: Sequence[str]) -> np.ndarray:

@@ -40,6 +40,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/DetectionFractions.msg"
   "msg/ClassProbabilities.msg"
   "msg/OperatorState.msg"
+  "msg/MonitorInputs.msg"
   DEPENDENCIES builtin_interfaces std_msgs
 )
 

@@ -14,4 +14,15 @@ uint32[] window_strides       # stride of each window size in samples, e.g. [1, 
 float64[] forward_backward    # F_FB per window size (provisional: the backward window only)
 string[] channel_names        # channels of per_channel, in order
 float64[] per_channel         # per-channel overall fraction, for diagnosis (which sensor is off)
+# The monitor's evidence: filled on the provisional messages of a detector node run by a
+# monitor card (propanom_classify.live.LiveEvidence), what /propanom/state is made from;
+# NaN or empty otherwise (finals, a detector_file alone).
+float64 alarm_fraction        # causal alarm fraction without the band check: the larger of the detector's overall over the card's alarm threshold and the valve limit checks; 1 = alarm level
+float64 band_fraction         # the band check's fraction, 1 = the edge of its widened band (NaN: no band here)
+string[] band_channel_names   # the band check's channels, in order
+float64[] band_per_channel    # the band check's fraction per channel
+string[] valve_check_names    # the valve limit checks (propanom_sim.catalog.VALVE_FEATURES), in order
+float64[] valve_check_fractions  # each valve check's fraction of its limit, 1 = at the limit
+float64[] valve_features      # the valve feature each check judged (s, Pa or Pa/s; 0 = nothing to judge)
+string sensor_fault_channel   # a channel failing its sensor checks at this sample (catalog.CHANNELS); empty if none
 bool final                    # false for provisional values, true once forward windows are complete

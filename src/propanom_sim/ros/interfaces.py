@@ -57,6 +57,7 @@ MSG_TYPES: tuple[str, ...] = (
     "DetectionFractions",
     "ClassProbabilities",
     "OperatorState",
+    "MonitorInputs",
 )
 
 
@@ -153,6 +154,8 @@ DETECTION_PROVISIONAL = Topic(
 CLASSIFICATION = Topic(
     "/propanom/classification", f"{MSG_PACKAGE}/msg/ClassProbabilities", SAMPLE_QOS
 )
+#: The monitor's conditioned inputs of every sample (a card's detector node to its classifier).
+INPUTS = Topic("/propanom/inputs", f"{MSG_PACKAGE}/msg/MonitorInputs", SAMPLE_QOS)
 #: The operator state of every sample (propanom_classify.monitor_node).
 STATE = Topic("/propanom/state", f"{MSG_PACKAGE}/msg/OperatorState", SAMPLE_QOS)
 DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", DIAGNOSTICS_QOS)
@@ -166,6 +169,7 @@ TOPICS: tuple[Topic, ...] = (
     DETECTION,
     DETECTION_PROVISIONAL,
     CLASSIFICATION,
+    INPUTS,
     STATE,
     DIAGNOSTICS,
     CLOCK,
