@@ -1,4 +1,5 @@
-"""The monitor node: one OperatorState per sample, equal to ``Monitor.assess``; bad input."""
+"""A monitor card's graph (its detector, classifier and monitor nodes): one OperatorState per
+sample, equal to ``Monitor.assess``; bad input."""
 
 from __future__ import annotations
 
@@ -91,15 +92,25 @@ def _encode(trial, trial_id):
     )
 
 
-def _graph(ros_context, executor, card):
+def _graph(ros_context, executor, card, only_monitor=False):
+    """The card's three nodes (the monitor alone: ``only_monitor``) and a probe publishing
+    the telemetry and keeping the states and /diagnostics. Returns (monitor node, the node
+    that takes the telemetry, publishers, what the probe got)."""
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.node import Node
 
+    from propanom_classify.detector_node import DetectorNode
     from propanom_classify.monitor_node import MonitorNode
+    from propanom_classify.node import ClassifierNode
 
-    node = MonitorNode(
-        context=ros_context, parameter_overrides=[Parameter("monitor_card", value=str(card))]
-    )
+    card_param = [Parameter("monitor_card", value=str(card))]
+    node = MonitorNode(context=ros_context, parameter_overrides=card_param)
+    parts = [node]
+    if not only_monitor:
+        parts += [
+            cls(context=ros_context, parameter_overrides=card_param)
+            for cls in (DetectorNode, ClassifierNode)
+        ]
     probe = Node("probe", context=ros_context)
     got = {"states": [], "diag": []}
     topic = interfaces.STATE
@@ -116,9 +127,19 @@ def _graph(ros_context, executor, card):
         t.name: probe.create_publisher(t.msg_class(), t.name, t.qos.to_rclpy())
         for t in (interfaces.TRIAL, interfaces.SENSORS, interfaces.VALVES)
     }
-    executor.add_node(node)
-    executor.add_node(probe)
-    return node, pubs, got
+    for n in (*parts, probe):
+        executor.add_node(n)
+    return node, parts[1] if len(parts) > 1 else node, pubs, got
+
+
+def _connected(spin_until, detector, pubs):
+    """Until the telemetry reaches the detector and its outputs reach their nodes."""
+    spin_until(
+        lambda: all(p.get_subscription_count() >= 1 for p in pubs.values())
+        and detector._pub_inputs.get_subscription_count() >= 1
+        and detector._pub_provisional.get_subscription_count() >= 1,
+        what="the card's graph to connect",
+    )
 
 
 def _publish_run(executor, spin_until, node, pubs, run, replace=None):
@@ -149,13 +170,10 @@ def _errors(got):
 def test_one_state_per_sample_equal_to_assess(
     ros_context, executor, spin_until, card, trial, expected
 ):
-    node, pubs, got = _graph(ros_context, executor, card)
-    spin_until(
-        lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()),
-        what="the monitor to subscribe",
-    )
+    node, detector, pubs, got = _graph(ros_context, executor, card)
+    _connected(spin_until, detector, pubs)
     run = _encode(trial, "m1")
-    _publish_run(executor, spin_until, node, pubs, run)
+    _publish_run(executor, spin_until, detector, pubs, run)
     n = run.n_samples
     spin_until(lambda: len(_states(got, "m1")) >= n, timeout=180, what=f"{n} states")
     msgs = _states(got, "m1")
@@ -191,11 +209,8 @@ def test_bad_input_gives_a_warning_and_the_next_trial_runs_through(
 ):
     from rclpy.serialization import deserialize_message, serialize_message
 
-    node, pubs, got = _graph(ros_context, executor, card)
-    spin_until(
-        lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()),
-        what="the monitor to subscribe",
-    )
+    node, detector, pubs, got = _graph(ros_context, executor, card)
+    _connected(spin_until, detector, pubs)
     bad = _encode(trial, "bad")
     frame_type, valves_type = interfaces.SENSORS.msg_class(), interfaces.VALVES.msg_class()
 
@@ -222,7 +237,7 @@ def test_bad_input_gives_a_warning_and_the_next_trial_runs_through(
         30: no_switches(30),
         40: (None, bad.sample(40)[1]),  # no sensor frame: a gap
     }
-    _publish_run(executor, spin_until, node, pubs, bad, replace)
+    _publish_run(executor, spin_until, detector, pubs, bad, replace)
     spin_until(lambda: len(_states(got, "bad")) >= 56, timeout=20, what="56 states")
     indices = [m.sample_index for m in _states(got, "bad")]
     assert set(range(60)) - set(indices) == {10, 20, 30, 40}
@@ -233,7 +248,7 @@ def test_bad_input_gives_a_warning_and_the_next_trial_runs_through(
 
     # The node goes on: a valid trial afterwards is processed completely, as assess says.
     good = _encode(trial, "good")
-    _publish_run(executor, spin_until, node, pubs, good)
+    _publish_run(executor, spin_until, detector, pubs, good)
     n = good.n_samples
     spin_until(lambda: len(_states(got, "good")) >= n, timeout=180, what=f"{n} states")
     state = [m.state for m in _states(got, "good")]
@@ -262,7 +277,7 @@ def test_a_card_that_does_not_load_keeps_the_node_in_error_until_one_is_set(
     bad = tmp_path / "none.json"
     if how == "not-a-card":
         bad.write_text("{}")
-    node, _pubs, got = _graph(ros_context, executor, bad)
+    node, _detector, _pubs, got = _graph(ros_context, executor, bad, only_monitor=True)
     assert node.live is None
     end = time.monotonic() + 3.0  # longer than the 2 s a bad input is held
     while time.monotonic() < end:
@@ -287,7 +302,6 @@ def test_pipeline_summary_carries_the_operator_state(ros_context, card, tmp_path
 
     pipeline = Pipeline(
         ros_context,
-        detector_file=card.parent / "detector.npz",
         monitor_card=card,
         anomaly_class=4,
         seed=31,
@@ -313,7 +327,7 @@ def test_pipeline_summary_carries_the_operator_state(ros_context, card, tmp_path
         assert op["first_report_s"] == trial.time[a.first_report]
     lines = summary_lines(summary)
     at = {line.split(" ")[0]: i for i, line in reversed(list(enumerate(lines)))}
-    assert at["operator"] < at["paper"]  # the product leads, paper mode under its heading
+    assert at["operator"] < at["analysis"]  # the product leads, the rest under its heading
     if alarm_at is not None:
         assert op["reason"] == a.reason[-1] and f"why: {op['reason']}" in lines[at["operator"] + 1]
 
@@ -350,13 +364,10 @@ def test_a_sensor_dropout_is_published_as_a_sensor_fault_equal_to_assess(
     torch.set_num_threads(1)
     expected = load_monitor(checked).assess([trial])[0]
     assert (expected.state == SENSOR_FAULT).any()
-    node, pubs, got = _graph(ros_context, executor, checked)
-    spin_until(
-        lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()),
-        what="the monitor to subscribe",
-    )
+    node, detector, pubs, got = _graph(ros_context, executor, checked)
+    _connected(spin_until, detector, pubs)
     run = _encode(trial, "drop")
-    _publish_run(executor, spin_until, node, pubs, run)
+    _publish_run(executor, spin_until, detector, pubs, run)
     n = run.n_samples
     spin_until(lambda: len(_states(got, "drop")) >= n, timeout=180, what=f"{n} states")
     msgs = _states(got, "drop")
@@ -375,13 +386,10 @@ def test_another_build_of_the_plant_is_said_once_and_never_a_class(
     from propanom_sim.twin.design import DEFAULT_DESIGN
 
     vehicle = simulate(sample_settings(0, 921, design=DEFAULT_DESIGN.perturbed(4711)))
-    node, pubs, got = _graph(ros_context, executor, card)
-    spin_until(
-        lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()),
-        what="the monitor to subscribe",
-    )
+    node, detector, pubs, got = _graph(ros_context, executor, card)
+    _connected(spin_until, detector, pubs)
     run = _encode(vehicle, "vehicle")
-    _publish_run(executor, spin_until, node, pubs, run)
+    _publish_run(executor, spin_until, detector, pubs, run)
     n = run.n_samples
     spin_until(lambda: len(_states(got, "vehicle")) >= n, timeout=180, what=f"{n} states")
     assert not any(m.state > 0 for m in _states(got, "vehicle"))

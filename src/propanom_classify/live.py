@@ -171,6 +171,11 @@ class LiveClassifier:
         self.columns = np.array([ALL_INPUTS.index(n) for n in classifier.inputs])
         self._stream = classifier.window_stream(self.n_samples)
 
+    @property
+    def context_samples(self) -> int:
+        """How many samples of history the model saw for the last probabilities."""
+        return len(self._stream)
+
     def push(self, sample_index: int, x: np.ndarray) -> np.ndarray:
         """(25,) probabilities of sample ``sample_index`` with inputs ``x (len(ALL_INPUTS),)``."""
         i = int(sample_index)

@@ -23,11 +23,13 @@ node stays in ERROR saying why; setting ``model_file`` at run time loads one.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 
 import numpy as np
 
 from propanom_classify.framestream import FrameClassifier, check_context
+from propanom_sim import catalog
 from propanom_sim.ros import interfaces, rosnode
 
 
@@ -56,6 +58,11 @@ class ClassifierNode(rosnode.SensorNode):
             rosnode.str_param("window (the training scheme) or last-100", read_only=True),
         )
         self.core: FrameClassifier | None = None
+        #: The monitor card's classifier (``monitor_card``) and its stream of the run.
+        self.card_model = None
+        self.card_live = None
+        self._next = 0
+        self._inputs_subscribed = self._started = False
         topic = interfaces.CLASSIFICATION
         self._msg_class = topic.msg_class()
         self._pub = self.create_publisher(self._msg_class, topic.name, topic.qos.to_rclpy())
@@ -65,8 +72,29 @@ class ClassifierNode(rosnode.SensorNode):
             "model",
             self._load_model,
             self._install_model,
+            optional=True,
         )
-        self.subscribe_inputs()
+        self.file_parameter(
+            "monitor_card",
+            "monitor card: run its classifier on /propanom/inputs (its detector node's) "
+            "instead of model_file on the sensor frames",
+            "monitor",
+            self._load_card,
+            self._install_card,
+            ready="waiting for the monitor's inputs",
+            optional=True,
+        )
+        self.require_file("model", ("model_file", "monitor_card"))
+        # A card's classifier reads the conditioned inputs, a model file the sensor frames.
+        self.subscribe_inputs(sensors=self.card_model is None)
+        self._started = True
+        if self.card_model is not None:
+            self._subscribe_card_inputs()
+
+    def _subscribe_card_inputs(self) -> None:
+        if not self._inputs_subscribed:
+            self.subscribe(interfaces.INPUTS, self._on_inputs)
+            self._inputs_subscribed = True
 
     @property
     def model(self):
@@ -88,10 +116,69 @@ class ClassifierNode(rosnode.SensorNode):
 
     def _install_model(self, core: FrameClassifier) -> dict:
         self.core = core
+        self.card_model = None
+        self.health.input_name = "sensor frame"
         self.trial_id = None  # the next frame starts a run with this model
         return {"device": self.device, "threads": self.threads}
 
+    def _load_card(self, path: str):
+        import json
+        from pathlib import Path
+
+        import torch
+
+        from propanom_classify.modelfile import load_model
+
+        torch.set_num_threads(self.threads)
+        card = Path(path)
+        try:
+            model = json.loads(card.read_text())["model"]
+        except (KeyError, TypeError) as exc:  # JSON, but not a card
+            raise ValueError(f"{path}: not a monitor card ({type(exc).__name__}: {exc})") from None
+        return load_model(card.parent / model, device=self.device)
+
+    def _install_card(self, model) -> dict:
+        self.card_model = model
+        self.health.input_name = "monitor input"
+        self.trial_id = None  # the next sample starts a run with this model
+        if self._started:  # set at run time
+            self._subscribe_card_inputs()
+        return {"device": self.device, "threads": self.threads, "inputs": len(model.inputs)}
+
+    def _on_inputs(self, msg) -> None:
+        """One sample's conditioned inputs (a monitor card's detector node): probabilities."""
+        from propanom_classify.live import LiveClassifier
+        from propanom_classify.monitor import ALL_INPUTS
+
+        self.frames_received += 1
+        self.health.frame()
+        if not self.loaded or self.card_model is None:
+            return
+        start = time.perf_counter()
+        i = int(msg.sample_index)
+        if msg.trial_id != self.trial_id:
+            self.start_run(msg.trial_id)
+            n = self.expected.get(msg.trial_id, catalog.N_SAMPLES)
+            self.card_live = LiveClassifier(self.card_model, n)
+            self._next = i
+        if i < self._next:
+            raise ValueError("repeated or out-of-order sample; ignored")
+        if tuple(msg.input_names) != ALL_INPUTS:
+            raise ValueError(f"inputs {list(msg.input_names)} are not monitor.ALL_INPUTS")
+        x = np.asarray(msg.values, dtype=np.float64)
+        if x.shape != (len(ALL_INPUTS),) or not np.isfinite(x).all():
+            raise ValueError(f"inputs must be {len(ALL_INPUTS)} finite values")
+        if i > self._next:
+            self.bad_input(msg, f"gap: samples {self._next}..{i - 1} missing; the window restarts")
+        self._next = i + 1
+        self._publish(msg, self.card_live.push(i, x))
+        if self.is_last(msg.trial_id, i):
+            self.end_run()
+        self.record_cost(time.perf_counter() - start)
+
     def on_frame(self, frame) -> None:
+        if self.card_model is not None:  # the card's classifier reads /propanom/inputs
+            return
         if frame.trial_id != self.trial_id:
             self.start_run(frame.trial_id)
         probabilities = self.core.push(
@@ -107,7 +194,8 @@ class ClassifierNode(rosnode.SensorNode):
             self.end_run()
 
     def _publish(self, frame, probabilities: np.ndarray) -> None:
-        names = self.core.class_names
+        card = self.card_model is not None
+        names = list(catalog.CLASSES) if card else self.core.class_names
         k = int(np.argmax(probabilities))
         msg = self._msg_class()
         msg.header = frame.header
@@ -119,7 +207,7 @@ class ClassifierNode(rosnode.SensorNode):
         msg.predicted_class = k
         msg.predicted_name = names[k]
         msg.confidence = float(probabilities[k])
-        msg.context_samples = self.core.context_samples
+        msg.context_samples = (self.card_live if card else self.core).context_samples
         self._pub.publish(msg)
         self.published += 1
 

@@ -28,6 +28,8 @@ class DetectorNode(rosnode.SensorNode):
     cost_statistics = ("mean", "p99")
     published_name = "finals"
     published_key = "finals_published"
+    #: Whether ``detector_file`` may stay unset (a subclass loads another file instead).
+    detector_optional = False
 
     def __init__(self, **kwargs) -> None:
         super().__init__("propanom_detector", "detector", **kwargs)
@@ -51,6 +53,7 @@ class DetectorNode(rosnode.SensorNode):
             "detector",
             MDistanceDetector.load,
             self._install_detector,
+            optional=self.detector_optional,
         )
         self.subscribe_inputs()
 
@@ -100,28 +103,32 @@ class DetectorNode(rosnode.SensorNode):
 
     # -- output ---------------------------------------------------------------------------
     def _publish(self, pub, fractions: StreamFractions, *, final: bool) -> None:
-        det = self.detector
-        assert det is not None
-        windows = [int(w) for w in det.windows]
-        strides = [int(s) for s in det.strides]
-        for k, i in enumerate(fractions.sample_index):
-            msg = self._msg_class()
-            stamp = int(self._stamp[i])
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
-            msg.trial_id = self.trial_id or ""
-            msg.sample_index = int(i)
-            msg.elapsed = float(self._elapsed[i])
-            msg.overall = float(fractions.overall[k])
-            msg.anomalous = bool(fractions.overall[k] > 1.0)
-            msg.window_sizes = windows
-            msg.window_strides = strides
-            msg.forward_backward = fractions.per_window[k].tolist()
-            msg.channel_names = list(det.channels)
-            msg.per_channel = fractions.per_channel[k].tolist()
-            msg.final = final
-            pub.publish(msg)
+        for k in range(len(fractions.sample_index)):
+            pub.publish(self._message(fractions, k, final=final))
             if final:
                 self.published += 1
+
+    def _message(self, fractions: StreamFractions, k: int, *, final: bool):
+        """The DetectionFractions of row ``k`` of ``fractions`` (no monitor evidence: NaN)."""
+        det = self.detector
+        assert det is not None
+        i = int(fractions.sample_index[k])
+        msg = self._msg_class()
+        stamp = int(self._stamp[i])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        msg.trial_id = self.trial_id or ""
+        msg.sample_index = i
+        msg.elapsed = float(self._elapsed[i])
+        msg.overall = float(fractions.overall[k])
+        msg.anomalous = bool(fractions.overall[k] > 1.0)
+        msg.window_sizes = [int(w) for w in det.windows]
+        msg.window_strides = [int(s) for s in det.strides]
+        msg.forward_backward = fractions.per_window[k].tolist()
+        msg.channel_names = list(det.channels)
+        msg.per_channel = fractions.per_channel[k].tolist()
+        msg.alarm_fraction = msg.band_fraction = float("nan")
+        msg.final = final
+        return msg
 
 
 def main(args: Sequence[str] | None = None) -> int:

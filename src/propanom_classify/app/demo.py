@@ -1,12 +1,13 @@
 """propanom-demo: the main job, end to end on this machine in a few minutes.
 
-1. Builds what is missing: nominal runs of the digital twin generated as rosbag2 (mcap) bags
-   and the Mahalanobis-distance detector fitted to them (both cached under ``--out``); the
-   shipped LSTM model (``models/``) when it is there.
+1. Loads the monitor card (the shipped one, models/propanom-monitor.json); its detector is
+   refitted from the twin on first use and cached (about a minute, once). Without a card it
+   builds the paper's parts instead: nominal runs of the digital twin generated as rosbag2
+   (mcap) bags and the Mahalanobis-distance detector fitted to them (cached under ``--out``),
+   with the shipped LSTM (``models/propanom-lstm.pt``).
 2. Runs the ground-station graph in one process on an anomalous trial as fast as the graph
-   allows (sim -> detector -> classifier -> monitor), recording every topic into a bag. The
-   monitor (the shipped card, models/propanom-monitor.json) gives the operator state; its
-   detector is refitted from the twin on first use and cached (about a minute, once).
+   allows (sim -> detector -> classifier -> monitor, all three the card's), recording every
+   topic into a bag.
 3. Replays that bag through the graph and checks that the replay gives the same sensor
    values, detection fractions, class probabilities and operator states.
 4. Writes the Fig. 8-style figure, prints the summary and says whether the first reported
@@ -104,20 +105,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         cli.fail("propanom-demo", f"--class: {exc}")
         return cli.USAGE
     start = time.monotonic()
-    paths = nominal_set(args.out / "nominal", args.nominal, seed=1)
-    detector = fitted_detector(args.out / f"detector-{args.nominal}.npz", paths)
-    model = args.model if args.model.is_file() else None
-    if model is None:
-        print(f"no model file at {args.model}: running without the classifier")
     card = args.monitor if args.monitor.is_file() else None
-    if card is None:
-        print(f"no monitor card at {args.monitor}: running without the operator state")
+    detector = model = None
+    if card is None:  # the paper's parts alone: a detector fitted on generated bags
+        print(f"no monitor card at {args.monitor}: the detector and classifier alone, no state")
+        paths = nominal_set(args.out / "nominal", args.nominal, seed=1)
+        detector = fitted_detector(args.out / f"detector-{args.nominal}.npz", paths)
+        model = args.model if args.model.is_file() else None
+        if model is None:
+            print(f"no model file at {args.model}: running without the classifier")
+        graph = "sim -> detector" + (" -> classifier" if model else "")
     else:
         load_monitor(card)  # refits and caches its detector on first use, saying so
+        graph = f"sim -> detector -> classifier -> monitor, all of the card {card}"
 
     recording = args.out / f"run-class{args.class_id:02d}-seed{args.seed}"
     shutil.rmtree(recording, ignore_errors=True)
-    print(f"live graph: sim -> detector{' -> classifier' if model else ''}, recording {recording}")
+    print(f"live graph: {graph}; recording {recording}")
     live = pipeline.run_once(
         detector,
         model,
@@ -131,7 +135,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for line in pipeline.summary_lines(pipeline.summarize(live)):
         print("  " + line)
 
-    print(f"replay of {recording} through the detector{' and classifier' if model else ''}")
+    print(f"replay of {recording} through the same graph")
     replayed = pipeline.run_once(detector, model, replay=recording, monitor_card=card)
     for what, same in same_outputs(live, replayed).items():
         print(f"  replay reproduces the live {what}: {same}")

@@ -174,7 +174,7 @@ class Pipeline:
         self,
         context,
         *,
-        detector_file: Path,
+        detector_file: Path | None = None,
         model_file: Path | None = None,
         monitor_card: Path | None = None,
         anomaly_class: int = 0,
@@ -186,46 +186,44 @@ class Pipeline:
         record: Path | None = None,
         record_compression: str | None = None,
     ) -> None:
-        from propanom_detect.node import DetectorNode
+        """With ``monitor_card`` the graph is the card's: its detector, classifier and
+        monitor nodes (``detector_file`` and ``model_file`` are not used); without, the
+        detector of ``detector_file`` and the classifier of ``model_file`` alone, no state."""
+        from propanom_classify.detector_node import DetectorNode
+        from propanom_classify.node import ClassifierNode
 
         self.context = context
         self.executor = SingleThreadedExecutor(context=context)
         self.collector = Collector(catalog.N_SAMPLES, context=context)
-        self.detector = DetectorNode(
-            context=context,
-            parameter_overrides=[Parameter("detector_file", value=str(detector_file))],
-        )
-        if self.detector.stream is None:
-            message = self.detector.diagnostics.message
-            self.detector.destroy_node()
-            raise ValueError(f"detector: {message}")
         self.classifier = None
-        if model_file is not None:
-            from propanom_classify.node import ClassifierNode
-
-            self.classifier = ClassifierNode(
-                context=context,
-                parameter_overrides=[Parameter("model_file", value=str(model_file))],
-            )
-            if self.classifier.live is None:
-                message = self.classifier.diagnostics.message
-                for node in (self.detector, self.classifier):
-                    node.destroy_node()
-                raise ValueError(f"classifier: {message}")
         self.monitor = None
+        made: list[Node] = []
+
+        def make(cls, role: str, **parameters):
+            node = cls(
+                context=context,
+                parameter_overrides=[Parameter(k, value=str(v)) for k, v in parameters.items()],
+            )
+            made.append(node)
+            if not node.loaded:
+                message = node.diagnostics.message
+                for n in made:
+                    n.destroy_node()
+                raise ValueError(f"{role}: {message}")
+            return node
+
         if monitor_card is not None:
             from propanom_classify.monitor_node import MonitorNode
 
-            self.monitor = MonitorNode(
-                context=context,
-                parameter_overrides=[Parameter("monitor_card", value=str(monitor_card))],
-            )
-            if self.monitor.live is None:
-                message = self.monitor.diagnostics.message
-                for node in (self.detector, self.classifier, self.monitor):
-                    if node is not None:
-                        node.destroy_node()
-                raise ValueError(f"monitor: {message}")
+            self.detector = make(DetectorNode, "detector", monitor_card=monitor_card)
+            self.classifier = make(ClassifierNode, "classifier", monitor_card=monitor_card)
+            self.monitor = make(MonitorNode, "monitor", monitor_card=monitor_card)
+        else:
+            if detector_file is None:
+                raise ValueError("a monitor card or a detector file is needed")
+            self.detector = make(DetectorNode, "detector", detector_file=detector_file)
+            if model_file is not None:
+                self.classifier = make(ClassifierNode, "classifier", model_file=model_file)
         self.recorder = None
         self.writer = None
         if record is not None:
@@ -234,9 +232,11 @@ class Pipeline:
 
             self.writer = bagwriter.BagWriter(record, compression=record_compression)
         # Every sensor subscriber of the graph is in this process: the source starts once
-        # they have all matched, with no settle.
-        subscribers = 2 + (self.classifier is not None) + (self.monitor is not None)
+        # they have all matched, with no settle (a card's classifier and monitor read the
+        # detector's topics, matched before the source exists).
+        subscribers = 2 + (self.classifier is not None and monitor_card is None)
         subscribers += record is not None
+        self._wait_matched()
         if replay is not None:
             from propanom_sim.ros.replay import ReplayNode
 
@@ -285,6 +285,26 @@ class Pipeline:
         for node in self.nodes:
             self.executor.add_node(node)
         self._closers: list[Callable[[], object]] = []
+
+    def _wait_matched(self, timeout_s: float = 10.0) -> None:
+        """Until the graph's own edges are matched (a card's detector to its classifier and
+        monitor, the classifier to the monitor), so that no sample goes out before its
+        consumers listen. TimeoutError naming the edge past ``timeout_s``."""
+        if self.monitor is None:
+            return
+        edges = {
+            "detector inputs -> classifier": (self.detector._pub_inputs, 1),
+            "detector evidence -> monitor": (self.detector._pub_provisional, 1),
+            "classifier -> monitor and collector": (self.classifier._pub, 2),
+        }
+        deadline = time.monotonic() + timeout_s
+        while True:
+            waiting = [k for k, (pub, n) in edges.items() if pub.get_subscription_count() < n]
+            if not waiting:
+                return
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"graph not connected after {timeout_s:.0f} s: {waiting}")
+            time.sleep(0.01)
 
     def expect_subscriber(self) -> None:
         """One more sensor subscriber (a console beside the graph) the source must wait for:
@@ -515,7 +535,8 @@ def operator_summary(result: PipelineResult, anomaly_start: float | None) -> dic
 
 def summary_lines(summary: dict) -> list[str]:
     """The run in lines: the operator state first (what a control room acts on), then the
-    paper's mode (the detector and classifier topics) under a heading that says so."""
+    analysis figures (the detector's finals, the classifier alone) under a heading that says
+    they are not the state."""
     lines = [
         f"trial {summary['trial_id']}: class {summary['class_id']} ({summary['class_name']}), "
         f"{summary['samples']} samples in {summary['wall_s']:.1f} s "
@@ -555,7 +576,7 @@ def summary_lines(summary: dict) -> list[str]:
         d = summary["detection_delay_s"]
         paper.append(f"  detector delay: {'not detected' if d is None else f'{d:.2f} s'}")
     for key, what in (
-        ("first_report", "classifier alone (--model), first reported class"),
+        ("first_report", "classifier alone, first reported class"),
         ("first_gated_report", "classifier alone, gated by the detector (F_ovr > 1)"),
     ):
         if f"{key}_s" in summary:
@@ -570,8 +591,8 @@ def summary_lines(summary: dict) -> list[str]:
                 f"recall {s['recall']:.3f} F1 {s['f1']:.3f}"
             )
     lines.append(
-        "paper mode (the /propanom/detection and /propanom/classification topics; not the "
-        "operator state):"
+        "analysis (not the operator state: the detector's final forward-backward fraction, "
+        "paper Eq. 4, and the classifier's top class without the alarm rule):"
     )
     lines += paper
     if "latency_ms" in summary:
@@ -680,20 +701,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--detector",
         type=Path,
-        help="detector file (default: the monitor card's, fitted from the twin on first use "
-        "and cached)",
+        help="with --no-monitor: detector file (default: the shipped card's, fitted from the "
+        "twin on first use and cached)",
     )
     parser.add_argument(
-        "--model", type=Path, default=DEFAULT_MODEL, help=f"model file (default {DEFAULT_MODEL})"
+        "--model",
+        type=Path,
+        default=DEFAULT_MODEL,
+        help=f"with --no-monitor: model file (default {DEFAULT_MODEL})",
     )
     parser.add_argument("--no-classifier", action="store_true", help="run without the classifier")
     parser.add_argument(
         "--monitor",
         type=Path,
         default=None,
-        help="monitor card: the operator state (default: the shipped card, if present)",
+        help="monitor card: the graph's detector, classifier and operator state (default: the "
+        "shipped card; models/propanom-paper-monitor.json is the paper's mode)",
     )
-    parser.add_argument("--no-monitor", action="store_true", help="run without the monitor")
+    parser.add_argument(
+        "--no-monitor",
+        action="store_true",
+        help="no card: the detector (--detector) and classifier (--model) alone, no state",
+    )
     parser.add_argument("--plot", type=Path, help="write the Fig. 8-style figure here")
     parser.add_argument("--summary", type=Path, help="write the summary as JSON here")
     parser.add_argument("--no-view", action="store_true", help="no live console view")
@@ -710,10 +739,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def body() -> int:
         catalog.class_name(args.class_id)  # a catalog class or an out-of-catalog fault
-        detector = args.detector or default_detector(monitor_card)
-        model = None if args.no_classifier else args.model
-        if model is not None and not model.is_file():
-            raise FileNotFoundError(f"{model}: no model file (or run with --no-classifier)")
+        detector = model = None
+        if monitor_card is None:  # the detector and the classifier alone
+            detector = args.detector or default_detector(None)
+            model = None if args.no_classifier else args.model
+            if model is not None and not model.is_file():
+                raise FileNotFoundError(f"{model}: no model file (or run with --no-classifier)")
+        elif args.detector is not None or args.no_classifier:
+            parser.error("--detector and --no-classifier go with --no-monitor (a card has its own)")
         result = run_once(
             detector,
             model,

@@ -250,6 +250,7 @@ class InputMonitor:
         self.stall_periods = stall_periods
         self.hold_s = hold_s
         self.period = 1.0  # s between samples; set from TrialInfo
+        self.input_name = "sensor frame"  # what the node's input is called when it stalls
         self.active = False  # inside a run
         self.errors = 0
         self.fault_text: str | None = None
@@ -296,7 +297,8 @@ class InputMonitor:
                 self.diagnostics.update(OK, "running; see last_error for the last bad input")
                 return
         if stalled:
-            self.diagnostics.update(WARN, f"input stalled: no sensor frame for {silent:.1f} s")
+            text = f"input stalled: no {self.input_name} for {silent:.1f} s"
+            self.diagnostics.update(WARN, text)
         elif self.diagnostics.level == WARN and silent <= self.period:
             self.diagnostics.update(OK, "input resumed")
 
@@ -447,6 +449,7 @@ class SensorNode(Node):
         install: Callable[[Any], dict[str, Any]],
         default: str = "",
         ready: str = "waiting for sensor frames",
+        optional: bool = False,
     ) -> None:
         """Declare the file parameter ``name`` and load it now and whenever it is set.
 
@@ -455,16 +458,27 @@ class SensorNode(Node):
         puts it in use and returns the values to report. Until a load succeeds the node is in
         ERROR ("no <what> loaded: why"); a set at run time loads the file while rclpy checks
         the new value (a failed load refuses the set, with the reason, and what was loaded
-        before stays in use) and installs it once the value is set.
+        before stays in use) and installs it once the value is set. An ``optional`` file
+        left unset at start-up is not loaded and no fault (another file parameter does the
+        node's job).
         """
         path = declare(self, name, default, str_param(description))
         self._files[name] = _FileParameter(what, load, install, ready)
+        if optional and not path:
+            return
         try:
             loaded = self._load(name, path)
         except LOAD_ERRORS as exc:
             self.health.fault(f"no {what} loaded: {exc}")
         else:
             self._install(name, path, loaded)
+
+    def require_file(self, what: str, names: Sequence[str]) -> None:
+        """After optional file parameters ``names``: ERROR unless one of them loaded."""
+        unset = not any(self.get_parameter(n).value for n in names)
+        if unset and self.loaded:  # (a failed load is its own fault)
+            either = " or ".join(names)
+            self.health.fault(f"no {what} loaded: parameter {either} is not set")
 
     def _load(self, name: str, path: str) -> Any:
         if not path:
@@ -518,8 +532,11 @@ class SensorNode(Node):
             topic.qos.subscription_profile(),  # keep-all: a reader behind loses nothing
         )
 
-    def subscribe_inputs(self, *others: tuple[interfaces.Topic, Callable[[Any], None]]) -> None:
-        """Subscribe TrialInfo, the sensor frames (:meth:`on_frame`), then ``others``.
+    def subscribe_inputs(
+        self, *others: tuple[interfaces.Topic, Callable[[Any], None]], sensors: bool = True
+    ) -> None:
+        """Subscribe TrialInfo, the sensor frames (:meth:`on_frame`; ``sensors``), then
+        ``others``.
 
         TrialInfo first: the executor takes ready subscriptions in this order, so a run's
         info that arrived with its first frame is handled before it.
@@ -531,7 +548,8 @@ class SensorNode(Node):
             guarded(self.health, self._on_trial, "TrialInfo of "),
             topic.qos.subscription_profile(),
         )
-        self.subscribe(interfaces.SENSORS, self._on_sensors)
+        if sensors:
+            self.subscribe(interfaces.SENSORS, self._on_sensors)
         for other, callback in others:
             self.subscribe(other, callback)
 
