@@ -331,11 +331,27 @@ def test_pipeline_summary_carries_the_operator_state(ros_context, card, tmp_path
     if alarm_at is not None:
         assert op["reason"] == a.reason[-1] and f"why: {op['reason']}" in lines[at["operator"] + 1]
 
-    from rosbags.highlevel import AnyReader  # the recorded bag holds the state topic
+    # Issue 21's acceptance, read with an independent reader (mcap and its ROS 2 decoder,
+    # from the schemas the bag embeds): one story on the recorded topics.
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
 
-    with AnyReader([tmp_path / "bag"]) as reader:
-        topics = {c.topic: c.msgcount for c in reader.connections}
-    assert topics.get(interfaces.STATE.name) == catalog.N_SAMPLES
+    got: dict[str, dict[int, object]] = {}
+    wanted = {interfaces.STATE.name, interfaces.CLASSIFICATION.name, interfaces.INPUTS.name}
+    for path in sorted((tmp_path / "bag").glob("*.mcap")):
+        with path.open("rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            for _, channel, _, msg in reader.iter_decoded_messages(topics=sorted(wanted)):
+                got.setdefault(channel.topic, {})[msg.sample_index] = msg
+    assert {t: len(m) for t, m in got.items()} == {t: catalog.N_SAMPLES for t in wanted}
+    states = got[interfaces.STATE.name]
+    assert [states[i].state for i in range(catalog.N_SAMPLES)] == a.state.tolist()
+    first = a.first_report
+    assert first >= 0, "the fixture's fault must be named"
+    # The class the operator is told is the classifier topic's at that sample.
+    assert got[interfaces.CLASSIFICATION.name][first].predicted_class == states[first].state
+    alarmed = [m for m in states.values() if m.alarm]
+    assert alarmed and all(m.reason for m in alarmed), "every alarmed state says why"
 
 
 def test_a_sensor_dropout_is_published_as_a_sensor_fault_equal_to_assess(

@@ -186,6 +186,7 @@ class DetectorNode(detect_node.DetectorNode):
         detection = evidence.detection  # after a gap: the skipped samples' rows first
         msg = self._message(detection, len(detection.sample_index) - 1, final=False)
         msg.alarm_fraction = float(evidence.fraction)
+        msg.alarm_threshold = float(self.monitor.rule.threshold)
         msg.band_fraction = float(evidence.band_fraction)
         if evidence.band_per_channel is not None:
             msg.band_channel_names = list(evidence.band_channels)

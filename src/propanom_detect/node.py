@@ -126,7 +126,7 @@ class DetectorNode(rosnode.SensorNode):
         msg.forward_backward = fractions.per_window[k].tolist()
         msg.channel_names = list(det.channels)
         msg.per_channel = fractions.per_channel[k].tolist()
-        msg.alarm_fraction = msg.band_fraction = float("nan")
+        msg.alarm_fraction = msg.alarm_threshold = msg.band_fraction = float("nan")
         msg.final = final
         return msg
 

@@ -18,6 +18,7 @@ float64[] per_channel         # per-channel overall fraction, for diagnosis (whi
 # monitor card (propanom_classify.live.LiveEvidence), what /propanom/state is made from;
 # NaN or empty otherwise (finals, a detector_file alone).
 float64 alarm_fraction        # causal alarm fraction without the band check: the larger of the detector's overall over the card's alarm threshold and the valve limit checks; 1 = alarm level
+float64 alarm_threshold       # the card's alarm threshold, which overall and per_channel are over at the alarm level (NaN: none)
 float64 band_fraction         # the band check's fraction, 1 = the edge of its widened band (NaN: no band here)
 string[] band_channel_names   # the band check's channels, in order
 float64[] band_per_channel    # the band check's fraction per channel
