@@ -10,6 +10,7 @@ import pytest
 
 from propanom_classify import commissioning
 from propanom_classify.commissioning import CommissioningError, commission
+from propanom_classify.live import LiveMonitor
 from propanom_classify.monitor import ALL_INPUTS, ReferenceMismatch, mismatch_lines
 from propanom_classify.vehicle_runs import VehicleRun
 from propanom_sim import TrialSettings, catalog, sample_settings, simulate
@@ -249,7 +250,7 @@ def test_an_uncommissioned_monitor_says_so_and_names_no_valve_class(small_monito
     (a,) = small_monitor.assess([trial])
     assert a.vehicle_warnings, "the build difference is said"
     assert not (a.state > 0).any(), "no valve class on a nominal run of another build"
-    live = small_monitor.live()
+    live = LiveMonitor(small_monitor)
     _, x = run_inputs(trial)
     for k in range(600):
         state, *_ = live.push(k, x[k])

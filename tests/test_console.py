@@ -835,7 +835,7 @@ def _spin(pipeline, seconds: float = 0.3) -> None:
 @pytest.mark.skipif(not SHIPPED_CARD.is_file(), reason="no shipped monitor card")
 @pytest.mark.timeout(420)
 def test_the_page_follows_a_live_graph_and_a_replayed_bag(
-    ros_context, small_card, small_model_file, browser, tmp_path
+    ros_context, small_card, browser, tmp_path
 ):
     """The page in headless Chromium: live (sim at rate 0, recorded), then the recording
     replayed through the graph, then the bag opened after the fact and scrubbed."""
@@ -844,21 +844,13 @@ def test_the_page_follows_a_live_graph_and_a_replayed_bag(
     from rclpy.parameter import Parameter
 
     from propanom_classify.app import pipeline as pl
-    from propanom_classify.monitor import card_detector_file
     from propanom_console import node as console
 
-    detector = card_detector_file(small_card, say=lambda line: None)
     bag = tmp_path / "run"
     n = catalog.N_SAMPLES
 
     def graph(**kwargs):
-        return pl.Pipeline(
-            ros_context,
-            detector_file=detector,
-            model_file=small_model_file,
-            monitor_card=small_card,
-            **kwargs,
-        )
+        return pl.Pipeline(ros_context, monitor_card=small_card, **kwargs)
 
     # -- live: the banner, the charts and the counter move while samples arrive -------------
     p = graph(anomaly_class=2, seed=7, real_time_factor=0.0, record=bag)
@@ -895,6 +887,9 @@ def test_the_page_follows_a_live_graph_and_a_replayed_bag(
     # Why, and how sure: the graph's reason and confidence on the page.
     assert last_state.reason and final["reason"] == last_state.reason
     assert final["confidence"] == f"{last_state.confidence:.2f}"
+    # One story: the detector panel shows the card's evidence the state was made of.
+    heading = browser.execute_script("return document.getElementById('h-fovr').textContent")
+    assert heading.startswith("Monitor alarm fraction"), heading
     assert shot.stat().st_size > 20_000
     if os.environ.get("PROPANOM_CONSOLE_SCREENSHOT"):  # docs/figures/console.png is made so
         shutil.copyfile(shot, os.environ["PROPANOM_CONSOLE_SCREENSHOT"])

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from propanom_classify.confidence import ConfidenceCalibration
+from propanom_classify.live import LiveMonitor
 from propanom_classify.model import Classifier, LSTMNet
 from propanom_classify.monitor import (
     ALL_INPUTS,
@@ -113,7 +114,7 @@ def test_assess_equals_the_live_path(monitor):
     batch = monitor.assess_inputs(["nominal", "slow-opening", "fail-open"], x)
     torch.set_num_threads(1)
     for i, a in enumerate(batch):
-        live = monitor.live()
+        live = LiveMonitor(monitor)
         for k in range(n):
             state, proba, fraction, alarm = live.push(k, x[i, k])
             assert state == a.state[k], (a.trial_id, k)
@@ -164,7 +165,7 @@ def test_a_failing_transducer_is_a_sensor_fault_in_batch_and_live(monitor):
     assert a_drop.state[200] == SENSOR_FAULT and a_drop.sensor_channel[-1] == 1
     torch.set_num_threads(1)
     for run, a in ((stuck, a_stuck), (dropped, a_drop)):
-        live = mon.live()
+        live = LiveMonitor(mon)
         for k in range(500):  # both are causal: the start of the run is enough
             state, _proba, _fraction, alarm = live.push(k, run[k])
             assert state == a.state[k] and alarm == a.alarm[k], (a.trial_id, k)
@@ -200,7 +201,7 @@ def test_the_band_redline_raises_the_alarm_in_batch_and_live(monitor):
         band.excess(x[..., : len(catalog.CHANNELS)]).max(-1) > band.margin,
     )
     torch.set_num_threads(1)
-    live = mon.live()
+    live = LiveMonitor(mon)
     for k in range(first + 5):
         state, _proba, fraction, alarm = live.push(k, x[1, k])
         assert state == fast.state[k] and alarm == fast.alarm[k], k

@@ -135,9 +135,11 @@ def _graph(ros_context, executor, card, only_monitor=False):
 def _connected(spin_until, detector, pubs):
     """Until the telemetry reaches the detector and its outputs reach their nodes."""
     spin_until(
-        lambda: all(p.get_subscription_count() >= 1 for p in pubs.values())
-        and detector._pub_inputs.get_subscription_count() >= 1
-        and detector._pub_provisional.get_subscription_count() >= 1,
+        lambda: (
+            all(p.get_subscription_count() >= 1 for p in pubs.values())
+            and detector._pub_inputs.get_subscription_count() >= 1
+            and detector._pub_provisional.get_subscription_count() >= 1
+        ),
         what="the card's graph to connect",
     )
 
@@ -170,7 +172,7 @@ def _errors(got):
 def test_one_state_per_sample_equal_to_assess(
     ros_context, executor, spin_until, card, trial, expected
 ):
-    node, detector, pubs, got = _graph(ros_context, executor, card)
+    _node, detector, pubs, got = _graph(ros_context, executor, card)
     _connected(spin_until, detector, pubs)
     run = _encode(trial, "m1")
     _publish_run(executor, spin_until, detector, pubs, run)
@@ -380,7 +382,7 @@ def test_a_sensor_dropout_is_published_as_a_sensor_fault_equal_to_assess(
     torch.set_num_threads(1)
     expected = load_monitor(checked).assess([trial])[0]
     assert (expected.state == SENSOR_FAULT).any()
-    node, detector, pubs, got = _graph(ros_context, executor, checked)
+    _node, detector, pubs, got = _graph(ros_context, executor, checked)
     _connected(spin_until, detector, pubs)
     run = _encode(trial, "drop")
     _publish_run(executor, spin_until, detector, pubs, run)
@@ -402,7 +404,7 @@ def test_another_build_of_the_plant_is_said_once_and_never_a_class(
     from propanom_sim.twin.design import DEFAULT_DESIGN
 
     vehicle = simulate(sample_settings(0, 921, design=DEFAULT_DESIGN.perturbed(4711)))
-    node, detector, pubs, got = _graph(ros_context, executor, card)
+    _node, detector, pubs, got = _graph(ros_context, executor, card)
     _connected(spin_until, detector, pubs)
     run = _encode(vehicle, "vehicle")
     _publish_run(executor, spin_until, detector, pubs, run)

@@ -30,7 +30,10 @@ pytestmark = pytest.mark.ros
 N_VALID = 400  # samples of the valid trial (its TrialInfo says so): the anomaly starts at 130
 CHANNELS = list(catalog.CHANNELS)
 DETECT, CLASSIFY, MONITOR = "propanom_detector", "propanom_classifier", "propanom_monitor"
-NODES = (DETECT, CLASSIFY, MONITOR)
+#: A monitor card's detector node: what reads a card graph's telemetry (its classifier and
+#: monitor nodes read the card detector's topics, remapped beside the paper-mode nodes').
+CARD = "propanom_card_detector"
+NODES = (DETECT, CLASSIFY, CARD)  # the nodes that read the telemetry, and refuse bad input
 ALL = frozenset(NODES)
 START_TIMEOUT_S = 60.0
 CASE_TIMEOUT_S = 10.0
@@ -140,7 +143,7 @@ def _valves_case(m: Messages, name: str, edit) -> Case:
     trial_id = f"fuzz-{name}"
     frame, valves = m.sample(trial_id, 0)
     edit(valves)
-    return Case(name, trial_id, samples=[(frame, valves)], refused_by=frozenset({MONITOR}))
+    return Case(name, trial_id, samples=[(frame, valves)], refused_by=frozenset({CARD}))
 
 
 def _set(**fields):
@@ -161,12 +164,12 @@ def cases(m: Messages) -> list[Case]:
         _frame_case(m, "inf", _set(values=[inf] * n)),
         _frame_case(m, "one-minus-inf", lambda f: f.values.__setitem__(2, -inf)),
         # finite as float64, infinite as the float32 the classifiers compute in
-        _frame_case(m, "1e300", _set(values=[1e300] * n), frozenset({CLASSIFY, MONITOR})),
+        _frame_case(m, "1e300", _set(values=[1e300] * n), frozenset({CLASSIFY, CARD})),
         _frame_case(
             m,
             "float-max",
             _set(values=[(-1) ** k * sys.float_info.max for k in range(n)]),
-            frozenset({CLASSIFY, MONITOR}),
+            frozenset({CLASSIFY, CARD}),
         ),
         _frame_case(m, "denormal", _set(values=[5e-324, -0.0, 2.2e-308] * 2 + [0.0]), frozenset()),
         _frame_case(m, "too-few", lambda f: setattr(f, "values", list(f.values)[:-1])),
@@ -181,8 +184,8 @@ def cases(m: Messages) -> list[Case]:
         _frame_case(m, "bad-stamp", lambda f: _stamp(f, 2**31 - 1, 2**32 - 1)),
         _frame_case(m, "elapsed-inf", _set(elapsed=inf), frozenset()),
         # uint32 cannot be negative: -1 on the wire is 2**32 - 1
-        _frame_case(m, "minus-one", lambda f: None, frozenset({DETECT, MONITOR}), i=2**32 - 1),
-        _frame_case(m, "huge-index", lambda f: None, frozenset({DETECT, MONITOR}), i=2**31 + 7),
+        _frame_case(m, "minus-one", lambda f: None, frozenset({DETECT, CARD}), i=2**32 - 1),
+        _frame_case(m, "huge-index", lambda f: None, frozenset({DETECT, CARD}), i=2**31 + 7),
     ]
     rep = "fuzz-repeated"
     out.append(
@@ -227,7 +230,7 @@ def cases(m: Messages) -> list[Case]:
             Case(name, info.trial_id, [info], samples, f"TrialInfo of trial {info.trial_id}:")
         )
     out.append(Case("info-empty-id", "", [m.info("")], needle="TrialInfo of trial '':"))
-    # ValveStates: only the monitor reads them
+    # ValveStates: only a card's detector reads them
     out += [
         _valves_case(m, "valves-renamed", lambda v: v.valve_names.__setitem__(0, "nope")),
         _valves_case(m, "valves-short", lambda v: setattr(v, "commanded_open", [True])),
@@ -338,10 +341,31 @@ def _logs(folder: Path, procs: dict) -> str:
     )
 
 
+def _card_graph(card) -> dict[str, list[str]]:
+    """A monitor card's three nodes, their topics apart from the paper-mode nodes'."""
+    apart = {
+        t: "/card" + t.removeprefix("/propanom")
+        for t in (
+            interfaces.DETECTION.name,
+            interfaces.DETECTION_PROVISIONAL.name,
+            interfaces.INPUTS.name,
+            interfaces.CLASSIFICATION.name,
+        )
+    }
+    remap = [arg for old, new in apart.items() for arg in ("-r", f"{old}:={new}")]
+    ros = ["--ros-args", "-p", f"monitor_card:={card}", *remap]
+    return {
+        CARD: ["propanom-detect", *ros, "-r", f"__node:={CARD}"],
+        "card_classifier": ["propanom-classify", *ros, "-r", "__node:=propanom_card_classifier"],
+        MONITOR: ["propanom-monitor", *ros],
+    }
+
+
 def _references(trial, twin_detector_file, small_model_file, card):
     """The valid trial's detector finals, probabilities and states, computed here."""
     import torch
 
+    from propanom_classify.live import LiveMonitor
     from propanom_classify.modelfile import load_model
     from propanom_classify.monitor import load_monitor, run_inputs
     from propanom_detect import MDistanceDetector
@@ -356,7 +380,7 @@ def _references(trial, twin_detector_file, small_model_file, card):
     overall[finals.sample_index] = finals.overall
     torch.set_num_threads(1)
     proba = load_model(small_model_file).predict_proba(x[None])[0]
-    live = load_monitor(card).live(N_VALID)
+    live = LiveMonitor(load_monitor(card), N_VALID)
     inputs = run_inputs(trial)[1]
     state = [live.push(i, inputs[i])[0] for i in range(N_VALID)]
     return overall, proba, np.array(state)
@@ -393,7 +417,7 @@ def test_malformed_input_from_another_process_stops_no_node(
     commands = {
         DETECT: ["propanom-detect", "--ros-args", "-p", f"detector_file:={twin_detector_file}"],
         CLASSIFY: ["propanom-classify", "--ros-args", "-p", f"model_file:={small_model_file}"],
-        MONITOR: ["propanom-monitor", "--ros-args", "-p", f"monitor_card:={card}"],
+        **_card_graph(card),
         "recorder": ["propanom-record", "--out", str(bag), "--topics", *topics],
     }
     clean_shm()
@@ -466,9 +490,9 @@ def test_malformed_input_from_another_process_stops_no_node(
                 executor.spin_once(timeout_sec=0.001)
         mine = lambda n: [d for d in probe.outputs[n] if d.trial_id == valid]  # noqa: E731
         wait(
-            lambda: all(len(mine(n)) >= N_VALID for n in NODES),
+            lambda: all(len(mine(n)) >= N_VALID for n in probe.outputs),
             OUTPUTS_TIMEOUT_S,
-            lambda: f"{N_VALID} outputs each; got {[len(mine(n)) for n in NODES]}",
+            lambda: f"{N_VALID} outputs each; got {[len(mine(n)) for n in probe.outputs]}",
         )
         executor.spin_once(timeout_sec=0.5)  # anything beyond one per sample would show now
         for name in NODES:

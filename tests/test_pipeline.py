@@ -109,6 +109,8 @@ def test_summary_reports_alarm_report_and_scores(ros_context, twin_detector_file
     assert gated >= plain and summary["first_gated_report_s"] >= summary["first_alarm_s"]
     assert summary["latency_ms"]["p99"] >= summary["latency_ms"]["p50"] > 0
     lines = summary_lines(summary)
-    paper = lines.index(next(line for line in lines if line.startswith("analysis (not the operator state")))
+    paper = lines.index(
+        next(line for line in lines if line.startswith("analysis (not the operator state"))
+    )
     assert any(line.startswith("  detector first alarm") for line in lines[paper:])
     assert any("gated by the detector" in line for line in lines[paper:])

@@ -690,13 +690,6 @@ class Monitor:
     def state_machine(self) -> StateMachine:
         return self.state_rules.state_machine()
 
-    # ------------------------------------------------------------------ live
-    def live(self, n_samples: int = catalog.N_SAMPLES):
-        """The same state one sample at a time (:class:`propanom_classify.live.LiveMonitor`)."""
-        from propanom_classify.live import LiveMonitor
-
-        return LiveMonitor(self, n_samples)
-
 
 def _columns(names: Sequence[str]) -> np.ndarray:
     missing = [n for n in names if n not in ALL_INPUTS]

@@ -747,6 +747,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise FileNotFoundError(f"{model}: no model file (or run with --no-classifier)")
         elif args.detector is not None or args.no_classifier:
             parser.error("--detector and --no-classifier go with --no-monitor (a card has its own)")
+        else:  # the card's detector, fitted and cached first, saying so here
+            default_detector(monitor_card)
         result = run_once(
             detector,
             model,

@@ -16,14 +16,16 @@ string[] channel_names        # channels of per_channel, in order
 float64[] per_channel         # per-channel overall fraction, for diagnosis (which sensor is off)
 # The monitor's evidence: filled on the provisional messages of a detector node run by a
 # monitor card (propanom_classify.live.LiveEvidence), what /propanom/state is made from;
-# NaN or empty otherwise (finals, a detector_file alone).
-float64 alarm_fraction        # causal alarm fraction without the band check: the larger of the detector's overall over the card's alarm threshold and the valve limit checks; 1 = alarm level
-float64 alarm_threshold       # the card's alarm threshold, which overall and per_channel are over at the alarm level (NaN: none)
-float64 band_fraction         # the band check's fraction, 1 = the edge of its widened band (NaN: no band here)
-string[] band_channel_names   # the band check's channels, in order
-float64[] band_per_channel    # the band check's fraction per channel
-string[] valve_check_names    # the valve limit checks (propanom_sim.catalog.VALVE_FEATURES), in order
-float64[] valve_check_fractions  # each valve check's fraction of its limit, 1 = at the limit
+# NaN or empty otherwise (finals, a detector_file alone). Each float64[] is followed by a
+# float64: Fast CDR pads an empty float64[] to 8 bytes where rosbags does not, and the
+# scalar's own alignment makes the two agree.
+float64[] band_per_channel    # the band check's fraction per channel (band_channel_names), 1 = the edge of its widened band
+float64 alarm_fraction        # causal alarm fraction without the band check: the larger of overall over alarm_threshold and the valve limit checks; 1 = alarm level
+float64[] valve_check_fractions  # each valve check's fraction of its limit (valve_check_names), 1 = at the limit
+float64 alarm_threshold       # the card's alarm threshold: overall and per_channel over it are at the alarm level at 1 (NaN: none)
 float64[] valve_features      # the valve feature each check judged (s, Pa or Pa/s; 0 = nothing to judge)
+float64 band_fraction         # the band check's fraction, its largest channel's (NaN: no band here)
+string[] band_channel_names   # the band check's channels, in order
+string[] valve_check_names    # the valve limit checks (propanom_sim.catalog.VALVE_FEATURES), in order
 string sensor_fault_channel   # a channel failing its sensor checks at this sample (catalog.CHANNELS); empty if none
 bool final                    # false for provisional values, true once forward windows are complete
