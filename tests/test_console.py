@@ -67,6 +67,20 @@ def _telemetry(run, upto: int | None = None):
 
 
 # -- the decoder ----------------------------------------------------------------------------
+#: The evidence fields of a DetectionFractions without a monitor card (a final).
+NO_EVIDENCE = {
+    "band_per_channel": np.zeros(0),
+    "alarm_fraction": np.nan,
+    "valve_check_fractions": np.zeros(0),
+    "alarm_threshold": np.nan,
+    "valve_features": np.zeros(0),
+    "band_fraction": np.nan,
+    "band_channel_names": [],
+    "valve_check_names": [],
+    "sensor_fault_channel": "",
+}
+
+
 def _store_msg(msgtype: str, **fields):
     store = interfaces.typestore()
     cls = store.types[msgtype]
@@ -302,6 +316,7 @@ def _outputs(trial_id: str, n: int, *, nan_at: int = 30):
             forward_backward=np.array([overall, overall]),
             channel_names=list(catalog.CHANNELS),
             per_channel=np.arange(7, dtype=float),
+            **NO_EVIDENCE,
             final=True,
         )
         state = 0 if i < 12 else (-1 if i < 20 else 21)

@@ -220,7 +220,7 @@ class LiveState:
 class LiveMonitor:
     """The three parts in one process: what ``assess`` computes, one sample at a time."""
 
-    def __init__(self, monitor: Monitor, n_samples: int) -> None:
+    def __init__(self, monitor: Monitor, n_samples: int = catalog.N_SAMPLES) -> None:
         self.monitor = monitor
         self.n_samples = int(n_samples)
         self.reset()
