@@ -902,9 +902,6 @@ def test_the_page_follows_a_live_graph_and_a_replayed_bag(
     # Why, and how sure: the graph's reason and confidence on the page.
     assert last_state.reason and final["reason"] == last_state.reason
     assert final["confidence"] == f"{last_state.confidence:.2f}"
-    # One story: the detector panel shows the card's evidence the state was made of.
-    heading = browser.execute_script("return document.getElementById('h-fovr').textContent")
-    assert heading.startswith("Monitor alarm fraction"), heading
     assert shot.stat().st_size > 20_000
     if os.environ.get("PROPANOM_CONSOLE_SCREENSHOT"):  # docs/figures/console.png is made so
         shutil.copyfile(shot, os.environ["PROPANOM_CONSOLE_SCREENSHOT"])

@@ -52,9 +52,6 @@ FIELDS: dict[str, tuple[tuple[str, str, bool], ...]] = {
         ("anomalous", "?", False),
         ("forward_backward", "<f8", True),
         ("per_channel", "<f8", True),
-        ("alarm_fraction", "<f8", False),
-        ("alarm_threshold", "<f8", False),
-        ("band_fraction", "<f8", False),
         ("final", "?", False),
     ),
     interfaces.CLASSIFICATION.msgtype: (
