@@ -902,6 +902,9 @@ def test_the_page_follows_a_live_graph_and_a_replayed_bag(
     # Why, and how sure: the graph's reason and confidence on the page.
     assert last_state.reason and final["reason"] == last_state.reason
     assert final["confidence"] == f"{last_state.confidence:.2f}"
+    # One story: the detector panel shows the card's evidence the state was made of.
+    heading = browser.execute_script("return document.getElementById('h-fovr').textContent")
+    assert heading.startswith("Monitor alarm fraction"), heading
     assert shot.stat().st_size > 20_000
     if os.environ.get("PROPANOM_CONSOLE_SCREENSHOT"):  # docs/figures/console.png is made so
         shutil.copyfile(shot, os.environ["PROPANOM_CONSOLE_SCREENSHOT"])
@@ -992,3 +995,59 @@ def test_pipeline_console_flag_serves_the_page_while_it_runs(
     err = capsys.readouterr().err
     assert "console: http://127.0.0.1:" in err and "foxglove: ws://127.0.0.1:" in err
     assert json.loads(summary.read_text())["samples"] == 60
+
+
+def test_a_cards_evidence_is_the_detector_panel_in_one_layout():
+    """Issue 21 item 4: with a monitor card's graph the detector panel shows the evidence the
+    state is made of (the alarm fraction with the band check, the detector per channel over
+    the alarm level), not the finals' F_ovr; the evidence's numbers are decoded as numbers,
+    so a run's messages share one layout (they took one each, 90 ms a message, before)."""
+    store = interfaces.typestore()
+    model = ConsoleModel()
+    n, threshold = 40, 10.0
+    msgs = []
+    for i in range(n):
+        common = {
+            "trial_id": "card-run",
+            "sample_index": i,
+            "elapsed": i * 0.5,
+            "overall": 2.0 * i,
+            "anomalous": i > 0,
+            "window_sizes": np.array([1, 20], dtype=np.uint32),
+            "window_strides": np.array([1, 1], dtype=np.uint32),
+            "forward_backward": np.array([2.0 * i, 2.0 * i]),
+            "channel_names": list(catalog.CHANNELS),
+            "per_channel": np.full(7, 2.0 * i),
+        }
+        evidence = _store_msg(
+            interfaces.DETECTION.msgtype,
+            **common,
+            band_per_channel=np.array([0.5, 0.05 * i]),
+            alarm_fraction=i / 20,
+            valve_check_fractions=np.linspace(0.0, 0.01 * i, len(catalog.VALVE_FEATURES)),
+            alarm_threshold=threshold,
+            valve_features=np.arange(len(catalog.VALVE_FEATURES)) + 0.001 * i,
+            band_fraction=max(0.5, 0.05 * i),
+            band_channel_names=["tower_pressure", "lox_level"],
+            valve_check_names=list(catalog.VALVE_FEATURES),
+            sensor_fault_channel="",
+            final=False,
+        )
+        final = _store_msg(interfaces.DETECTION.msgtype, **common, **NO_EVIDENCE, final=True)
+        for topic, msg in (
+            (interfaces.DETECTION_PROVISIONAL, evidence),
+            (interfaces.DETECTION, final),
+        ):
+            msgs.append((topic.name, bytes(store.serialize_cdr(msg, topic.msgtype)), 10**18 + i))
+    load_messages(model, msgs)
+    assert model.errors == 0, model.last_error
+    snap = _strict(model.message(None)[0])
+    assert snap["meta"]["detection_kind"] == "monitor"
+    rows = snap["streams"]["detection"]
+    assert [r[0] for r in rows] == list(range(n)), "one row a sample: the evidence's"
+    for i, row in enumerate(rows):
+        fraction = max(i / 20, 0.5, 0.05 * i)
+        assert row[1] == pytest.approx(fraction) and row[2] == (fraction > 1)
+        assert row[3:] == pytest.approx([2.0 * i / threshold] * 7)
+    assert not any(r[3].startswith("detector: F_ovr") for r in snap["streams"]["log"])
+    assert model.decoders[interfaces.DETECTION_PROVISIONAL.name].slow <= 2

@@ -52,6 +52,13 @@ FIELDS: dict[str, tuple[tuple[str, str, bool], ...]] = {
         ("anomalous", "?", False),
         ("forward_backward", "<f8", True),
         ("per_channel", "<f8", True),
+        # a card's evidence (every numeric field: the rest of a message is its layout)
+        ("band_per_channel", "<f8", True),
+        ("alarm_fraction", "<f8", False),
+        ("valve_check_fractions", "<f8", True),
+        ("alarm_threshold", "<f8", False),
+        ("valve_features", "<f8", True),
+        ("band_fraction", "<f8", False),
         ("final", "?", False),
     ),
     interfaces.CLASSIFICATION.msgtype: (

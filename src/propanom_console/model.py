@@ -44,6 +44,7 @@ STREAMS: dict[str, str] = {
     interfaces.SENSORS.name: "sensors",
     interfaces.VALVES.name: "valves",
     interfaces.DETECTION.name: "detection",
+    interfaces.DETECTION_PROVISIONAL.name: "detection",  # a card's: the monitor's evidence
     interfaces.CLASSIFICATION.name: "classification",
     interfaces.STATE.name: "state",
 }
@@ -52,6 +53,7 @@ TOPICS: tuple[interfaces.Topic, ...] = (
     interfaces.TRIAL,
     interfaces.SENSORS,
     interfaces.VALVES,
+    interfaces.DETECTION_PROVISIONAL,  # before the finals: a card's evidence decides the panel
     interfaces.DETECTION,
     interfaces.CLASSIFICATION,
     interfaces.STATE,
@@ -396,23 +398,38 @@ class ConsoleModel:
                     )
 
     def _on_detection(self, run: Run, batch: Batch, recv: np.ndarray) -> None:
+        """The detector panel's rows: a monitor card's evidence (what the state was made
+        from: the alarm fraction, 1 = alarm level, and the detector per channel over the
+        alarm level) where the graph publishes it; else the finals' F_ovr (cutoff 1)."""
         c = batch.columns
         final = c["final"].astype(bool)
-        if not final.any():
+        evidence = ~final & np.isfinite(c["alarm_fraction"])
+        if evidence.any():
+            if run.meta.get("detection_kind") != "monitor":
+                run.meta["detection_kind"] = "monitor"
+                run.meta_version += 1
+            rows = evidence
+            threshold = c["alarm_threshold"][rows][:, None]
+            overall = np.fmax(c["alarm_fraction"][rows], c["band_fraction"][rows])
+            per_channel = c["per_channel"][rows] / threshold
+        elif final.any() and run.meta.get("detection_kind") != "monitor":
+            rows = final
+            overall = c["overall"][rows]
+            per_channel = c["per_channel"][rows]
+        else:
             return
-        idx = c["sample_index"][final].astype(np.float64)
-        overall = c["overall"][final]
-        anomalous = c["anomalous"][final].astype(np.float64)
-        per_channel = c["per_channel"][final]
-        rows = np.column_stack([idx, overall, anomalous, per_channel])
-        run.add("detection", rows.tolist())
+        idx = c["sample_index"][rows].astype(np.float64)
+        anomalous = (overall > 1.0).astype(np.float64)
+        run.add("detection", np.column_stack([idx, overall, anomalous, per_channel]).tolist())
         names = [str(n) for n in batch.template.channel_names]
         if run.meta.get("detection_channels") != names:
             run.meta["detection_channels"] = names
             run.meta_version += 1
+        if evidence.any():  # the state's own log line says why its alarm stands
+            return
         if run.first_detector_alarm is None and anomalous.any():
             k = int(np.flatnonzero(anomalous)[0])
-            elapsed = c["elapsed"][final][k]
+            elapsed = c["elapsed"][rows][k]
             run.first_detector_alarm = float(elapsed)
             names = run.meta["detection_channels"]
             worst = ""

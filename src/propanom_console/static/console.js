@@ -390,6 +390,17 @@ function drawSensors() {
   cursorLine(ctx, h, x);
 }
 
+// The detector panels' headings: a monitor card's evidence, or the detector's F_ovr alone.
+function headings(heading, monitor) {
+  heading.dataset.kind = String(monitor);
+  heading.innerHTML = monitor
+    ? "Monitor alarm fraction <small>(what the state is made of: detector, valve and band checks; log scale; alarm level 1)</small>"
+    : "Detector F<sub>ovr</sub> <small>(log scale; cutoff 1; alarmed samples red)</small>";
+  document.getElementById("h-channels").innerHTML = monitor
+    ? "Which sensor <small>(detector per channel over the alarm level, at the cursor)</small>"
+    : "Which sensor <small>(per-channel fraction at the cursor)</small>";
+}
+
 function drawFovr() {
   const { ctx, w, h } = surface("c-fovr");
   const n = R.last + 1;
@@ -407,14 +418,17 @@ function drawFovr() {
   ctx.strokeStyle = "#d93636"; ctx.setLineDash([6, 3]);
   ctx.beginPath(); ctx.moveTo(PAD.l, y(1)); ctx.lineTo(w - PAD.r, y(1)); ctx.stroke();
   ctx.setLineDash([]);
+  const monitor = R.meta.detection_kind === "monitor";
+  const heading = document.getElementById("h-fovr");
+  if (heading.dataset.kind !== String(monitor)) headings(heading, monitor);
   line(ctx, x, y, n, (k) => a.fovr[k], "#4fc3f7", 1.3);
-  if (R.hasState) line(ctx, x, y, n, (k) => a.afrac[k], "rgba(255,183,77,0.8)", 1);
+  if (R.hasState && !monitor) line(ctx, x, y, n, (k) => a.afrac[k], "rgba(255,183,77,0.8)", 1);
   ctx.fillStyle = "#ff5252";
   for (let k = 0; k < n; k++) {
     if (a.anom[k]) ctx.fillRect(x(timeOf(k)) - 1, y(a.fovr[k]) - 1, 3, 3);
   }
-  ctx.fillStyle = "#4fc3f7"; ctx.fillText("F_ovr", PAD.l + 4, h - PAD.b - 4);
-  if (R.hasState) { ctx.fillStyle = "#ffb74d"; ctx.fillText("operator alarm fraction", PAD.l + 50, h - PAD.b - 4); }
+  ctx.fillStyle = "#4fc3f7"; ctx.fillText(monitor ? "alarm fraction" : "F_ovr", PAD.l + 4, h - PAD.b - 4);
+  if (R.hasState && !monitor) { ctx.fillStyle = "#ffb74d"; ctx.fillText("operator alarm fraction", PAD.l + 50, h - PAD.b - 4); }
   cursorLine(ctx, h, x);
 }
 
@@ -446,7 +460,8 @@ function drawChannels() {
   ctx.beginPath(); ctx.moveTo(xv(1), PAD.t); ctx.lineTo(xv(1), h - PAD.b); ctx.stroke();
   ctx.setLineDash([]);
   ctx.fillStyle = "#8b98a5";
-  ctx.fillText(k >= 0 ? "sample " + k + " (cutoff 1)" : "no detector output yet", left, h - 3);
+  const level = R.meta.detection_kind === "monitor" ? " (alarm level 1)" : " (cutoff 1)";
+  ctx.fillText(k >= 0 ? "sample " + k + level : "no detector output yet", left, h - 3);
 }
 
 function drawClasses() {
