@@ -423,3 +423,40 @@ def test_another_build_of_the_plant_is_said_once_and_never_a_class(
     )
     values = [dict((kv.key, kv.value) for kv in s.values) for s in got["diag"]]
     assert any(v.get("vehicle") == "; ".join(batch.vehicle_warnings) for v in values)
+
+
+def test_the_monitor_takes_only_a_cards_evidence_and_the_catalogs_probabilities():
+    """What the monitor node refuses, saying why (tests/test_node_fuzz.py sends it through
+    the card's detector): a detector run without a card, a final, other classes."""
+    from propanom_classify.monitor_node import evidence_of, probabilities_of
+
+    det = interfaces.DETECTION.msg_class()
+    paper = det(channel_names=list(catalog.CHANNELS), per_channel=[0.5] * 7)
+    paper.alarm_fraction = math.nan
+    with pytest.raises(ValueError, match="without the monitor's evidence"):
+        evidence_of(paper)
+    card = det(
+        channel_names=list(catalog.CHANNELS),
+        per_channel=[0.5] * 7,
+        alarm_fraction=1.25,
+        band_fraction=math.nan,
+        valve_check_names=list(catalog.VALVE_FEATURES),
+        valve_check_fractions=[0.1] * len(catalog.VALVE_FEATURES),
+        valve_features=[0.0] * len(catalog.VALVE_FEATURES),
+        sensor_fault_channel="lox_level",
+    )
+    e = evidence_of(card)
+    assert (e.fraction, e.sensor_channel) == (1.25, catalog.CHANNELS.index("lox_level"))
+    assert e.band_per_channel is None and len(e.valve_fractions) == len(catalog.VALVE_FEATURES)
+    card.final = True
+    with pytest.raises(ValueError, match="without the monitor's evidence"):
+        evidence_of(card)
+    card.final, card.valve_check_names = False, ["nope"] * len(catalog.VALVE_FEATURES)
+    with pytest.raises(ValueError, match="valve checks"):
+        evidence_of(card)
+    cls = interfaces.CLASSIFICATION.msg_class()
+    p = cls(class_names=list(catalog.CLASSES), probabilities=[1 / 25] * 25)
+    assert probabilities_of(p).shape == (25,)
+    p.class_names = p.class_names[::-1]
+    with pytest.raises(ValueError, match="not the catalog's"):
+        probabilities_of(p)

@@ -366,6 +366,16 @@ class StateRules:
         return StateMachine(level, self.debounce, self.classifier_rule)
 
 
+def load_card_classifier(card: str | os.PathLike[str], device: str = "cpu"):
+    """The classifier of the monitor card at ``card`` (nothing else is loaded)."""
+    from propanom_classify.modelfile import load_model
+
+    path = Path(card)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no monitor card")
+    return load_model(path.parent / json.loads(path.read_text())["model"], device=device)
+
+
 def load_state_rules(card: str | os.PathLike[str]) -> StateRules:
     """The :class:`StateRules` of the monitor card at ``card`` (nothing else is loaded)."""
     path = Path(card)

@@ -1,5 +1,11 @@
 """propanom-classify: live LSTM class probabilities.
 
+With ``monitor_card`` the node is a card's classifier: it runs the card's LSTM on
+/propanom/inputs, the inputs the card's detector node conditioned (sensors and valve
+features), one ClassProbabilities per sample (:class:`propanom_classify.live.LiveClassifier`:
+the training scheme's window, restarted at the sample after a gap, which it reports). With
+``model_file`` it is the paper's classifier alone, on the sensor frames, as follows.
+
 Subscribes the sensor frames and trial info and publishes ClassProbabilities for every sample.
 ``context`` chooses how the model sees the past:
 
@@ -122,20 +128,15 @@ class ClassifierNode(rosnode.SensorNode):
         return {"device": self.device, "threads": self.threads}
 
     def _load_card(self, path: str):
-        import json
-        from pathlib import Path
-
         import torch
 
-        from propanom_classify.modelfile import load_model
+        from propanom_classify.monitor import load_card_classifier
 
         torch.set_num_threads(self.threads)
-        card = Path(path)
         try:
-            model = json.loads(card.read_text())["model"]
+            return load_card_classifier(path, device=self.device)
         except (KeyError, TypeError) as exc:  # JSON, but not a card
             raise ValueError(f"{path}: not a monitor card ({type(exc).__name__}: {exc})") from None
-        return load_model(card.parent / model, device=self.device)
 
     def _install_card(self, model) -> dict:
         self.card_model = model

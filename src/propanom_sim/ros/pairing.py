@@ -92,4 +92,11 @@ class Pairing:
 
 
 def _span(indices: list[int]) -> str:
-    return str(indices[0]) if len(indices) == 1 else f"{indices[0]}..{indices[-1]}"
+    """Sorted sample indices as runs: ``[2, 3, 4, 7]`` -> ``"2..4, 7"``."""
+    runs: list[list[int]] = []
+    for i in indices:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return ", ".join(str(a) if a == b else f"{a}..{b}" for a, b in runs)
