@@ -57,6 +57,9 @@ class PipelineResult:
     sensor_channel: str = ""  # the channel a sensor-fault state named ("" none)
     state_confidence: np.ndarray | None = None  # (n,) P(reported class right); NaN none
     reason: str = ""  # why the operator alarm stands (the last state's reason; "" none)
+    #: What the final F_ovr is judged against: 1 (its cutoff), or a card's alarm threshold
+    #: (a card's detector is calibrated to its alarm rule, not to the cutoff).
+    alarm_level: float = 1.0
 
     @property
     def n_samples(self) -> int:
@@ -380,6 +383,7 @@ class Pipeline:
             state_confidence=c.state_confidence[:n].copy() if self.monitor is not None else None,
             reason=c.reason,
             sensor_channel=c.sensor_channel,
+            alarm_level=self.detector.monitor.rule.threshold if self.monitor else 1.0,
         )
 
     def close(self) -> None:
@@ -447,7 +451,8 @@ def summarize(result: PipelineResult) -> dict:
     from sklearn.metrics import precision_recall_fscore_support
 
     info = result.info
-    alarms = np.flatnonzero(result.overall > 1.0)
+    over = result.overall > result.alarm_level
+    alarms = np.flatnonzero(over)
     out: dict = {
         "trial_id": result.trial_id,
         "class_id": int(info.class_id) if info is not None else None,
@@ -457,6 +462,7 @@ def summarize(result: PipelineResult) -> dict:
         "samples_per_s": result.n_samples / result.wall_s,
         "messages": {k: v for k, v in result.counts.items() if v},
         "first_alarm_s": float(result.elapsed[alarms[0]]) if len(alarms) else None,
+        "detector_alarm_level": result.alarm_level,
     }
     start = info.anomaly_start if info is not None and info.class_id not in (0, 255) else None
     out["anomaly_start_s"] = start
@@ -468,7 +474,7 @@ def summarize(result: PipelineResult) -> dict:
     if has_truth:
         truth_anom = result.truth > 0
         p, r, f, _ = precision_recall_fscore_support(
-            truth_anom, result.overall > 1.0, average="binary", zero_division=0
+            truth_anom, over, average="binary", zero_division=0
         )
         out["detector_vs_truth"] = {"precision": p, "recall": r, "f1": f}
     if result.probabilities is not None:
@@ -481,7 +487,7 @@ def summarize(result: PipelineResult) -> dict:
         if start is not None and at[0] >= 0:
             out["report_delay_s"] = float(result.elapsed[at[0]] - start)
         # The same, only where the detector's final F_ovr > 1 (metrics.gate_by_detector).
-        gated = gate_by_detector(pred[None], (result.overall > 1.0)[None])
+        gated = gate_by_detector(pred[None], over[None])
         cls, at = first_reports(gated, debounce=3)
         out["first_gated_class"] = catalog.CLASSES[cls[0]] if cls[0] >= 0 else None
         out["first_gated_report_s"] = float(result.elapsed[at[0]]) if at[0] >= 0 else None
@@ -571,13 +577,16 @@ def summary_lines(summary: dict) -> list[str]:
     )
     paper = []
     first = summary["first_alarm_s"]
-    paper.append(f"  detector first alarm: {'none' if first is None else f'{first:.2f} s'}")
+    level = summary.get("detector_alarm_level", 1.0)
+    over = "its cutoff" if level == 1.0 else f"the card's alarm level ({level:.1f})"
+    first_text = "none" if first is None else f"{first:.2f} s"
+    paper.append(f"  detector first alarm (final F_ovr over {over}): {first_text}")
     if "detection_delay_s" in summary:
         d = summary["detection_delay_s"]
         paper.append(f"  detector delay: {'not detected' if d is None else f'{d:.2f} s'}")
     for key, what in (
         ("first_report", "classifier alone, first reported class"),
-        ("first_gated_report", "classifier alone, gated by the detector (F_ovr > 1)"),
+        ("first_gated_report", "classifier alone, gated by the detector's finals"),
     ):
         if f"{key}_s" in summary:
             at = summary[f"{key}_s"]
