@@ -16,6 +16,7 @@ build's strokes and an LRV simmer set aside), and publishes for every sample
 - /propanom/detection: the finals, the paper's forward-backward fractions of the card's
   detector (Eqs. 2-4), for analysis.
 
+``publish_provisional`` does not apply to a card: its evidence is what the monitor node reads.
 Bad input (a channel list that is not the catalog's, NaN without sensor checks, valve states
 without limit-switch telemetry or with malformed events, a gap, a repeated sample) is counted
 and reported on /diagnostics (WARN) naming the trial and sample and gives no output for that

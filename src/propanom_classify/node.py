@@ -146,6 +146,11 @@ class ClassifierNode(rosnode.SensorNode):
             self._subscribe_card_inputs()
         return {"device": self.device, "threads": self.threads, "inputs": len(model.inputs)}
 
+    def exit_counts(self) -> str:
+        if self.card_model is None:
+            return super().exit_counts()
+        return f"{self.frames_received} monitor inputs received, {self.published} published"
+
     def _on_inputs(self, msg) -> None:
         """One sample's conditioned inputs (a monitor card's detector node): probabilities."""
         from propanom_classify.live import LiveClassifier
