@@ -460,3 +460,24 @@ def test_the_monitor_takes_only_a_cards_evidence_and_the_catalogs_probabilities(
     p.class_names = p.class_names[::-1]
     with pytest.raises(ValueError, match="not the catalog's"):
         probabilities_of(p)
+
+
+def test_a_node_that_joins_a_run_late_says_how_much_it_missed(
+    ros_context, executor, spin_until, card, trial
+):
+    """Issue 23 item 1, in part: a run whose first 50 samples never came (a source started
+    before its consumers listened) is not scored as if whole: each of the card's nodes says
+    it joined at sample 50, and the states cover only what came."""
+    _node, detector, pubs, got = _graph(ros_context, executor, card)
+    _connected(spin_until, detector, pubs)
+    run = _first_samples(_encode(trial, "late"), 100)
+    _publish_run(executor, spin_until, detector, pubs, run, {i: (None, None) for i in range(50)})
+    spin_until(lambda: len(_states(got, "late")) >= 50, timeout=30, what="50 states")
+    assert [m.sample_index for m in _states(got, "late")] == list(range(50, 100))
+    said = "trial late: joined the run at sample 50; 50 sample(s) before it missed"
+    for name in ("propanom_detector", "propanom_classifier", "propanom_monitor"):
+        spin_until(
+            lambda n=name: any(s.name.startswith(n) and s.message == said for s in got["diag"]),
+            timeout=5,
+            what=f"{name} to say it joined late",
+        )

@@ -50,7 +50,9 @@ def test_missing_samples_are_described_and_the_rest_of_a_run_dropped():
     p = Pairing(("frame", "valves"), lambda k, t: lost.append((k, t)), "no state")
     p.arrive(0, _msg("a", 3), "a", 2)  # a frame without its valves
     p.arrive(1, _msg("a", 4), "a", 2)  # valves without their frame
-    assert p.missing("a", 2, 6) == "2..5 missing (no valves for 3, no frame for 4, nothing for 2, 5)"
+    assert (
+        p.missing("a", 2, 6) == "2..5 missing (no valves for 3, no frame for 4, nothing for 2, 5)"
+    )
     assert p.pending == ({}, {})
     p.arrive(0, _msg("a", 7), "a", 6)
     p.arrive(1, _msg("a", 8), "a", 6)

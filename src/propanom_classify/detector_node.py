@@ -163,7 +163,7 @@ class DetectorNode(detect_node.DetectorNode):
         old = self.trial_id
         self._finish_trial()
         self._pairing.drop_trial(old)
-        self.start_run(trial_id)
+        self.start_run(trial_id, first)
         self._ended = None
         self.live = LiveEvidence(self.monitor, self.expected.get(trial_id, catalog.N_SAMPLES))
         self.stream = self.live.stream

@@ -202,7 +202,7 @@ class MonitorNode(rosnode.SensorNode):
         from propanom_classify.live import LiveState
 
         self._pairing.drop_trial(self.trial_id)
-        self.start_run(trial_id)
+        self.start_run(trial_id, first)
         self.live = LiveState(self.rules)
         self._next = first
         self._first_alarm = math.nan

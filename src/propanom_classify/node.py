@@ -163,7 +163,7 @@ class ClassifierNode(rosnode.SensorNode):
         start = time.perf_counter()
         i = int(msg.sample_index)
         if msg.trial_id != self.trial_id:
-            self.start_run(msg.trial_id)
+            self.start_run(msg.trial_id, int(msg.sample_index))
             n = self.expected.get(msg.trial_id, catalog.N_SAMPLES)
             self.card_live = LiveClassifier(self.card_model, n)
             self._next = i
@@ -186,7 +186,7 @@ class ClassifierNode(rosnode.SensorNode):
         if self.card_model is not None:  # the card's classifier reads /propanom/inputs
             return
         if frame.trial_id != self.trial_id:
-            self.start_run(frame.trial_id)
+            self.start_run(frame.trial_id, int(frame.sample_index))
         probabilities = self.core.push(
             frame.trial_id,
             frame.sample_index,

@@ -74,7 +74,7 @@ class DetectorNode(rosnode.SensorNode):
                 raise ValueError("its trial ended (all finals published); sample ignored")
             self._finish_trial()
             self.stream.reset()
-            self.start_run(frame.trial_id)
+            self.start_run(frame.trial_id, int(frame.sample_index))
             self._ended = None
         i = int(frame.sample_index)
         if 0 <= i < len(self._stamp):

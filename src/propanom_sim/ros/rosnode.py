@@ -575,10 +575,17 @@ class SensorNode(Node):
         self.record_cost(time.perf_counter() - start)
 
     # -- the run under way ----------------------------------------------------------------
-    def start_run(self, trial_id: str) -> None:
-        """``trial_id`` is the run under way: its input is watched for stalls."""
+    def start_run(self, trial_id: str, first: int = 0) -> None:
+        """``trial_id`` is the run under way from its sample ``first``: its input is watched
+        for stalls. A node that joins a run after its sample 0 says how many it missed (a
+        WARN, counted in ``errors``): its outputs do not cover the whole run."""
         self.trial_id = trial_id
         self.health.active = True
+        if first > 0:
+            self.health.bad_input(
+                f"trial {trial_id}: joined the run at sample {first}; {first} sample(s) "
+                "before it missed"
+            )
 
     def end_run(self) -> None:
         """The run is over: silence is not a stall."""
