@@ -23,6 +23,7 @@ def sample_messages() -> dict[str, object]:
         ClassProbabilities,
         DetectionFractions,
         MonitorInputs,
+        NodeReady,
         OperatorState,
         SensorFrame,
         Setting,
@@ -92,6 +93,9 @@ def sample_messages() -> dict[str, object]:
             valve_features=[0.21, -0.004],
             sensor_fault_channel="ullage_temperature",
             final=False,
+        ),
+        "NodeReady": NodeReady(
+            node="propanom_monitor", ready=True, message="waiting for detection evidence"
         ),
         "MonitorInputs": MonitorInputs(
             **common,

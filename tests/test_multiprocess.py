@@ -128,3 +128,106 @@ def test_separate_processes_give_one_final_per_sample_equal_to_batch(
         assert code == 0, f"the {name} exits cleanly on SIGTERM"
     live = load_model(small_model_file).predict_proba(trial.sensors[None])[0]
     np.testing.assert_allclose(collector.probabilities, live, rtol=1e-5, atol=1e-6)
+
+
+def test_a_cards_graph_started_with_the_sim_from_a_cold_cache_loses_no_sample(
+    ros_context, ros_domain_id, executor, spin_until, tmp_path, clean_shm, monkeypatch
+):
+    """Issue 23 item 1: a monitor card's three nodes as processes, started at the same moment
+    as a sim at rate 0 that names them (``wait_for``), from an empty cache: the detector
+    fits its detector first (seconds), the classifier and monitor subscribe no sensor topic,
+    and yet every sample's state arrives, equal to ``assess``. Before, the sim started once
+    no subscriber had matched for 1 s, while the detector was still fitting."""
+    import json
+
+    import torch
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from propanom_classify.model import LSTMNet
+    from propanom_classify.modelfile import build_header, save_model
+    from propanom_classify.monitor import ALL_INPUTS, load_monitor, nominal_inputs
+    from propanom_classify.windows import WindowScheme
+    from propanom_detect.alarm import AlarmRule
+    from propanom_sim.ros.sim_node import SimNode
+
+    torch.manual_seed(0)
+    net = LSTMNet(n_channels=len(ALL_INPUTS), hidden=(6,))
+    x = nominal_inputs(range(900, 902), ALL_INPUTS).reshape(-1, len(ALL_INPUTS))
+    net.set_normalization(x.mean(0), x.std(0))
+    save_model(
+        tmp_path / "model.pt", net, build_header(net, WindowScheme(20, 10), inputs=ALL_INPUTS)
+    )
+    recipe = {
+        "settings": {"windows": [1, 20], "strides": [1, 1], "cutoff": "per-channel",
+                     "cutoff_folds": 0},
+        "channels": list(catalog.CHANNELS),
+        "nominal_seeds": list(range(900, 906)),
+    }  # fmt: skip
+    card = tmp_path / "card.json"
+    card.write_text(
+        json.dumps(
+            {
+                "model": "model.pt",
+                "detector": recipe,
+                "alarm": AlarmRule(threshold=1e6, persistence=3).to_dict(),
+                "shift_bounds": [[-5000.0, 5000.0], [-15000.0, 15000.0]],
+                "debounce": 3,
+            }
+        )
+    )
+    cache = tmp_path / "cache"  # empty: the detector is fitted on start
+    monkeypatch.setenv("PROPANOM_CACHE", str(cache))
+    env = {**os.environ, "ROS_DOMAIN_ID": str(ros_domain_id)}
+    names = "propanom_detector,propanom_classifier,propanom_monitor"
+    listener = Node("listener", context=ros_context)
+    states = []
+    topic = interfaces.STATE
+    listener.create_subscription(topic.msg_class(), topic.name, states.append, topic.qos.to_rclpy())
+    sim = SimNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("anomaly_class", value=4),
+            Parameter("seed", value=31),
+            Parameter("real_time_factor", value=0.0),
+            Parameter("wait_for", value=names),
+        ],
+    )
+    clean_shm()
+    log_path = tmp_path / "graph.log"
+    with log_path.open("w") as log:
+        procs = {
+            name: subprocess.Popen(
+                [_script(name), "--ros-args", "-p", f"monitor_card:={card}"],
+                env=env,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+            )
+            for name in ("propanom-detect", "propanom-classify", "propanom-monitor")
+        }
+        executor.add_node(listener)
+        executor.add_node(sim)
+        n = catalog.N_SAMPLES
+        try:
+            spin_until(
+                lambda: sim.done and len(states) >= n,
+                timeout=OUTPUTS_TIMEOUT_S + 60,
+                what=lambda: f"{n} states; got {len(states)}\n{log_path.read_text()[-3000:]}",
+            )
+        finally:
+            for proc in procs.values():
+                proc.terminate()
+            for proc in procs.values():
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+    text = log_path.read_text()
+    assert "fitting the monitor's detector on 6 nominal twin runs" in text, "a cold start"
+    assert [m.sample_index for m in states] == list(range(n))
+    torch.set_num_threads(1)
+    expected = load_monitor(card).assess([simulate(sample_settings(class_id=4, seed=31))])[0]
+    np.testing.assert_array_equal([m.state for m in states], expected.state)
+    for proc in procs.values():
+        assert proc.returncode == 0, text[-3000:]

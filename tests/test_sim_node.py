@@ -112,3 +112,59 @@ def test_invalid_startup_parameter_is_reported_on_diagnostics(ros_context, execu
         timeout=5,
         what="an ERROR diagnostic naming anomaly_class",
     )
+
+
+def test_the_sim_waits_for_a_consumer_still_getting_ready(
+    ros_context, executor, spin_until, twin_detector_file
+):
+    """Issue 23 item 1: a detector on the graph that has not loaded its file (as one refitting
+    its detector on first use) holds the first trial, and the sim says whom it waits for;
+    once the detector is ready the trial runs and the detector gets every sample of it. The
+    sim's default gate (one sensor subscriber's worth of waiting: none) started at once
+    before."""
+    import time
+
+    from propanom_detect.node import DetectorNode
+    from propanom_sim.ros.sim_node import SimNode
+
+    detector = DetectorNode(context=ros_context)  # no detector_file yet: not ready
+    assert not detector.ready
+    sim = SimNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("anomaly_class", value=2),
+            Parameter("seed", value=11),
+            Parameter("real_time_factor", value=0.0),
+            Parameter("settle_s", value=0.0),
+        ],
+    )
+    executor.add_node(detector)
+    executor.add_node(sim)
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+    assert sim.samples_published == 0, "the trial must wait for the detector"
+    assert sim.diagnostics.message == "waiting for nodes to be ready: propanom_detector"
+    assert detector.set_parameters([Parameter("detector_file", value=str(twin_detector_file))])[
+        0
+    ].successful
+    assert detector.ready
+    spin_until(lambda: sim.done, timeout=60, what="the trial, once the detector is ready")
+    spin_until(lambda: detector.published >= catalog.N_SAMPLES, timeout=30, what="every final")
+    assert detector.frames_received == catalog.N_SAMPLES
+
+
+def test_ready_nodes_wait_for_the_named_or_the_projects_consumers_on_the_graph():
+    from types import SimpleNamespace
+
+    from propanom_sim.ros.flow import ReadyNodes
+
+    graph = ["propanom_sim", "propanom_detector", "propanom_monitor", "propanom_collector"]
+    ready = ReadyNodes()
+    assert ready.waiting(graph) == ["propanom_detector", "propanom_monitor"]
+    ready.on_ready(SimpleNamespace(node="propanom_detector", ready=True, message="ok"))
+    ready.on_ready(SimpleNamespace(node="card_detector", ready=False, message="fitting"))
+    assert ready.waiting([*graph, "card_detector"]) == ["card_detector", "propanom_monitor"]
+    named = ReadyNodes("propanom_monitor, elsewhere")
+    assert named.waiting(graph) == ["propanom_monitor", "elsewhere"]  # not on the graph yet
+    assert ReadyNodes("none").waiting(graph) == []

@@ -41,6 +41,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ClassProbabilities.msg"
   "msg/OperatorState.msg"
   "msg/MonitorInputs.msg"
+  "msg/NodeReady.msg"
   DEPENDENCIES builtin_interfaces std_msgs
 )
 

@@ -8,6 +8,13 @@ start in other processes. Two things lose data there, and this module owns the a
   sensor topic has ``min_subscribers`` matched subscriptions and then until the matched count
   over all its publishers has not changed for ``settle_s`` (what ``ros2 bag play --delay`` is
   used for): a recorder that discovers topics as they appear still matches before sample 0.
+- **Starting before the consumers are ready.** A node that is still loading (a detector
+  refitted on first use: minutes) subscribes only once it can work, and a source that counts
+  subscribers cannot know it is coming. Every consumer node says on /propanom/ready whether
+  it is ready (:meth:`rosnode.SensorNode.announce`); :class:`ReadyNodes` knows which nodes a
+  source waits for (by default the project's consumer nodes on the graph, whether or not
+  they have subscribed yet) and the gate holds the source until they are ready, or until its
+  deadline, then says who was missing.
 - **Outrunning a reader at rate 0.** Reliable keep-last writers overwrite samples a reader has
   not acknowledged once the history is full. :class:`AckFlow` keeps at most ``window`` samples
   unacknowledged at rate 0 (``Publisher.wait_for_all_acked``, polled without blocking the
@@ -23,7 +30,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from propanom_sim.ros import rosnode
+from propanom_sim.ros import interfaces, rosnode
 
 #: Default settle of the start gate, s: a few of the recorder's discovery periods (0.25 s).
 DEFAULT_SETTLE_S = 1.0
@@ -33,8 +40,47 @@ DEFAULT_ACK_WINDOW = 256
 STALL_WARN_S = 2.0
 
 
+#: How long a source waits for its consumers to be ready before it starts without them, s.
+DEFAULT_READY_TIMEOUT_S = 300.0
+
+
+class ReadyNodes:
+    """The consumer nodes a source waits for, and which have said they are ready.
+
+    ``wait_for``: comma-separated node names; empty: the project's consumer nodes
+    (``interfaces.CONSUMER_NODES``) and any node that announced itself, among those on the
+    graph; ``"none"``: no node.
+    """
+
+    def __init__(self, wait_for: str = "") -> None:
+        text = wait_for.strip()
+        self.named = None if not text else [] if text == "none" else _names(text)
+        self.ready: dict[str, bool] = {}
+        self.message: dict[str, str] = {}
+
+    def on_ready(self, msg: Any) -> None:
+        """One NodeReady (the latest of each node counts)."""
+        self.ready[msg.node] = bool(msg.ready)
+        self.message[msg.node] = msg.message
+
+    def waiting(self, graph_names: Sequence[str]) -> list[str]:
+        """The nodes waited for that are not ready yet (``graph_names``: the nodes on the
+        graph now)."""
+        if self.named is not None:
+            names = self.named
+        else:
+            consumers = set(interfaces.CONSUMER_NODES) | set(self.ready)
+            names = sorted(n for n in set(graph_names) if n in consumers)
+        return [n for n in names if not self.ready.get(n, False)]
+
+
+def _names(text: str) -> list[str]:
+    return [n.strip() for n in text.split(",") if n.strip()]
+
+
 class StartGate:
-    """Holds a source until its subscribers are there (a count, then a settle)."""
+    """Holds a source until its subscribers are there (a count, then a settle) and the
+    consumers it waits for are ready (``waiting()``: those not yet, until ``ready_timeout_s``)."""
 
     def __init__(
         self,
@@ -43,6 +89,8 @@ class StartGate:
         *,
         min_subscribers: int = 0,
         settle_s: float = DEFAULT_SETTLE_S,
+        waiting: Callable[[], list[str]] | None = None,
+        ready_timeout_s: float = DEFAULT_READY_TIMEOUT_S,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if min_subscribers < 0:
@@ -56,6 +104,11 @@ class StartGate:
         self._clock = clock
         self._matched: int | None = None
         self._since = clock()
+        self.waiting = waiting or (lambda: [])
+        self.ready_timeout_s = float(ready_timeout_s)
+        self._opened = clock()
+        #: The consumers it stopped waiting for at its deadline (said by the source).
+        self.gave_up: list[str] = []
 
     def matched(self) -> int:
         """Matched subscriptions over all the source's publishers."""
@@ -69,10 +122,19 @@ class StartGate:
             self._matched, self._since = matched, now
         if self.sample_publisher.get_subscription_count() < self.min_subscribers:
             return False
+        waiting = self.waiting()
+        if waiting:
+            if now - self._opened < self.ready_timeout_s:
+                self._since = now  # the settle counts from the last node getting ready
+                return False
+            self.gave_up = waiting
         return now - self._since >= self.settle_s
 
     def status(self) -> str:
         """What the gate waits for, for /diagnostics."""
+        waiting = self.waiting()
+        if waiting:
+            return f"waiting for nodes to be ready: {', '.join(waiting)}"
         have = self.sample_publisher.get_subscription_count()
         if have < self.min_subscribers:
             return f"waiting for subscribers: {have} of {self.min_subscribers} on the sensor topic"

@@ -58,6 +58,7 @@ MSG_TYPES: tuple[str, ...] = (
     "ClassProbabilities",
     "OperatorState",
     "MonitorInputs",
+    "NodeReady",
 )
 
 
@@ -156,6 +157,15 @@ CLASSIFICATION = Topic(
 )
 #: The monitor's conditioned inputs of every sample (a card's detector node to its classifier).
 INPUTS = Topic("/propanom/inputs", f"{MSG_PACKAGE}/msg/MonitorInputs", SAMPLE_QOS)
+#: Each consumer node's readiness (latched: a source that starts later still learns it).
+#: A late reader gets every writer's history at once: deep enough to keep one per node.
+READY = Topic(
+    "/propanom/ready",
+    f"{MSG_PACKAGE}/msg/NodeReady",
+    QosSpec(depth=64, durability=Durability.TRANSIENT_LOCAL),
+)
+#: The project's consumer nodes: a source waits for those on the graph before a run.
+CONSUMER_NODES: tuple[str, ...] = ("propanom_detector", "propanom_classifier", "propanom_monitor")
 #: The operator state of every sample (propanom_classify.monitor_node).
 STATE = Topic("/propanom/state", f"{MSG_PACKAGE}/msg/OperatorState", SAMPLE_QOS)
 DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", DIAGNOSTICS_QOS)
@@ -171,6 +181,7 @@ TOPICS: tuple[Topic, ...] = (
     CLASSIFICATION,
     INPUTS,
     STATE,
+    READY,
     DIAGNOSTICS,
     CLOCK,
 )

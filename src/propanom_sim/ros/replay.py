@@ -70,6 +70,8 @@ class ReplayNode(Node):
         map_file: Path | None = None,
         wait_for_subscribers: int = 0,
         settle_s: float = flow.DEFAULT_SETTLE_S,
+        wait_for: str = "",
+        ready_timeout_s: float = flow.DEFAULT_READY_TIMEOUT_S,
         **kwargs,
     ) -> None:
         super().__init__("propanom_replay", **kwargs)
@@ -103,12 +105,19 @@ class ReplayNode(Node):
                     Clock, interfaces.CLOCK.name, interfaces.CLOCK.qos.to_rclpy()
                 )
             self._start()
+            self._ready = flow.ReadyNodes(wait_for)
+            topic = interfaces.READY
+            self.create_subscription(
+                topic.msg_class(), topic.name, self._ready.on_ready, topic.qos.to_rclpy()
+            )
             publishers = list(self._topic_pubs.values())
             self._gate: flow.StartGate | None = flow.StartGate(
                 publishers,
                 self._topic_pubs.get(interfaces.SENSORS.name, publishers[0]),
                 min_subscribers=wait_for_subscribers,
                 settle_s=settle_s,
+                waiting=lambda: self._ready.waiting(self.get_node_names()),
+                ready_timeout_s=ready_timeout_s,
             )
             self._flow = flow.AckFlow(publishers)
         except Exception:
@@ -242,9 +251,11 @@ class ReplayNode(Node):
             if not self._gate.ready():
                 self.diagnostics.update(rosnode.OK, self._gate.status())
                 return
-            self._gate = None
+            gave_up, self._gate = self._gate.gave_up, None
             self._wall_t0 = time.monotonic()
             self.diagnostics.update(rosnode.OK, f"replaying {self.bag} at rate {self.rate:g}")
+            if gave_up:
+                self.diagnostics.update(rosnode.WARN, f"started without {', '.join(gave_up)}")
         try:
             if self.rate == 0:
                 # One timestamp group (one sample of every topic) per executor turn, so the
@@ -380,6 +391,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="then once no subscriber has matched for S s "
         f"(default {flow.DEFAULT_SETTLE_S:g}; 0 = at once)",
     )
+    parser.add_argument(
+        "--wait-for",
+        default="",
+        metavar="NODES",
+        help="start once these nodes (comma-separated) say they are ready; default: the "
+        "project's consumer nodes on the graph; none: no node",
+    )
+    parser.add_argument(
+        "--ready-timeout",
+        type=float,
+        default=flow.DEFAULT_READY_TIMEOUT_S,
+        metavar="S",
+        help="then start without the nodes not ready after S s, saying who",
+    )
     args = parser.parse_args(remove_ros_args(argv)[1:])
 
     def make_node() -> ReplayNode:
@@ -393,6 +418,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             map_file=args.map_file,
             wait_for_subscribers=args.wait_for_subscribers,
             settle_s=args.settle,
+            wait_for=args.wait_for,
+            ready_timeout_s=args.ready_timeout,
         )
 
     try:

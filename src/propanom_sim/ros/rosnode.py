@@ -429,6 +429,10 @@ class SensorNode(Node):
         self._files: dict[str, _FileParameter] = {}
         self._pending: dict[str, Any] = {}  # loaded by the on-set check, installed after
         self._cost_s: list[float] = []
+        self._installed = False  # a file went into use
+        self._subscribed = False  # its inputs are subscribed
+        topic = interfaces.READY
+        self._pub_ready = self.create_publisher(topic.msg_class(), topic.name, topic.qos.to_rclpy())
         # rclpy's pattern: the on-set callback validates (a file loads, or the set is
         # refused), the post-set callback applies what was set.
         self.add_on_set_parameters_callback(self._check_parameters)
@@ -479,6 +483,7 @@ class SensorNode(Node):
         if unset and self.loaded:  # (a failed load is its own fault)
             either = " or ".join(names)
             self.health.fault(f"no {what} loaded: parameter {either} is not set")
+        self.announce()
 
     def _load(self, name: str, path: str) -> Any:
         if not path:
@@ -488,6 +493,21 @@ class SensorNode(Node):
     def _install(self, name: str, path: str, loaded: Any) -> None:
         file = self._files[name]
         self.health.ready(file.ready, **{name: path, **file.install(loaded)})
+        self._installed = True
+        self.announce()
+
+    @property
+    def ready(self) -> bool:
+        """Whether the node can process a run's first sample: a file loaded, no fault, its
+        inputs subscribed."""
+        return self._installed and self._subscribed and self.loaded
+
+    def announce(self) -> None:
+        """Say on /propanom/ready whether the node is :attr:`ready` (latched: sources that
+        start later learn it too)."""
+        msg = self._pub_ready.msg_type()
+        msg.node, msg.ready, msg.message = self.get_name(), self.ready, self.diagnostics.message
+        self._pub_ready.publish(msg)
 
     def _check_parameters(self, params: Sequence[Any]) -> Any:
         """rclpy's on-set callback: a new file must load, or the set is refused."""
@@ -552,6 +572,8 @@ class SensorNode(Node):
             self.subscribe(interfaces.SENSORS, self._on_sensors)
         for other, callback in others:
             self.subscribe(other, callback)
+        self._subscribed = True
+        self.announce()
 
     def _on_trial(self, info: Any) -> None:
         check_trial_info(info)

@@ -87,6 +87,27 @@ class SimNode(Node):
                 "then start only once no subscriber has matched for this long, s", 0.0, 3600.0
             ),
         )
+        self.wait_for = p.declare(
+            self,
+            "wait_for",
+            "",
+            p.str_param(
+                "start a trial only once these nodes (comma-separated) say they are ready on "
+                "/propanom/ready; empty: the project's consumer nodes on the graph; none: no node",
+                read_only=True,
+            ),
+        )
+        self.ready_timeout_s = p.declare(
+            self,
+            "ready_timeout_s",
+            flow.DEFAULT_READY_TIMEOUT_S,
+            p.float_param("then start without the nodes not ready, saying who, s", 0.0, 86400.0),
+        )
+        self._ready = flow.ReadyNodes(self.wait_for)
+        topic = interfaces.READY
+        self.create_subscription(
+            topic.msg_class(), topic.name, self._ready.on_ready, topic.qos.to_rclpy()
+        )
         self.shutdown_when_done = p.declare(
             self,
             "shutdown_when_done",
@@ -194,8 +215,16 @@ class SimNode(Node):
                 self._pub_sensors,
                 min_subscribers=self.wait_for_subscribers,
                 settle_s=self.settle_s if self.trials_done == 0 else 0.0,
+                waiting=lambda: self._ready.waiting(self.get_node_names()),
+                ready_timeout_s=self.ready_timeout_s,
             )
         if self._gate.ready():
+            if self._gate.gave_up:
+                self.diagnostics.update(
+                    rosnode.WARN,
+                    f"starting without {', '.join(self._gate.gave_up)}: not ready after "
+                    f"{self.ready_timeout_s:g} s",
+                )
             self._gate = None
             return True
         if self.diagnostics.level != rosnode.ERROR:  # a trial that failed stays shown
