@@ -33,11 +33,15 @@ def plot_trial_outputs(
     probabilities: Sequence[tuple[str, np.ndarray]] = (),
     title: str = "",
     top_classes: int = 4,
+    overall_label: str = "$F_{ovr}$",
+    level_label: str = "cutoff (F = 1)",
 ) -> Path:
     """Write the figure to ``out`` (PNG) and return its path.
 
     ``probabilities`` is a list of (label, (n, 25) array) panels, e.g. before and after
-    relabeling. ``truth`` (n,) class ids shade the injected window.
+    relabeling. ``truth`` (n,) class ids shade the injected window. ``overall`` is drawn
+    against 1 (``overall_label``, ``level_label``: the detector's F_ovr and its cutoff, or a
+    monitor's alarm fraction and its alarm level).
     """
     import matplotlib
 
@@ -70,8 +74,8 @@ def plot_trial_outputs(
 
     ax = axes[2]
     _shade(ax, time, truth)
-    ax.plot(time, overall, color="k", lw=0.8, label="$F_{ovr}$")
-    ax.axhline(1.0, color="red", ls="--", lw=0.8, label="cutoff (F = 1)")
+    ax.plot(time, overall, color="k", lw=0.8, label=overall_label)
+    ax.axhline(1.0, color="red", ls="--", lw=0.8, label=level_label)
     ax.set_yscale("log")
     ax.set_ylabel("detection fraction")
     ax.legend(fontsize=7, loc="upper left")

@@ -656,21 +656,27 @@ def _interrupt(signum: int, _frame) -> None:
 
 
 def plot_result(result: PipelineResult, path: Path) -> Path:
+    """The Fig. 8-style figure of a run: with a card's graph, the state's alarm fraction (the
+    evidence it was made of) and the card's LSTM; else the detector's F_ovr and the LSTM."""
     from propanom_classify.trial_figure import plot_trial_outputs
 
+    card = result.state_fraction is not None
     panels = []
     if result.probabilities is not None:
-        panels.append(("LSTM class probabilities (live)", result.probabilities))
+        what = "the card's LSTM" if card else "LSTM"
+        panels.append((f"{what}: class probabilities (live)", result.probabilities))
     truth = result.truth if np.all(result.truth >= 0) else None
     name = result.info.class_name if result.info is not None else ""
     return plot_trial_outputs(
         path,
         result.elapsed,
         result.sensors,
-        result.overall,
+        result.state_fraction if card else result.overall,
         truth=truth,
         probabilities=panels,
         title=f"{result.trial_id}: {name} (live graph output)",
+        overall_label="monitor alarm fraction (the state's evidence)" if card else "$F_{ovr}$",
+        level_label="alarm level (1)" if card else "cutoff (F = 1)",
     )
 
 
