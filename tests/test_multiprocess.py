@@ -231,3 +231,48 @@ def test_a_cards_graph_started_with_the_sim_from_a_cold_cache_loses_no_sample(
     np.testing.assert_array_equal([m.state for m in states], expected.state)
     for proc in procs.values():
         assert proc.returncode == 0, text[-3000:]
+
+
+def test_a_consumer_slower_than_a_rate_0_source_gets_every_sample(
+    ros_context, ros_domain_id, executor, spin_until, tmp_path, clean_shm
+):
+    """Issue 23 items 2 and 4: a consumer in another process whose callback takes 3 ms (the
+    rate-0 source sends a sample in well under 1 ms) gets every sample of 3 trials. Its
+    keep-all reader's history is bounded: full, it stops acknowledging, and the source's
+    AckFlow waits (measured: the first trials go out in about a second each, the rest at the
+    consumer's pace; 4 trials at 5 ms a sample, 10884 of 10884)."""
+    import sys
+
+    from rclpy.parameter import Parameter
+
+    from propanom_sim.ros.sim_node import SimNode
+
+    n = 3 * catalog.N_SAMPLES
+    env = {**os.environ, "ROS_DOMAIN_ID": str(ros_domain_id)}
+    script = Path(__file__).with_name("slow_consumer.py")
+    clean_shm()
+    consumer = subprocess.Popen(
+        [sys.executable, str(script), "0.003", str(n), "120"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        sim = SimNode(
+            context=ros_context,
+            parameter_overrides=[
+                Parameter("trials", value=3),
+                Parameter("real_time_factor", value=0.0),
+                Parameter("wait_for_subscribers", value=1),
+                Parameter("wait_for", value="none"),
+            ],
+        )
+        executor.add_node(sim)
+        spin_until(lambda: sim.done, timeout=120, what="the sim's 3 trials")
+        out, _ = consumer.communicate(timeout=130)
+    finally:
+        if consumer.poll() is None:
+            consumer.kill()
+            consumer.wait()
+    assert f"slow consumer received {n}" in out, out[-2000:]
