@@ -31,6 +31,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from propanom_classify.evidence import fill_message
 from propanom_detect import node as detect_node
 from propanom_sim import catalog
 from propanom_sim.ros import interfaces, rosnode
@@ -56,7 +57,7 @@ class DetectorNode(detect_node.DetectorNode):
         self._inputs_msg = interfaces.INPUTS.msg_class()
         self._pub_inputs = self._publisher(interfaces.INPUTS)
         self._input_names = list(monitor.ALL_INPUTS)
-        self._pairing = Pairing(("sensor frame", "valve states"), self._lost, _NO_OUTPUT)
+        self._pairing = Pairing(("sensor frame", "valve states"), self.bad_sample, _NO_OUTPUT)
         self._next = 0
         self._vehicle_said = 0
         self.file_parameter(
@@ -135,7 +136,7 @@ class DetectorNode(detect_node.DetectorNode):
             raise ValueError(f"past the run's {self.live.end} samples; {_NO_OUTPUT}")
         if i > self._next:
             gap = self._pairing.missing(trial_id, self._next, i)
-            self._lost((trial_id, i), f"gap: samples {gap}, {_NO_OUTPUT} for them")
+            self.bad_sample((trial_id, i), f"gap: samples {gap}, {_NO_OUTPUT} for them")
         self._next = i + 1
         self._stamp[i] = frame.header.stamp.sec * 1_000_000_000 + frame.header.stamp.nanosec
         self._elapsed[i] = frame.elapsed
@@ -186,19 +187,7 @@ class DetectorNode(detect_node.DetectorNode):
         """The provisional DetectionFractions of a sample, with the monitor's evidence."""
         detection = evidence.detection  # after a gap: the skipped samples' rows first
         msg = self._message(detection, len(detection.sample_index) - 1, final=False)
-        msg.alarm_fraction = float(evidence.fraction)
-        msg.alarm_threshold = float(self.monitor.rule.threshold)
-        msg.band_fraction = float(evidence.band_fraction)
-        if evidence.band_per_channel is not None:
-            msg.band_channel_names = list(evidence.band_channels)
-            msg.band_per_channel = evidence.band_per_channel.tolist()
-        if evidence.valve_fractions is not None:
-            msg.valve_check_names = list(catalog.VALVE_FEATURES)
-            msg.valve_check_fractions = evidence.valve_fractions.tolist()
-            msg.valve_features = evidence.valve_features.tolist()
-        if evidence.sensor_channel >= 0:
-            msg.sensor_fault_channel = catalog.CHANNELS[evidence.sensor_channel]
-        return msg
+        return fill_message(msg, evidence, self.monitor.rule.threshold)
 
     def _say_vehicle(self, trial_id: str) -> None:
         """A WARN, once per valve stroke and run, where the vehicle's strokes are not the
@@ -210,9 +199,6 @@ class DetectorNode(detect_node.DetectorNode):
             self.health.diagnostics.update(rosnode.WARN, f"trial {trial_id}: {line}")
         self._vehicle_said = len(lines)
         self.health.diagnostics.set_values(vehicle="; ".join(lines))
-
-    def _lost(self, key: tuple[str, int], text: str) -> None:
-        self.health.bad_input(f"trial {key[0]} sample {key[1]}: {text}")
 
 
 def main(args: Sequence[str] | None = None) -> int:

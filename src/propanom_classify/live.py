@@ -102,13 +102,8 @@ class LiveEvidence:
     """
 
     def __init__(self, monitor: Monitor, n_samples: int = catalog.N_SAMPLES) -> None:
-        self.monitor = monitor
-        self.n_samples = int(n_samples)
-        self.reset()
-
-    def reset(self) -> None:
-        m = self.monitor
-        self.inputs = LiveInputs(m, self.n_samples)
+        self.monitor = m = monitor
+        self.inputs = LiveInputs(m, n_samples)
         self.stream = m.detector.stream()
         self._sensors = m.sensor_checks.stream() if m.sensor_checks is not None else None
 
@@ -222,21 +217,13 @@ class LiveMonitor:
 
     def __init__(self, monitor: Monitor, n_samples: int = catalog.N_SAMPLES) -> None:
         self.monitor = monitor
-        self.n_samples = int(n_samples)
-        self.reset()
-
-    def reset(self) -> None:
-        self.evidence = LiveEvidence(self.monitor, self.n_samples)
-        self.classifier = LiveClassifier(self.monitor.classifier, self.n_samples)
-        self.state = LiveState(self.monitor.state_rules)
+        self.evidence = LiveEvidence(monitor, n_samples)
+        self.classifier = LiveClassifier(monitor.classifier, n_samples)
+        self.state = LiveState(monitor.state_rules)
 
     @property
     def vehicle_warnings(self) -> list[str]:
         return self.evidence.vehicle_warnings
-
-    @property
-    def n_vehicle_warnings(self) -> int:
-        return self.evidence.n_vehicle_warnings
 
     @property
     def sensor_channel(self) -> int:
@@ -249,10 +236,6 @@ class LiveMonitor:
     @property
     def reason(self) -> str:
         return self.state.reason
-
-    @property
-    def end(self) -> int:
-        return self.evidence.end
 
     def push(self, sample_index: int, inputs: np.ndarray) -> tuple[int, np.ndarray, float, bool]:
         """(state, proba, causal fraction, alarm) of sample ``sample_index``.

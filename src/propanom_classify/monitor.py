@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from propanom_classify.confidence import ConfidenceCalibration, state_confidence
-from propanom_classify.evidence import Evidence
+from propanom_classify.evidence import NO_CHANNEL, Evidence
 from propanom_classify.metrics import SENSOR_FAULT, UNKNOWN
 from propanom_classify.reasons import sensor_reason
 from propanom_classify.state_kernel import run_states
@@ -65,8 +65,6 @@ from propanom_sim.twin.valve_features import (
 
 #: Every input a monitor may use, in column order: the sensors, then the valve features.
 ALL_INPUTS: tuple[str, ...] = catalog.INPUT_SETS["sensors+valves"]
-#: Channel value of a sample with no sensor fault.
-NO_CHANNEL = -1
 #: A stroke stage whose first measurement in a run is already off the monitor's reference by
 #: at most this fraction of the valve's stroke is another build of the valve, not a failure
 #: (the catalog's slowest-to-see opening, 25 ms on SOV-PT, is half its stroke; a second
@@ -366,22 +364,25 @@ class StateRules:
         return StateMachine(level, self.debounce, self.classifier_rule)
 
 
+def read_card(card: str | os.PathLike[str]) -> tuple[Path, dict]:
+    """(path, JSON) of the monitor card at ``card``; FileNotFoundError where there is none."""
+    path = Path(card)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no monitor card")
+    return path, json.loads(path.read_text())
+
+
 def load_card_classifier(card: str | os.PathLike[str], device: str = "cpu"):
     """The classifier of the monitor card at ``card`` (nothing else is loaded)."""
     from propanom_classify.modelfile import load_model
 
-    path = Path(card)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no monitor card")
-    return load_model(path.parent / json.loads(path.read_text())["model"], device=device)
+    path, c = read_card(card)
+    return load_model(path.parent / c["model"], device=device)
 
 
 def load_state_rules(card: str | os.PathLike[str]) -> StateRules:
     """The :class:`StateRules` of the monitor card at ``card`` (nothing else is loaded)."""
-    path = Path(card)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no monitor card")
-    return StateRules.from_card(json.loads(path.read_text()))
+    return StateRules.from_card(read_card(card)[1])
 
 
 def hold_last_good(x: np.ndarray) -> np.ndarray:
@@ -809,10 +810,7 @@ def fitted_detector_file(recipe: dict, *, say=print) -> Path:
 
 def card_detector_file(card: str | os.PathLike[str] | None = None, *, say=print) -> Path:
     """The detector file of a monitor card (default: the shipped one), fitted if needed."""
-    path = Path(card) if card is not None else DEFAULT_CARD
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no monitor card")
-    c = json.loads(path.read_text())
+    path, c = read_card(card if card is not None else DEFAULT_CARD)
     if "detector_file" in c:
         return path.parent / c["detector_file"]
     return fitted_detector_file(c["detector"], say=say)

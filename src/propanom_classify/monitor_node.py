@@ -26,6 +26,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from propanom_classify.evidence import evidence_of
 from propanom_sim import catalog
 from propanom_sim.ros import interfaces, rosnode
 from propanom_sim.ros.pairing import Pairing
@@ -41,37 +42,6 @@ def state_name(state: int, sensor_channel: str = "") -> str:
     if state == SENSOR_FAULT:
         return f"sensor fault on {sensor_channel or 'a channel'}"
     return UNKNOWN_NAME if state < 0 else catalog.CLASSES[state]
-
-
-def evidence_of(msg):
-    """The :class:`propanom_classify.evidence.Evidence` a provisional DetectionFractions
-    carries; ValueError where it carries none (a detector run without a monitor card)."""
-    from propanom_classify.evidence import Evidence
-    from propanom_classify.monitor import NO_CHANNEL
-
-    if msg.final or not math.isfinite(msg.alarm_fraction):
-        raise ValueError(
-            "detection fractions without the monitor's evidence (run the detector node with "
-            "monitor_card)"
-        )
-    valves = len(msg.valve_check_names) > 0
-    if valves and tuple(msg.valve_check_names) != catalog.VALVE_FEATURES:
-        raise ValueError(f"valve checks {list(msg.valve_check_names)} are not the catalog's")
-    channel = msg.sensor_fault_channel
-    if channel and channel not in catalog.CHANNELS:
-        raise ValueError(f"sensor fault channel {channel!r} is not a catalog channel")
-    band = len(msg.band_channel_names) > 0
-    return Evidence(
-        float(msg.alarm_fraction),
-        float(msg.band_fraction),
-        catalog.CHANNELS.index(channel) if channel else NO_CHANNEL,
-        tuple(msg.channel_names),
-        np.asarray(msg.per_channel, dtype=np.float64),
-        np.asarray(msg.valve_check_fractions, dtype=np.float64) if valves else None,
-        np.asarray(msg.valve_features, dtype=np.float64) if valves else None,
-        tuple(msg.band_channel_names),
-        np.asarray(msg.band_per_channel, dtype=np.float64) if band else None,
-    )
 
 
 def probabilities_of(msg) -> np.ndarray:
@@ -100,7 +70,7 @@ class MonitorNode(rosnode.SensorNode):
         self._msg_class = topic.msg_class()
         self._pub = self.create_publisher(self._msg_class, topic.name, topic.qos.to_rclpy())
         halves = ("detection evidence", "class probabilities")
-        self._pairing = Pairing(halves, self._lost, "no state")
+        self._pairing = Pairing(halves, self.bad_sample, "no state")
         self._next = 0
         self._first_alarm = math.nan
         self._first_class = 0
@@ -171,7 +141,7 @@ class MonitorNode(rosnode.SensorNode):
             self._start_trial(trial_id, i)
         if i > self._next:
             gap = self._pairing.missing(trial_id, self._next, i)
-            self._lost((trial_id, i), f"gap: samples {gap}, no state for them")
+            self.bad_sample((trial_id, i), f"gap: samples {gap}, no state for them")
         self._next = i + 1
         try:
             evidence = evidence_of(detection)
@@ -233,9 +203,6 @@ class MonitorNode(rosnode.SensorNode):
         msg.reason = self.live.reason
         self._pub.publish(msg)
         self.published += 1
-
-    def _lost(self, key: tuple[str, int], text: str) -> None:
-        self.health.bad_input(f"trial {key[0]} sample {key[1]}: {text}")
 
 
 def main(args: Sequence[str] | None = None) -> int:

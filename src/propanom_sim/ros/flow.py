@@ -63,6 +63,13 @@ class ReadyNodes:
         self.ready[msg.node] = bool(msg.ready)
         self.message[msg.node] = msg.message
 
+    def listen(self, node: Any) -> Callable[[], list[str]]:
+        """Subscribe ``node`` (a source) to /propanom/ready; returns the nodes it still waits
+        for, as a :class:`StartGate`'s ``waiting`` takes them."""
+        topic = interfaces.READY
+        node.create_subscription(topic.msg_class(), topic.name, self.on_ready, topic.qos.to_rclpy())
+        return lambda: self.waiting(node.get_node_names())
+
     def waiting(self, graph_names: Sequence[str]) -> list[str]:
         """The nodes waited for that are not ready yet (``graph_names``: the nodes on the
         graph now)."""

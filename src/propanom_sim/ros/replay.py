@@ -105,18 +105,13 @@ class ReplayNode(Node):
                     Clock, interfaces.CLOCK.name, interfaces.CLOCK.qos.to_rclpy()
                 )
             self._start()
-            self._ready = flow.ReadyNodes(wait_for)
-            topic = interfaces.READY
-            self.create_subscription(
-                topic.msg_class(), topic.name, self._ready.on_ready, topic.qos.to_rclpy()
-            )
             publishers = list(self._topic_pubs.values())
             self._gate: flow.StartGate | None = flow.StartGate(
                 publishers,
                 self._topic_pubs.get(interfaces.SENSORS.name, publishers[0]),
                 min_subscribers=wait_for_subscribers,
                 settle_s=settle_s,
-                waiting=lambda: self._ready.waiting(self.get_node_names()),
+                waiting=flow.ReadyNodes(wait_for).listen(self),
                 ready_timeout_s=ready_timeout_s,
             )
             self._flow = flow.AckFlow(publishers)

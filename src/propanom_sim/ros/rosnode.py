@@ -625,6 +625,11 @@ class SensorNode(Node):
         """Report a bad input the node handles itself (and goes on with this message)."""
         self.health.bad_input(report(msg, text))
 
+    def bad_sample(self, key: tuple[str, int], text: str) -> None:
+        """Report a sample, by (trial id, sample index), that gives no output (a half that
+        was never paired, a gap)."""
+        self.health.bad_input(f"trial {key[0]} sample {key[1]}: {text}")
+
     # -- costs ----------------------------------------------------------------------------
     def record_cost(self, seconds: float) -> None:
         """Per-sample cost; every 200 samples :meth:`cost_values` go on /diagnostics."""

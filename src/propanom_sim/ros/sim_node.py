@@ -103,11 +103,7 @@ class SimNode(Node):
             flow.DEFAULT_READY_TIMEOUT_S,
             p.float_param("then start without the nodes not ready, saying who, s", 0.0, 86400.0),
         )
-        self._ready = flow.ReadyNodes(self.wait_for)
-        topic = interfaces.READY
-        self.create_subscription(
-            topic.msg_class(), topic.name, self._ready.on_ready, topic.qos.to_rclpy()
-        )
+        self._waiting = flow.ReadyNodes(self.wait_for).listen(self)
         self.shutdown_when_done = p.declare(
             self,
             "shutdown_when_done",
@@ -215,7 +211,7 @@ class SimNode(Node):
                 self._pub_sensors,
                 min_subscribers=self.wait_for_subscribers,
                 settle_s=self.settle_s if self.trials_done == 0 else 0.0,
-                waiting=lambda: self._ready.waiting(self.get_node_names()),
+                waiting=self._waiting,
                 ready_timeout_s=self.ready_timeout_s,
             )
         if self._gate.ready():
