@@ -233,9 +233,11 @@ def trial_reports(
 
 
 #: Operator states beside 0 nominal and 1..24 a class (OperatorState.msg): an anomaly of
-#: unknown class, and a transducer failing its validation checks; both alarms without a class.
+#: unknown class, a transducer failing its validation checks, and a valve instrument (a limit
+#: switch the pressures contradict, or the valve telemetry lost); alarms without a class.
 UNKNOWN = -1
 SENSOR_FAULT = -2
+INSTRUMENT_FAULT = -3
 
 
 def _share(hits: np.ndarray, of: np.ndarray) -> float | None:
@@ -318,7 +320,7 @@ def operator_scores(
     """Per-run figures an operator reads, from per-sample reported states.
 
     ``states (M, T)`` int: 0 nominal, 1..24 a reported class, -1 an anomaly of unknown class,
-    -2 a sensor fault (alarms, but no class). Per trial: alarmed (any state != 0); the first
+    -2 a sensor fault, -3 an instrument fault (alarms, but no class). Per trial: alarmed (any state != 0); the first
     reported class (the first state in 1..24; -1 and -2 states are skipped for the class, so a
     trial with only those is alarmed without a class and never right); exact-right and right within
     ``confusable(class_id)``; delay [s] = time of the first state != 0 - anomaly start (a
@@ -330,9 +332,9 @@ def operator_scores(
         raise ValueError(f"states must be (M, T), got {s.shape}")
     if not np.issubdtype(s.dtype, np.integer):
         raise ValueError(f"states must be integers, got {s.dtype}")
-    if s.size and (s.min() < SENSOR_FAULT or s.max() >= N_CLASSES):
+    if s.size and (s.min() < INSTRUMENT_FAULT or s.max() >= N_CLASSES):
         raise ValueError(
-            f"states must be in {SENSOR_FAULT}..{N_CLASSES - 1}, got {s.min()}..{s.max()}"
+            f"states must be in {INSTRUMENT_FAULT}..{N_CLASSES - 1}, got {s.min()}..{s.max()}"
         )
     m, t = s.shape
     class_ids = np.asarray(class_ids).astype(np.int64)

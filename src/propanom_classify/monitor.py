@@ -12,6 +12,13 @@ What a control room acts on is not the class probabilities but one state per sam
   (``propanom_detect.sensor_checks``: dropout, stuck, excess noise, an isolated step), the
   channel named with the state. It raises the alarm, is latched, and takes precedence over a
   class: a bad transducer corrupts what the classifier sees.
+- ``-3``: an instrument fault: a valve's limit switch the pressures contradict (the switch
+  checks of ``propanom_sim.twin.valve_features``: a valve that passed gas where its switch
+  says it never opened, or none where it says it left its seat), or the valve telemetry
+  lost; the valve and switch named with the state. Latched like a sensor fault, with that
+  valve's checks set aside from then on (the other valves stay watched), and while a switch
+  disagreement waits for the pressures to tell, no class is newly reported: a valve that
+  works is not called failed on its switch's word.
 
 The alarm is causal and latched (``propanom_detect.alarm``): the detector's causal fraction
 (backward windows only, per-channel cutoffs in product mode) together with the valve
@@ -40,9 +47,15 @@ from typing import Any
 import numpy as np
 
 from propanom_classify.confidence import ConfidenceCalibration, state_confidence
-from propanom_classify.evidence import NO_CHANNEL, Evidence
-from propanom_classify.metrics import SENSOR_FAULT, UNKNOWN
-from propanom_classify.reasons import sensor_reason
+from propanom_classify.evidence import (
+    NO_CHANNEL,
+    NO_INSTRUMENT,
+    Evidence,
+    instrument_at,
+    instruments_of,
+)
+from propanom_classify.metrics import INSTRUMENT_FAULT, SENSOR_FAULT, UNKNOWN
+from propanom_classify.reasons import instrument_reason, sensor_reason
 from propanom_classify.state_kernel import run_states
 from propanom_detect.alarm import AlarmRule, AlarmTracker
 from propanom_detect.detector import MDistanceDetector
@@ -63,8 +76,11 @@ from propanom_sim.twin.valve_features import (
     trial_valve_features,
 )
 
-#: Every input a monitor may use, in column order: the sensors, then the valve features.
-ALL_INPUTS: tuple[str, ...] = catalog.INPUT_SETS["sensors+valves"]
+#: Every input a monitor may use, in column order: the sensors, the valve features, then
+#: the switch checks (which make the state; no model or detector takes them).
+ALL_INPUTS: tuple[str, ...] = catalog.INPUT_SETS["sensors+valves"] + catalog.SWITCH_CHECKS
+_VALVE_COLUMNS = slice(len(catalog.CHANNELS), len(catalog.INPUT_SETS["sensors+valves"]))
+_CHECK_COLUMNS = slice(len(catalog.INPUT_SETS["sensors+valves"]), len(ALL_INPUTS))
 #: A stroke stage whose first measurement in a run is already off the monitor's reference by
 #: at most this fraction of the valve's stroke is another build of the valve, not a failure
 #: (the catalog's slowest-to-see opening, 25 ms on SOV-PT, is half its stroke; a second
@@ -254,6 +270,9 @@ class Assessment:
     #: (T,) why the alarm stands (:mod:`propanom_classify.reasons`): "" before the alarm, then
     #: the part that raised it and what it saw, a sensor check's once one fails.
     reason: np.ndarray | None = None
+    #: (T,) the latched lying instrument (evidence.instrument_at; NO_INSTRUMENT none):
+    #: :func:`propanom_classify.evidence.instrument_names` gives its valve and switch.
+    instrument: np.ndarray | None = None
 
     @property
     def first_report(self) -> int:
@@ -304,6 +323,8 @@ class StateMachine:
         self._reported = 0
         #: The latched faulty channel (index into catalog.CHANNELS), NO_CHANNEL if none.
         self.sensor_channel = NO_CHANNEL
+        #: The latched lying instrument (evidence.instrument_at), NO_INSTRUMENT if none.
+        self.instrument = NO_INSTRUMENT
 
     def step(
         self,
@@ -311,10 +332,13 @@ class StateMachine:
         proba: np.ndarray,
         sensor_channel: int = NO_CHANNEL,
         band_fraction: float = float("nan"),
+        instrument: int = NO_INSTRUMENT,
+        switch_pending: bool = False,
     ) -> tuple[int, bool]:
         """(state, alarm) after one sample with causal fraction ``fraction`` (without the band
         check), ``proba``, the channel failing its sensor checks at this sample (NO_CHANNEL:
-        none) and the band check's fraction (NaN: none)."""
+        none), the band check's fraction (NaN: none), the instrument found lying here
+        (NO_INSTRUMENT: none) and whether a switch disagreement waits for the pressures."""
         alarm = self.tracker.update(float(np.fmax(fraction, band_fraction)))
         evidence = self.evidence_tracker.update(float(fraction))
         if self.classifier_tracker is not None:
@@ -325,6 +349,10 @@ class StateMachine:
             self.sensor_channel = int(sensor_channel)
         if self.sensor_channel != NO_CHANNEL:
             return SENSOR_FAULT, True
+        if self.instrument == NO_INSTRUMENT and instrument != NO_INSTRUMENT:
+            self.instrument = int(instrument)
+        if self.instrument != NO_INSTRUMENT:
+            return INSTRUMENT_FAULT, True
         cls = int(np.argmax(proba))
         if cls == self._run_class:
             self._run_length += 1
@@ -332,7 +360,12 @@ class StateMachine:
             self._run_class, self._run_length = cls, 1
         if not alarm:
             return catalog.NOMINAL, False
-        if evidence and cls != catalog.NOMINAL and self._run_length >= self.debounce:
+        if (
+            evidence
+            and cls != catalog.NOMINAL
+            and self._run_length >= self.debounce
+            and not switch_pending
+        ):
             self._reported = cls
         return (self._reported if self._reported else UNKNOWN), True
 
@@ -413,7 +446,9 @@ def run_inputs(run: Any, reference: StrokeReference | None = None) -> tuple[str,
             )
         return str(trial_id), x
     if hasattr(run, "sensors") and hasattr(run, "events"):
-        x = np.concatenate([run.sensors, trial_valve_features(run, reference)], axis=1)
+        x = np.concatenate(
+            [run.sensors, trial_valve_features(run, reference, checks=True)], axis=1
+        )
         seed = getattr(run.settings, "seed", None)
         return f"class{run.class_id:02d}-seed{seed}", x
     raise ValueError(
@@ -555,7 +590,7 @@ class Monitor:
         """(..., 31) valve-telemetry limit fractions of inputs ``x (..., len(ALL_INPUTS))``."""
         assert self.shift_bounds is not None
         return limit_fractions(
-            x[..., len(catalog.CHANNELS) :],
+            x[..., _VALVE_COLUMNS],
             self.shift_bounds,
             self._slope_table,
             self._feature_bands,
@@ -576,6 +611,7 @@ class Monitor:
         Non-finite sensor values (a transducer dropout) fail the sensor checks; the detector
         and classifier see the channel's last good value in their place."""
         sensor = self.sensor_faults(x)
+        instrument, pending = instruments_of(x[..., _CHECK_COLUMNS])
         x = hold_last_good(x)
         warnings = []
         limits_x = x
@@ -601,6 +637,8 @@ class Monitor:
                 score[i],
                 top[i],
                 sensor[i].astype(np.int64),
+                instrument[i],
+                pending[i],
                 self.rule.persistence,
                 clf_rule.threshold if clf_rule is not None else np.inf,
                 clf_rule.persistence if clf_rule is not None else 0,
@@ -620,8 +658,9 @@ class Monitor:
                 warnings[i] if warnings else [],
                 state_confidence(state, proba[i], self.confidence),
                 reasons[i],
+                lying,
             )
-            for i, (trial_id, (state, alarm, channel)) in enumerate(
+            for i, (trial_id, (state, alarm, channel, lying)) in enumerate(
                 zip(trial_ids, states, strict=True)
             )
         ]
@@ -632,17 +671,20 @@ class Monitor:
         """(T,) reason per sample of each run (:attr:`Assessment.reason`): the detector's
         per-channel fractions taken in one pass over the alarmed runs."""
         out = [np.full(x.shape[1], "", dtype=object) for _ in states]
-        alarmed = [i for i, (_, alarm, _) in enumerate(states) if alarm.any()]
+        alarmed = [i for i, (_, alarm, _, _) in enumerate(states) if alarm.any()]
         if alarmed:
             per_channel = self.detector.causal_channel_fractions(x[alarmed][..., self._det_cols])
             for j, i in enumerate(alarmed):
                 k = int(np.argmax(states[i][1]))
                 evidence = self.evidence_at(k, x[i, k], limits_x[i, k], np.nan, per_channel[j, k])
                 out[i][k:] = evidence.reason(proba[i, k], self.rule.threshold)
-        for i, (state, _, channel) in enumerate(states):
+        for i, (state, _, channel, lying) in enumerate(states):
             faulty = np.flatnonzero(state == SENSOR_FAULT)
             if faulty.size:
                 out[i][faulty[0] :] = sensor_reason(int(channel[faulty[0]]))
+            faulty = np.flatnonzero(state == INSTRUMENT_FAULT)
+            if faulty.size:
+                out[i][faulty[0] :] = instrument_reason(int(lying[faulty[0]]))
         return out
 
     def evidence_at(
@@ -665,13 +707,14 @@ class Monitor:
         valve = valve_x = None
         if self.shift_bounds is not None:
             valve = self.limit_fractions(limits_x)
-            valve_x = limits_x[len(catalog.CHANNELS) :]
+            valve_x = limits_x[_VALVE_COLUMNS]
             fraction = float(np.fmax(fraction, valve.max()))
         band, band_channels = float("nan"), None
         if self.band is not None and index < self.band.n_samples_:
             e = self.band.excess_at(index, x[self._band_cols])
             band_channels = (1.0 + e) / (1.0 + self.band.margin)
             band = float(band_channels.max())
+        instrument, pending = instrument_at(x[_CHECK_COLUMNS])
         return Evidence(
             fraction,
             band,
@@ -683,6 +726,8 @@ class Monitor:
             () if self.band is None else tuple(self.band.channels_),
             band_channels,
             detection,
+            instrument,
+            pending,
         )
 
     def assess(self, runs: Sequence[Any]) -> list[Assessment]:

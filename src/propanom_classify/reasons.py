@@ -124,3 +124,20 @@ def sensor_reason(channel: int) -> str:
         f"sensor check: {channel_words(catalog.CHANNELS[channel])} fails its validation "
         "(a transducer fault, not the plant)"
     )
+
+
+def instrument_reason(instrument: int) -> str:
+    """Why an instrument-fault state stands: the switch the pressures contradict, or the
+    valve telemetry lost (``instrument``: an evidence.instrument_at value)."""
+    from propanom_classify.evidence import instrument_names
+
+    valve, switch = instrument_names(instrument)
+    if not switch:
+        return (
+            "instrument: valve telemetry lost (no ValveStates); the valve checks resume "
+            "from the next message's switch states"
+        )
+    return (
+        f"instrument: {valve} {switch} limit switch disagrees with the pressures (the valve "
+        f"works as commanded); its valve checks are set aside, the other valves stay watched"
+    )

@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-#: As in propanom_classify.metrics / monitor: the states beside 0 nominal and 1..24 a class.
-_UNKNOWN, _SENSOR_FAULT, _NO_CHANNEL = -1, -2, -1
+#: As in propanom_classify.metrics / evidence: the states beside 0 nominal and 1..24 a class.
+_UNKNOWN, _SENSOR_FAULT, _INSTRUMENT_FAULT, _NO_CHANNEL, _NO_INSTRUMENT = -1, -2, -3, -1, -1
 
 
 @njit(cache=True)
@@ -22,22 +22,28 @@ def run_states(
     classifier_score: np.ndarray,
     top_class: np.ndarray,
     sensor_channel: np.ndarray,
+    instrument: np.ndarray,
+    switch_pending: np.ndarray,
     persistence: int,
     classifier_threshold: float,
     classifier_persistence: int,
     debounce: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(state, alarm, latched sensor channel) per sample of one run.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(state, alarm, latched sensor channel, latched instrument) per sample of one run.
 
     ``fraction`` (T,): the causal fraction without the band check (1 = alarm level);
     ``band`` (T,): the band check's (NaN: none); ``classifier_score`` (T,): 2 (1 - P(nominal))
     (NaN or ``classifier_persistence`` 0: no classifier rule); ``top_class`` (T,): the
     classifier's most likely class; ``sensor_channel`` (T,): the channel failing its sensor
-    checks at the sample (-1 none)."""
+    checks at the sample (-1 none); ``instrument`` (T,): the instrument found lying there
+    (evidence.instrument_at; -1 none); ``switch_pending`` (T,): a switch disagreement still
+    waiting for the pressures (no class is newly reported then)."""
     n = fraction.shape[0]
     state = np.zeros(n, dtype=np.int64)
     alarm_out = np.zeros(n, dtype=np.bool_)
     channel_out = np.full(n, _NO_CHANNEL, dtype=np.int64)
+    instrument_out = np.full(n, _NO_INSTRUMENT, dtype=np.int64)
+    lying = _NO_INSTRUMENT
     run_all = run_evidence = run_clf = 0
     alarm_all = alarm_evidence = alarm_clf = False
     run_class, run_length, reported = -1, 0, 0
@@ -63,6 +69,12 @@ def run_states(
         if latched != _NO_CHANNEL:
             state[t], alarm_out[t] = _SENSOR_FAULT, True
             continue
+        if lying == _NO_INSTRUMENT and instrument[t] != _NO_INSTRUMENT:
+            lying = instrument[t]
+        instrument_out[t] = lying
+        if lying != _NO_INSTRUMENT:
+            state[t], alarm_out[t] = _INSTRUMENT_FAULT, True
+            continue
         cls = top_class[t]
         if cls == run_class:
             run_length += 1
@@ -70,8 +82,8 @@ def run_states(
             run_class, run_length = cls, 1
         if not alarm:
             continue
-        if evidence and cls != 0 and run_length >= debounce:
+        if evidence and cls != 0 and run_length >= debounce and not switch_pending[t]:
             reported = cls
         state[t] = reported if reported else _UNKNOWN
         alarm_out[t] = True
-    return state, alarm_out, channel_out
+    return state, alarm_out, channel_out, instrument_out

@@ -172,10 +172,12 @@ def class_by_id(class_id: int) -> AnomalyClass:
 
 
 class NovelKind(StrEnum):
-    """Where an out-of-catalog fault acts: on a measured sensor, or on the plant itself."""
+    """Where an out-of-catalog fault acts: on a measured sensor, on the plant itself, or on
+    a valve's instruments (its limit switches, its telemetry; the valve itself is healthy)."""
 
     SENSOR = "sensor"
     PLANT = "plant"
+    INSTRUMENT = "instrument"
 
 
 class NovelMode(StrEnum):
@@ -192,6 +194,21 @@ class NovelMode(StrEnum):
     PT1_FAIL_CLOSED = "SOV-PT1 fail closed alone"
     LOX_SLOW = "LO2 loading slow"
     LOX_FAST = "LO2 loading fast"
+    SWITCH_BROKEN = "switch broken"
+    SWITCH_STUCK = "switch stuck made"
+    SWITCH_CHATTER = "switch chatter"
+    VALVE_TELEMETRY_DROPOUT = "valve telemetry dropout"
+
+
+class Switch(StrEnum):
+    """A valve's limit switches: made at the open end or on the seat."""
+
+    OPEN = "open"
+    CLOSED = "closed"
+
+
+#: The limit switches in code order (``Switch``: 1 open, 2 closed; 0 none).
+SWITCHES: tuple[Switch, ...] = (Switch.OPEN, Switch.CLOSED)
 
 
 #: Sensor fault modes in id order: id = NOVEL_SENSOR_BASE + 5 * channel index + mode index.
@@ -211,8 +228,17 @@ PLANT_FAULT_MODES: tuple[NovelMode, ...] = (
     NovelMode.LOX_SLOW,
     NovelMode.LOX_FAST,
 )
+#: Instrument fault modes of one limit switch, in id order:
+#: id = NOVEL_INSTRUMENT_BASE + 6 * valve index + 3 * switch index + mode index; the valve
+#: telemetry dropout (all of ValveStates missing for a span) follows them.
+SWITCH_FAULT_MODES: tuple[NovelMode, ...] = (
+    NovelMode.SWITCH_BROKEN,
+    NovelMode.SWITCH_STUCK,
+    NovelMode.SWITCH_CHATTER,
+)
 NOVEL_SENSOR_BASE: int = 100
 NOVEL_PLANT_BASE: int = 140
+NOVEL_INSTRUMENT_BASE: int = 150
 _N_SENSOR_FAULTS = len(CHANNELS) * len(SENSOR_FAULT_MODES)
 
 _SENSOR_SHORT = {
@@ -230,14 +256,21 @@ _PLANT_SHORT = {
     NovelMode.LOX_SLOW: "LO2 slow",
     NovelMode.LOX_FAST: "LO2 fast",
 }
+_INSTRUMENT_SHORT = {
+    NovelMode.SWITCH_BROKEN: "broken",
+    NovelMode.SWITCH_STUCK: "stuck",
+    NovelMode.SWITCH_CHATTER: "chatter",
+}
 
 
 @dataclass(frozen=True)
 class NovelFault:
     """An out-of-catalog fault: never trained on, simulated for evaluation only.
 
-    ``kind``: "sensor" (the measured value of ``channel`` is wrong, the plant is healthy) or
-    "plant" (the physics changes; ``channel`` is None). ``mode``: a :class:`NovelMode` value.
+    ``kind``: "sensor" (the measured value of ``channel`` is wrong, the plant is healthy),
+    "plant" (the physics changes; ``channel`` is None) or "instrument" (``switch`` of
+    ``valve`` reads wrong, or, with neither, the valve telemetry is missing; the valves are
+    healthy). ``mode``: a :class:`NovelMode` value.
     """
 
     id: int
@@ -245,13 +278,21 @@ class NovelFault:
     kind: str
     channel: str | None
     mode: str
+    valve: str | None = None
+    switch: str | None = None
 
     @property
     def short_name(self) -> str:
-        """A short label for plots and tables, e.g. "bias P_bottle", "bottle leak"."""
+        """A short label for plots and tables, e.g. "bias P_bottle", "bottle leak",
+        "broken SOV-HB closed"."""
+        mode = NovelMode(self.mode)
+        if self.kind == NovelKind.INSTRUMENT:
+            if self.switch is None:
+                return "valve telemetry dropout"
+            return f"{_INSTRUMENT_SHORT[mode]} {self.valve} {self.switch}"
         if self.channel is None:
-            return _PLANT_SHORT[NovelMode(self.mode)]
-        return f"{_SENSOR_SHORT[NovelMode(self.mode)]} {CHANNEL_SHORT[self.channel]}"
+            return _PLANT_SHORT[mode]
+        return f"{_SENSOR_SHORT[mode]} {CHANNEL_SHORT[self.channel]}"
 
     @property
     def channel_index(self) -> int | None:
@@ -288,10 +329,44 @@ def _build_novel() -> tuple[NovelFault, ...]:
         out.append(
             NovelFault(NOVEL_PLANT_BASE + m, mode.value, NovelKind.PLANT.value, None, mode.value)
         )
+    for valve in VALVES:
+        for switch in SWITCHES:
+            for mode in SWITCH_FAULT_MODES:
+                out.append(
+                    NovelFault(
+                        switch_fault_id(valve, switch, mode),
+                        f"{valve} {switch.value} {mode.value}",
+                        NovelKind.INSTRUMENT.value,
+                        None,
+                        mode.value,
+                        valve,
+                        switch.value,
+                    )
+                )
+    mode = NovelMode.VALVE_TELEMETRY_DROPOUT
+    out.append(
+        NovelFault(VALVE_TELEMETRY_DROPOUT_ID, mode.value, NovelKind.INSTRUMENT.value, None, mode)
+    )
     return tuple(out)
 
 
-#: The out-of-catalog faults (ids 100-134 sensor faults, 140-145 plant faults). The classifier
+def switch_fault_id(valve: str, switch: str, mode: str) -> int:
+    """Id of the instrument fault ``mode`` (a :data:`SWITCH_FAULT_MODES` value) of one
+    limit ``switch`` ("open" or "closed") of ``valve``."""
+    return (
+        NOVEL_INSTRUMENT_BASE
+        + len(SWITCHES) * len(SWITCH_FAULT_MODES) * VALVES.index(valve)
+        + len(SWITCH_FAULT_MODES) * SWITCHES.index(Switch(switch))
+        + SWITCH_FAULT_MODES.index(NovelMode(mode))
+    )
+
+
+#: Id of the valve telemetry dropout (ValveStates missing for a span).
+VALVE_TELEMETRY_DROPOUT_ID: int = NOVEL_INSTRUMENT_BASE + 5 * 2 * 3
+
+
+#: The out-of-catalog faults (ids 100-134 sensor faults, 140-145 plant faults, 150-180
+#: instrument faults: 30 limit-switch faults, then the valve telemetry dropout). The classifier
 #: is never trained on them and model selection never sees them: dataset writers, the
 #: generator and training refuse their ids (:func:`require_trained`).
 NOVEL: tuple[NovelFault, ...] = _build_novel()
@@ -313,7 +388,8 @@ def novel_by_id(class_id: int) -> NovelFault:
         raise ValueError(
             f"class_id {class_id!r} is not an out-of-catalog fault "
             f"(ids {NOVEL_SENSOR_BASE}-{NOVEL_SENSOR_BASE + _N_SENSOR_FAULTS - 1} sensor, "
-            f"{NOVEL_PLANT_BASE}-{NOVEL_PLANT_BASE + len(PLANT_FAULT_MODES) - 1} plant)"
+            f"{NOVEL_PLANT_BASE}-{NOVEL_PLANT_BASE + len(PLANT_FAULT_MODES) - 1} plant, "
+            f"{NOVEL_INSTRUMENT_BASE}-{VALVE_TELEMETRY_DROPOUT_ID} instrument)"
         )
     return _NOVEL_BY_ID[int(class_id)]
 
@@ -450,6 +526,15 @@ def _valve_feature_names() -> tuple[tuple[str, str], ...]:
 #: the pressure slopes of the volumes the valves hold closed.
 VALVE_FEATURES: tuple[str, ...] = tuple(n for n, _ in _valve_feature_names())
 VALVE_FEATURE_UNITS: tuple[str, ...] = tuple(u for _, u in _valve_feature_names())
+
+#: The switch checks at every sample (propanom_sim.twin.valve_features): per valve, 0 its
+#: switches agree with its command and the pressures, -1 a disagreement the pressures have
+#: not told yet, 1 its open switch lies, 2 its closed switch lies; then 1 where the sample's
+#: valve telemetry was lost. Monitor inputs (not the model's): they make the operator state.
+SWITCH_CHECKS: tuple[str, ...] = (
+    *(f"{valve_key(v)}_switch_check" for v in VALVES),
+    "valve_telemetry_lost",
+)
 
 #: Model and detector input sets: the paper's 7 channels, or those plus the valve features.
 INPUT_SETS: dict[str, tuple[str, ...]] = {

@@ -118,7 +118,7 @@ def build_params(settings: TrialSettings, fault: bool = True) -> np.ndarray:
         "t_end_s": catalog.DURATION,
     }
     novel = s.novel
-    if fault and novel is not None and novel.channel is None:
+    if fault and novel is not None and novel.kind == catalog.NovelKind.PLANT:
         vals.update(_novel_plant_params(s, NovelMode(novel.mode)))
     cls = s.anomaly if novel is None else None
     if fault and cls is not None and cls.component is not None:

@@ -35,6 +35,7 @@ from propanom_sim.twin.settings import (
     MODE_PARAMETER,
     NOVEL_BIAS_SIGMAS,
     NOVEL_BOTTLE_LEAK_LOG10_CDA,
+    NOVEL_CHATTER_DURATION_S,
     NOVEL_DRIFT_SIGMAS,
     NOVEL_DRIFT_START_S,
     NOVEL_DRIFT_TIME_S,
@@ -49,6 +50,7 @@ from propanom_sim.twin.settings import (
     NOVEL_SAG_RAMP_S,
     NOVEL_STEP_START_S,
     NOVEL_ULLAGE_LEAK_LOG10_CDA,
+    NOVEL_VALVE_DROPOUT_DURATION_S,
     NOVEL_WINDOWED,
     SHORT_DURATION_S,
     SLOW_CLOSING_DELAY_S,
@@ -222,7 +224,9 @@ def _sample_novel(
     mode = NovelMode(f.mode)
     end = catalog.DURATION
     extra: dict[str, float] = {}
-    if f.channel is not None:
+    if f.kind == catalog.NovelKind.INSTRUMENT:
+        start, end = _instrument_window(f, rng, base)
+    elif f.channel is not None:
         sigma = SENSOR_NOISE_SIGMA[f.channel_index]
         if mode in NOVEL_WINDOWED:
             bounds = (
@@ -285,6 +289,35 @@ def _sample_novel(
     return dataclasses.replace(
         base, class_id=int(f.id), anomaly_start_s=start, anomaly_end_s=end, **extra
     )
+
+
+def _instrument_window(
+    f: catalog.NovelFault, rng: np.random.Generator, base: TrialSettings
+) -> tuple[float, float]:
+    """(start, end) s of an instrument fault, placed where it can show: a broken or stuck
+    switch before its valve's last stroke of the fault-free run (a switch whose valve never
+    moves again cannot be told wrong), a chattering one over a span where it is made (an
+    open switch: around one of the valve's openings), a telemetry dropout anywhere."""
+    mode = NovelMode(f.mode)
+    if f.valve is None:  # the valve telemetry dropout
+        duration = bounded_normal(rng, *NOVEL_VALVE_DROPOUT_DURATION_S)
+        start = float(rng.uniform(START_MARGIN_S, catalog.DURATION - START_MARGIN_S - duration))
+        return start, start + duration
+    kinds = ("open", "crack") if f.switch == catalog.Switch.OPEN else ("close", "reseat")
+    strokes = [t for t, v, k in fault_free_events(base) if v == f.valve and k in kinds]
+    if mode is NovelMode.SWITCH_CHATTER:
+        duration = bounded_normal(rng, *NOVEL_CHATTER_DURATION_S)
+        if f.switch == catalog.Switch.OPEN and strokes:
+            t_open = strokes[int(rng.integers(len(strokes)))]
+            start = t_open - float(rng.uniform(0.0, 0.5)) * duration
+        else:
+            start = float(rng.uniform(0.0, catalog.DURATION - duration))
+        start = float(np.clip(start, START_MARGIN_S, catalog.DURATION - START_MARGIN_S - duration))
+        return start, start + duration
+    last = max(strokes) if strokes else catalog.DURATION
+    return float(
+        rng.uniform(START_MARGIN_S, max(last - 1.0, START_MARGIN_S + 1.0))
+    ), catalog.DURATION
 
 
 def _sample_settings(

@@ -245,6 +245,14 @@ NOVEL_SAG_RAMP_S = (60.0, 300.0)
 #: Off-nominal LO2 loading: fast-fill rate factor from the start time (slow, fast).
 NOVEL_LOX_SLOW_FACTOR = (0.70, 0.85)
 NOVEL_LOX_FAST_FACTOR = (1.15, 1.30)
+#: Limit-switch chatter: the made contact of a healthy valve opens for 5-30 ms (uniform)
+#: at random moments, NOVEL_CHATTER_INTERVAL_S apart on average (exponential), for
+#: NOVEL_CHATTER_DURATION_S; a contact worn or loose in its mount.
+NOVEL_CHATTER_OPEN_S = (0.005, 0.030)
+NOVEL_CHATTER_INTERVAL_S = 2.0
+NOVEL_CHATTER_DURATION_S = (20.0, 120.0)
+#: Valve telemetry dropout: no ValveStates message for NOVEL_VALVE_DROPOUT_DURATION_S.
+NOVEL_VALVE_DROPOUT_DURATION_S = (5.0, 60.0)
 
 #: The parameter fields of each out-of-catalog mode.
 NOVEL_MODE_PARAMETERS: dict[NovelMode, tuple[str, ...]] = {
@@ -259,6 +267,10 @@ NOVEL_MODE_PARAMETERS: dict[NovelMode, tuple[str, ...]] = {
     NovelMode.PT1_FAIL_CLOSED: (),
     NovelMode.LOX_SLOW: ("lox_rate_factor",),
     NovelMode.LOX_FAST: ("lox_rate_factor",),
+    NovelMode.SWITCH_BROKEN: (),
+    NovelMode.SWITCH_STUCK: (),
+    NovelMode.SWITCH_CHATTER: (),
+    NovelMode.VALVE_TELEMETRY_DROPOUT: (),
 }
 NOVEL_PARAMETERS: tuple[str, ...] = (
     "sensor_bias",
@@ -270,7 +282,12 @@ NOVEL_PARAMETERS: tuple[str, ...] = (
     "lox_rate_factor",
 )
 #: Out-of-catalog modes that last a window; every other one lasts to the end of the run.
-NOVEL_WINDOWED = (NovelMode.NOISE_BURST, NovelMode.DROPOUT)
+NOVEL_WINDOWED = (
+    NovelMode.NOISE_BURST,
+    NovelMode.DROPOUT,
+    NovelMode.SWITCH_CHATTER,
+    NovelMode.VALVE_TELEMETRY_DROPOUT,
+)
 #: Validation envelopes (what overrides may set; the draws lie inside): sensor faults in
 #: noise sigmas of their channel, leaks in log10 CdA.
 NOVEL_LIMITS: dict[str, tuple[float, float]] = {

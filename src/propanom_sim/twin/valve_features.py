@@ -27,6 +27,22 @@ What an engineer reads off discrete valve telemetry, as numbers a detector and a
   (a few kPa/s, fading over minutes); an internal leak of a valve into or out of it moves it
   by 10-70 kPa/s (docs/plant.md, "Valve telemetry").
 
+The *switch checks* (catalog.SWITCH_CHECKS; monitor inputs, not the model's) hold the
+switches to account, the redundancy a control room uses to tell a failed instrument from a
+failed valve (docs/monitor.md, "Instrument faults"). A switch's make bounces for a few ms: a
+break within ``valve_kernel.BOUNCE_S`` of its make is held back, and forgotten when the switch
+makes again. Then per valve: both switches made is impossible, and the one the command
+contradicts lies (on the LRV, the venting tells); neither made (the valve claims to be
+between its ends) is a suspect (-1) until the pressure the valve moves (its SIGNATURE_*)
+tells whether gas passed: a valve that shows it stayed where a switch says it left, or got
+where a switch says it never did, has a lying switch (1 open, 2 closed); one that shows it
+moved is a valve fault, left to the rest of the monitor. Excursions off an end shorter than
+``CHATTER_S`` with the command unchanged, twice within ``CHATTER_WAIT_S``, are a chattering
+switch. From a verdict on, the valve's features read 0 (and the slopes of the volumes it
+closes): the other valves stay watched. A sample whose ValveStates never arrived holds the
+last features and reads 1 in ``valve_telemetry_lost``; the next message's switch states
+start the history again.
+
 Each value holds until the next measurement of its kind; while a stroke or excursion is
 still in progress past the design stroke plus a tolerance, the running value is shown
 instead, so a valve that does not move when commanded is seen at once. Stroke stages are
@@ -60,6 +76,7 @@ _N_SOV = len(catalog.COMMANDED_VALVES)
 #: Features per commanded valve and for the LRV, in catalog.VALVE_FEATURES order.
 _PER_SOV = 5
 _N_FEATURES = len(catalog.VALVE_FEATURES)
+_N_OUT = _N_FEATURES + valve_kernel.N_CHECKS
 #: A switch change within this time after an LRV unlock is the scheduled relief of the
 #: locked-up tank, not a crack at the crack pressure (s).
 UNLOCK_RELIEF_S = 1.0
@@ -120,6 +137,21 @@ class ValveFeatureExtractor:
         self._state = valve_kernel.new_state(len(catalog.ISOLATED_VOLUMES), SLOPE_SAMPLES)
         self._log = np.zeros((64, 3))
         self._log_n = np.zeros(1, dtype=np.int64)
+        #: The switch checks of the last sample pushed (catalog.SWITCH_CHECKS).
+        self.checks = np.zeros(valve_kernel.N_CHECKS)
+
+    def push_lost(self, elapsed: float, sensors: np.ndarray) -> np.ndarray:
+        """A sample whose valve telemetry never arrived: the last features, held."""
+        out = np.empty(_N_OUT)
+        none = np.zeros(len(catalog.VALVES), dtype=np.bool_)
+        valve_kernel.push_sample(
+            self._state, self._ref, _VOLUME_CHANNELS, _PARAMS, float(elapsed),
+            np.asarray(sensors, dtype=np.float64), none, none, none, False,
+            np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
+            out, self._log, self._log_n, True,
+        )  # fmt: skip
+        self.checks = out[_N_FEATURES:].copy()
+        return out[:_N_FEATURES]
 
     def push(
         self,
@@ -132,7 +164,7 @@ class ValveFeatureExtractor:
         events: Iterable[tuple[float, int, int]],
     ) -> np.ndarray:
         ev = np.asarray(list(events), dtype=np.float64).reshape(-1, 3)
-        out = np.empty(_N_FEATURES)
+        out = np.empty(_N_OUT)
         self._log_n[0] = 0
         if len(ev) > len(self._log):
             self._log = np.zeros((len(ev), 3))
@@ -153,10 +185,12 @@ class ValveFeatureExtractor:
             out,
             self._log,
             self._log_n,
+            False,
         )
         if self.log is not None and self._log_n[0]:
             _append_log(self.log, self._log[: self._log_n[0]])
-        return out
+        self.checks = out[_N_FEATURES:].copy()
+        return out[:_N_FEATURES]
 
 
 def valve_features(
@@ -165,10 +199,12 @@ def valve_features(
     reference: StrokeReference | None = None,
     *,
     log: list | None = None,
+    checks: bool = False,
 ) -> np.ndarray:
     """(T, 31) features of a whole run from its telemetry and its (T, 7) sensor values
     (catalog.CHANNELS order), strokes measured against ``reference`` (default: the twin
-    design's prior): :class:`ValveFeatureExtractor`'s kernel over every sample, compiled."""
+    design's prior): :class:`ValveFeatureExtractor`'s kernel over every sample, compiled.
+    ``checks``: (T, 31 + 6), the switch checks (catalog.SWITCH_CHECKS) after them."""
     sensors = np.asarray(sensors, dtype=np.float64)
     if sensors.shape != (telemetry.n_samples, len(catalog.CHANNELS)):
         raise ValueError(
@@ -177,7 +213,7 @@ def valve_features(
         )
     reference = DEFAULT_REFERENCE if reference is None else reference
     n = telemetry.n_samples
-    out = np.empty((n, _N_FEATURES))
+    out = np.empty((n, _N_OUT))
     n_events = len(telemetry.event_time)
     stages = np.zeros((max(n_events, 1), 3))
     n_logged = np.zeros(1, dtype=np.int64)
@@ -199,15 +235,19 @@ def valve_features(
         out,
         stages,
         n_logged,
+        np.zeros(n, dtype=np.bool_) if telemetry.lost is None else telemetry.lost,
     )
     if log is not None:
         _append_log(log, stages[: min(n_logged[0], len(stages))])
-    return out
+    return out if checks else out[:, :_N_FEATURES]
 
 
-def trial_valve_features(trial, reference: StrokeReference | None = None) -> np.ndarray:
-    """(T, 31) valve features of a simulated Trial (its instruments, its noisy sensors)."""
-    return valve_features(ValveTelemetry.from_trial(trial), trial.sensors, reference)
+def trial_valve_features(
+    trial, reference: StrokeReference | None = None, *, checks: bool = False
+) -> np.ndarray:
+    """(T, 31) valve features of a simulated Trial (its instruments, its noisy sensors);
+    ``checks``: (T, 37), its switch checks after them."""
+    return valve_features(ValveTelemetry.from_trial(trial), trial.sensors, reference, checks=checks)
 
 
 def measure_stages(telemetry: ValveTelemetry, sensors: np.ndarray) -> list[tuple[int, str, float]]:

@@ -17,12 +17,15 @@ from numba import njit
 
 from propanom_sim import catalog
 from propanom_sim.catalog import ValveEvent
+from propanom_sim.twin import plant_design as pd
 
 N_VALVES = len(catalog.VALVES)
 LRV = catalog.VALVES.index("LRV")
 ULLAGE = catalog.CHANNELS.index("ullage_pressure")
 N_SOV = len(catalog.COMMANDED_VALVES)
 N_FEATURES = len(catalog.VALVE_FEATURES)
+_PER_SOV = 5  # features per commanded valve, then the LRV's seven
+_LRV_FEATURES = 7
 #: Stage columns (stroke_reference.STAGES order), then the held excursion and partial stroke.
 OPEN_DELAY, OPEN_TRAVEL, CLOSE_DELAY, CLOSE_TRAVEL, UNLOCK_DELAY = range(5)
 N_STAGES = 5
@@ -36,7 +39,62 @@ _CMD, _OPENED, _CLOSED = 0, 1, 2
 #: Run-wide scalars.
 _STARTED, _LOCKED, _T_UNLOCK, _P_PREV, _P_NOW = 0, 1, 2, 3, 4
 _FIRST_CRACK, _FIRST_RESEAT, _CRACK_SHIFT, _RESEAT_SHIFT, _SKIP_RESEAT = 5, 6, 7, 8, 9
-_N_SCALARS = 10
+_RESYNC = 10  # the valve telemetry was lost: start again from the next message's states
+_N_SCALARS = 11
+
+# --- The switch checks (instrument faults): see propanom_sim.twin.valve_features ----------
+#: A break of a switch within this time after its make is contact bounce, not a move (s):
+#: above the longest bounce measured on real switches (6.2 ms, instruments.BOUNCE_MAX_S).
+BOUNCE_S = 0.010
+#: An excursion off an end shorter than this, with the command unchanged and the other
+#: switch never made, is chatter: no valve failure of the catalog is that brief (s).
+CHATTER_S = 0.1
+#: Chatter excursions that make a switch fault, and how long one waits for the next (s).
+CHATTER_COUNT = 2
+CHATTER_WAIT_S = 10.0
+#: How long a suspect switch may wait for the pressures to tell (s) before it is let go.
+SUSPECT_WAIT_S = 5.0
+#: Samples after the suspect sample before "no flow" is concluded.
+NO_FLOW_SAMPLES = 2
+#: A valve off its seat with no flow is a seat switch that lies only once it has been off
+#: longer than the catalog's brief faults (fail open and fail closed last 0.8-1.6 s, and a
+#: slightly lifted poppet passes little gas): s.
+OFF_SEAT_S = 2.5
+#: Per valve (catalog.VALVES order): the pressure that moves when it passes gas, as weights
+#: on catalog.CHANNELS: for SOV-TOW the helium of Tower and Bottle together (the Bottle's
+#: pressure by its volume over the Tower's: SOV-HB only moves gas between them), for SOV-HB
+#: the Bottle, for the SOV-PTs the ullage and, falling, for the LRV; the change (Pa) that is
+#: flow, and the valves that must sit closed for it to tell (else the check waits).
+_TOWER, _BOTTLE = (
+    catalog.CHANNELS.index("tower_pressure"),
+    catalog.CHANNELS.index("bottle_pressure"),
+)
+SIGNATURE = np.zeros((N_VALVES, len(catalog.CHANNELS)))
+SIGNATURE[0, _TOWER] = 1.0
+SIGNATURE[0, _BOTTLE] = pd.BOTTLE_VOLUME_M3 / pd.TOWER_VOLUME_M3
+SIGNATURE[1, _BOTTLE] = 1.0
+SIGNATURE[2, ULLAGE] = SIGNATURE[3, ULLAGE] = 1.0
+SIGNATURE[4, ULLAGE] = -1.0
+FLOW_PA = np.array([100.0e3, 100.0e3, 3.0e3, 3.0e3, 1.5e3])
+#: A change under this fraction of FLOW_PA is no flow.
+NO_FLOW_FRACTION = 0.3
+SIGNATURE_CLOSED = np.array(
+    [[v in req for v in catalog.VALVES] for req in
+     (("SOV-PT1", "SOV-PT2"), ("SOV-PT1", "SOV-PT2"), ("LRV",), ("LRV",),
+      ("SOV-PT1", "SOV-PT2"))]
+)  # fmt: skip
+#: Switch check codes (the kernel's checks output): the switch that disagrees.
+CHECK_OK, CHECK_PENDING, CHECK_OPEN, CHECK_CLOSED = 0.0, -1.0, 1.0, 2.0
+N_CHECKS = N_VALVES + 1  # one per valve, then the valve telemetry lost
+#: Per-valve instrument floats: last accepted make of each switch, a break held as bounce,
+#: the limbo (neither switch made) start and which switch left, the suspect state (kind,
+#: start pressure, samples, done), the verdict, chatter count and time.
+_T_MADE_O, _T_MADE_C, _PEND_O, _PEND_C = 0, 1, 2, 3
+_LIMBO_T, _LIMBO_FROM, _SUSP, _SUSP_P0, _SUSP_K, _SUSP_T, _SUSP_DONE = 4, 5, 6, 7, 8, 9, 10
+_VERDICT, _CHAT_N, _CHAT_T, _LIMBO_CMD = 11, 12, 13, 14
+_N_INST = 15
+#: Suspect kinds: both switches made; neither, since the closed one broke; since the open.
+_SUSP_BOTH, _SUSP_FROM_CLOSED, _SUSP_FROM_OPEN = 1.0, 2.0, 3.0
 
 _COMMAND_OPEN = int(ValveEvent.COMMAND_OPEN)
 _COMMAND_CLOSE = int(ValveEvent.COMMAND_CLOSE)
@@ -50,7 +108,8 @@ _OPEN_BREAK = int(ValveEvent.OPEN_SWITCH_BREAK)
 
 def new_state(n_volumes: int, slope_samples: int) -> tuple:
     """The arrays of a fresh run: (valve floats, valve flags, scalars, volume times, volume
-    pressures, volume counts, volume last events)."""
+    pressures, volume counts, volume last events, instrument floats, previous sensors,
+    previous outputs)."""
     vf = np.full((N_VALVES, _VALVE_FLOATS), np.nan)
     vf[:, _HELD : _HELD + 7] = 0.0
     vf[:, _UNC_SIGN] = 1.0
@@ -62,7 +121,12 @@ def new_state(n_volumes: int, slope_samples: int) -> tuple:
     vol_p = np.zeros((n_volumes, slope_samples))
     vol_n = np.zeros(n_volumes, dtype=np.int64)
     vol_last = np.full(n_volumes, np.nan)
-    return vf, flags, g, vol_t, vol_p, vol_n, vol_last
+    inst = np.full((N_VALVES, _N_INST), np.nan)
+    inst[:, _T_MADE_O] = inst[:, _T_MADE_C] = -np.inf
+    inst[:, _SUSP] = inst[:, _VERDICT] = inst[:, _CHAT_N] = 0.0
+    prev = np.full(len(catalog.CHANNELS), np.nan)
+    last = np.zeros(N_FEATURES + N_CHECKS)
+    return vf, flags, g, vol_t, vol_p, vol_n, vol_last, inst, prev, last
 
 
 @njit(cache=True)
@@ -275,14 +339,203 @@ def _volume(state, j, t, pressure, channels_members, settle_s, window):
 
 
 @njit(cache=True)
+def _accept(state, ref, t, v, kind, log, log_n, params):
+    """An accepted (debounced) switch change or command into the features, and the limbo
+    (neither switch made) it starts or ends."""
+    flags, inst = state[1], state[7]
+    _event(state, ref, t, v, kind, log, log_n, params)
+    if kind < _CLOSED_BREAK:
+        return
+    if kind == _OPEN_MAKE:
+        inst[v, _T_MADE_O] = t
+    elif kind == _CLOSED_MAKE:
+        inst[v, _T_MADE_C] = t
+    limbo = not flags[v, _OPENED] and not flags[v, _CLOSED]
+    if limbo and np.isnan(inst[v, _LIMBO_T]):
+        inst[v, _LIMBO_T] = t
+        inst[v, _LIMBO_FROM] = 1.0 if kind == _OPEN_BREAK else 2.0
+        inst[v, _LIMBO_CMD] = 1.0 if flags[v, _CMD] else 0.0
+    elif not limbo and not np.isnan(inst[v, _LIMBO_T]):
+        came_back = (kind == _OPEN_MAKE) == (inst[v, _LIMBO_FROM] == 1.0)
+        same_cmd = (inst[v, _LIMBO_CMD] == 1.0) == flags[v, _CMD]
+        at_rest = v == LRV or flags[v, _CMD] == (kind == _OPEN_MAKE)
+        if came_back and same_cmd and at_rest and t - inst[v, _LIMBO_T] < CHATTER_S:
+            if inst[v, _CHAT_N] > 0 and t - inst[v, _CHAT_T] > CHATTER_WAIT_S:
+                inst[v, _CHAT_N] = 0.0
+            inst[v, _CHAT_N] += 1.0
+            inst[v, _CHAT_T] = t
+            if inst[v, _CHAT_N] >= CHATTER_COUNT and inst[v, _VERDICT] == 0.0:
+                inst[v, _VERDICT] = CHECK_OPEN if kind == _OPEN_MAKE else CHECK_CLOSED
+        inst[v, _LIMBO_T] = np.nan
+
+
+@njit(cache=True)
+def _settle(state, ref, t, log, log_n, params):
+    """Breaks held as bounce whose lockout has passed by ``t`` and the switch did not make
+    again: real breaks, at the time they happened."""
+    inst = state[7]
+    for v in range(N_VALVES):
+        for pend, made, kind in ((_PEND_O, _T_MADE_O, _OPEN_BREAK), (_PEND_C, _T_MADE_C, _CLOSED_BREAK)):  # fmt: skip
+            tb = inst[v, pend]
+            if not np.isnan(tb) and t - inst[v, made] >= BOUNCE_S:
+                inst[v, pend] = np.nan
+                _accept(state, ref, tb, v, kind, log, log_n, params)
+
+
+@njit(cache=True)
+def _raw_event(state, ref, t, v, kind, log, log_n, params):
+    """One event as the telemetry carries it: a switch's bounce held back (a break within
+    BOUNCE_S of its make, and the make that ends it), the rest accepted."""
+    flags, inst = state[1], state[7]
+    _settle(state, ref, t, log, log_n, params)
+    if kind < _CLOSED_BREAK:
+        _accept(state, ref, t, v, kind, log, log_n, params)
+        return
+    is_open = kind == _OPEN_MAKE or kind == _OPEN_BREAK
+    made_flag = _OPENED if is_open else _CLOSED
+    pend = _PEND_O if is_open else _PEND_C
+    t_made = inst[v, _T_MADE_O] if is_open else inst[v, _T_MADE_C]
+    if kind == _OPEN_MAKE or kind == _CLOSED_MAKE:
+        if not np.isnan(inst[v, pend]):
+            inst[v, pend] = np.nan  # the bounce is over: the switch stays made
+        elif not flags[v, made_flag]:
+            _accept(state, ref, t, v, kind, log, log_n, params)
+    elif flags[v, made_flag] and np.isnan(inst[v, pend]):
+        if t - t_made < BOUNCE_S:
+            inst[v, pend] = t
+        else:
+            _accept(state, ref, t, v, kind, log, log_n, params)
+
+
+@njit(cache=True)
+def _signature(sensors, v):
+    """The pressure valve ``v``'s flow moves (SIGNATURE), Pa."""
+    out = 0.0
+    for c in range(sensors.shape[0]):
+        if SIGNATURE[v, c] != 0.0:
+            out += SIGNATURE[v, c] * sensors[c]
+    return out
+
+
+@njit(cache=True)
+def _check_switches(state, sensors, t):
+    """Each valve's switches against each other, its command and the pressures: a verdict
+    (the switch that disagrees) latched in the state, or a suspect still waiting."""
+    flags, inst = state[1], state[7]
+    for v in range(N_VALVES):
+        if inst[v, _VERDICT] != 0.0:
+            continue
+        o, c, cmd = flags[v, _OPENED], flags[v, _CLOSED], flags[v, _CMD]
+        kind = 0.0
+        if o and c:
+            kind = _SUSP_BOTH
+        elif not o and not c and not np.isnan(inst[v, _LIMBO_T]):
+            kind = _SUSP_FROM_OPEN if inst[v, _LIMBO_FROM] == 1.0 else _SUSP_FROM_CLOSED
+        if kind != inst[v, _SUSP]:
+            inst[v, _SUSP] = kind
+            inst[v, _SUSP_P0] = _signature(sensors, v)
+            inst[v, _SUSP_K] = 0.0
+            inst[v, _SUSP_T] = inst[v, _LIMBO_T] if kind != _SUSP_BOTH else t
+            inst[v, _SUSP_DONE] = 0.0
+            if kind == _SUSP_BOTH and v != LRV:
+                inst[v, _VERDICT] = CHECK_CLOSED if cmd else CHECK_OPEN
+                continue
+        elif kind != 0.0:
+            inst[v, _SUSP_K] += 1.0
+        if kind == 0.0 or inst[v, _SUSP_DONE] != 0.0:
+            continue
+        telling = True
+        for w in range(N_VALVES):
+            if SIGNATURE_CLOSED[v, w] and not flags[w, _CLOSED]:
+                telling = False
+        p = _signature(sensors, v)
+        if not (telling and np.isfinite(p) and np.isfinite(inst[v, _SUSP_P0])):
+            continue
+        f = p - inst[v, _SUSP_P0]
+        flow = f > FLOW_PA[v]
+        no_flow = inst[v, _SUSP_K] >= NO_FLOW_SAMPLES and f < NO_FLOW_FRACTION * FLOW_PA[v]
+        if not (flow or no_flow):
+            continue
+        verdict = 0.0
+        if kind == _SUSP_BOTH:  # the LRV: venting says it is open, so its seat switch lies
+            verdict = CHECK_CLOSED if flow else CHECK_OPEN
+        elif kind == _SUSP_FROM_CLOSED:  # off the seat, never open
+            if v == LRV or not cmd:
+                if no_flow and t - inst[v, _LIMBO_T] <= OFF_SEAT_S:
+                    continue  # perhaps a brief lift passing little gas: wait
+                verdict = CHECK_CLOSED if no_flow else 0.0  # nothing passes: still seated
+            elif flow and inst[v, _SUSP_K] >= 1:  # past a slow opening's 0.25 s
+                verdict = CHECK_OPEN  # commanded open, and it passes gas as if open
+        else:  # left open, never seated
+            if v == LRV or not cmd:
+                verdict = CHECK_CLOSED if no_flow else 0.0  # closed as commanded
+            elif flow:
+                verdict = CHECK_OPEN  # commanded open and still passing gas
+        if verdict != 0.0:
+            inst[v, _VERDICT] = verdict
+        else:
+            inst[v, _SUSP_DONE] = 1.0  # the pressures say the valve moved: a valve fault
+
+
+@njit(cache=True)
+def _check_codes(state, t, checks):
+    """The switch checks' outputs: a verdict, pending (a suspect not yet told, or chatter
+    waiting for its next excursion), or ok."""
+    inst = state[7]
+    for v in range(N_VALVES):
+        code = inst[v, _VERDICT]
+        if code == 0.0:
+            waiting = inst[v, _SUSP] != 0.0 and inst[v, _SUSP_DONE] == 0.0
+            if waiting:
+                start = inst[v, _SUSP_T]
+                if not np.isnan(start) and t - start > SUSPECT_WAIT_S:
+                    inst[v, _SUSP_DONE] = 1.0
+                    waiting = False
+            chat = inst[v, _CHAT_N] > 0 and t - inst[v, _CHAT_T] <= CHATTER_WAIT_S
+            code = CHECK_PENDING if waiting or chat else CHECK_OK
+        checks[v] = code
+
+
+@njit(cache=True)
+def _resync(state, t, open_switch, closed_switch, commanded_open, lrv_lockup):
+    """After lost valve telemetry: the switches and commands as the message now says, no
+    stroke or excursion in progress (their start was not seen), volumes isolated from now."""
+    vf, flags, g, vol_n, vol_last, inst = state[0], state[1], state[2], state[5], state[6], state[7]
+    for v in range(N_VALVES):
+        flags[v, _CMD] = commanded_open[v]
+        flags[v, _OPENED] = open_switch[v]
+        flags[v, _CLOSED] = closed_switch[v]
+        for s in range(N_STAGES):
+            vf[v, _PENDING + s] = np.nan
+        vf[v, _UNC_START] = np.nan
+        inst[v, _PEND_O] = inst[v, _PEND_C] = inst[v, _LIMBO_T] = np.nan
+        inst[v, _SUSP] = 0.0
+    g[_LOCKED] = 1.0 if lrv_lockup else 0.0
+    for j in range(vol_last.shape[0]):
+        vol_last[j] = t
+        vol_n[j] = 0
+    g[_RESYNC] = 0.0
+
+
+@njit(cache=True)
 def push_sample(
     state, ref, channels, params, elapsed, sensors, open_switch, closed_switch,
-    commanded_open, lrv_lockup, ev_t, ev_v, ev_k, out, log, log_n,
+    commanded_open, lrv_lockup, ev_t, ev_v, ev_k, out, log, log_n, lost=False,
 ):  # fmt: skip
-    """One sample: its events into the state, then its (31,) features into ``out``."""
-    vf, flags, g = state[0], state[1], state[2]
+    """One sample: its events into the state, then its (31,) features and (6,) switch checks
+    into ``out`` (len N_FEATURES + N_CHECKS). ``lost``: no valve telemetry for this sample
+    (the features hold their last values, the checks say it)."""
+    vf, flags, g, inst, prev, last = state[0], state[1], state[2], state[7], state[8], state[9]
     nominal, tol, members = ref[0], ref[2], ref[4]
     min_s, settle_s, window = params[0], params[2], int(params[3])
+    if lost:
+        for i in range(out.shape[0]):
+            out[i] = last[i]
+        out[N_FEATURES + N_VALVES] = 1.0
+        g[_RESYNC] = 1.0
+        for i in range(prev.shape[0]):
+            prev[i] = sensors[i]
+        return
     if g[_STARTED] == 0.0:
         g[_STARTED] = 1.0
         g[_LOCKED] = 1.0 if lrv_lockup else 0.0
@@ -294,11 +547,16 @@ def push_sample(
         g[_P_PREV] = sensors[ULLAGE]
     ullage = sensors[ULLAGE]
     g[_P_NOW] = ullage
-    for e in range(ev_t.shape[0]):
-        _event(state, ref, ev_t[e], ev_v[e], ev_k[e], log, log_n, params)
+    if g[_RESYNC] != 0.0:
+        _resync(state, elapsed, open_switch, closed_switch, commanded_open, lrv_lockup)
+    else:
+        for e in range(ev_t.shape[0]):
+            _raw_event(state, ref, ev_t[e], ev_v[e], ev_k[e], log, log_n, params)
+        _settle(state, ref, elapsed, log, log_n, params)
     if np.isfinite(ullage):
         g[_P_PREV] = ullage
     t = elapsed
+    _check_switches(state, sensors, t)
     i = 0
     for v in range(N_SOV):
         for column in (OPEN_DELAY, OPEN_TRAVEL, CLOSE_DELAY, CLOSE_TRAVEL):
@@ -316,22 +574,37 @@ def push_sample(
     i += 4
     for j in range(channels.shape[0]):
         slope, age = _volume(state, j, t, sensors[channels[j]], members, settle_s, window)
+        for v in range(N_VALVES):
+            if members[j, v] and inst[v, _VERDICT] != 0.0:
+                slope, age = 0.0, 0.0  # a switch that lies cannot say the volume is shut
         out[i] = slope
         out[i + 1] = age
         i += 2
+    for v in range(N_VALVES):  # a valve whose switch lies: its features set aside
+        if inst[v, _VERDICT] != 0.0:
+            lo = v * _PER_SOV if v < N_SOV else N_SOV * _PER_SOV
+            hi = lo + (_PER_SOV if v < N_SOV else _LRV_FEATURES)
+            for k in range(lo, hi):
+                out[k] = 0.0
+    _check_codes(state, t, out[N_FEATURES:])
+    out[N_FEATURES + N_VALVES] = 0.0
+    for i in range(out.shape[0]):
+        last[i] = out[i]
+    for i in range(prev.shape[0]):
+        prev[i] = sensors[i]
 
 
 @njit(cache=True)
 def run_samples(
     state, ref, channels, params, time, sensors, open_switch, closed_switch, commanded_open,
-    lrv_lockup, ev_t, ev_v, ev_k, bounds, out, log, log_n,
+    lrv_lockup, ev_t, ev_v, ev_k, bounds, out, log, log_n, lost,
 ):  # fmt: skip
     """:func:`push_sample` over every sample of a run; sample k's events are
-    ``ev_*[bounds[k]:bounds[k + 1]]``; its features go to ``out[k]``."""
+    ``ev_*[bounds[k]:bounds[k + 1]]``; its features and checks go to ``out[k]``."""
     for k in range(time.shape[0]):
         lo, hi = bounds[k], bounds[k + 1]
         push_sample(
             state, ref, channels, params, time[k], sensors[k], open_switch[k],
             closed_switch[k], commanded_open[k], lrv_lockup[k], ev_t[lo:hi], ev_v[lo:hi],
-            ev_k[lo:hi], out[k], log, log_n,
+            ev_k[lo:hi], out[k], log, log_n, lost[k],
         )  # fmt: skip
