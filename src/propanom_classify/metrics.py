@@ -320,8 +320,9 @@ def operator_scores(
     """Per-run figures an operator reads, from per-sample reported states.
 
     ``states (M, T)`` int: 0 nominal, 1..24 a reported class, -1 an anomaly of unknown class,
-    -2 a sensor fault, -3 an instrument fault (alarms, but no class). Per trial: alarmed (any state != 0); the first
-    reported class (the first state in 1..24; -1 and -2 states are skipped for the class, so a
+    -2 a sensor fault, -3 an instrument fault (alarms, but no class). Per trial: alarmed (any
+    state != 0); the first reported class (the first state in 1..24; -1 to -3 are skipped for
+    the class, so a
     trial with only those is alarmed without a class and never right); exact-right and right within
     ``confusable(class_id)``; delay [s] = time of the first state != 0 - anomaly start (a
     negative delay is an early report: counted, and its class judged all the same).

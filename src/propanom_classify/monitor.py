@@ -79,8 +79,8 @@ from propanom_sim.twin.valve_features import (
 #: Every input a monitor may use, in column order: the sensors, the valve features, then
 #: the switch checks (which make the state; no model or detector takes them).
 ALL_INPUTS: tuple[str, ...] = catalog.INPUT_SETS["sensors+valves"] + catalog.SWITCH_CHECKS
-_VALVE_COLUMNS = slice(len(catalog.CHANNELS), len(catalog.INPUT_SETS["sensors+valves"]))
-_CHECK_COLUMNS = slice(len(catalog.INPUT_SETS["sensors+valves"]), len(ALL_INPUTS))
+VALVE_COLUMNS = slice(len(catalog.CHANNELS), len(catalog.INPUT_SETS["sensors+valves"]))
+SWITCH_CHECK_COLUMNS = slice(len(catalog.INPUT_SETS["sensors+valves"]), len(ALL_INPUTS))
 #: A stroke stage whose first measurement in a run is already off the monitor's reference by
 #: at most this fraction of the valve's stroke is another build of the valve, not a failure
 #: (the catalog's slowest-to-see opening, 25 ms on SOV-PT, is half its stroke; a second
@@ -446,9 +446,7 @@ def run_inputs(run: Any, reference: StrokeReference | None = None) -> tuple[str,
             )
         return str(trial_id), x
     if hasattr(run, "sensors") and hasattr(run, "events"):
-        x = np.concatenate(
-            [run.sensors, trial_valve_features(run, reference, checks=True)], axis=1
-        )
+        x = np.concatenate([run.sensors, trial_valve_features(run, reference, checks=True)], axis=1)
         seed = getattr(run.settings, "seed", None)
         return f"class{run.class_id:02d}-seed{seed}", x
     raise ValueError(
@@ -590,7 +588,7 @@ class Monitor:
         """(..., 31) valve-telemetry limit fractions of inputs ``x (..., len(ALL_INPUTS))``."""
         assert self.shift_bounds is not None
         return limit_fractions(
-            x[..., _VALVE_COLUMNS],
+            x[..., VALVE_COLUMNS],
             self.shift_bounds,
             self._slope_table,
             self._feature_bands,
@@ -611,7 +609,7 @@ class Monitor:
         Non-finite sensor values (a transducer dropout) fail the sensor checks; the detector
         and classifier see the channel's last good value in their place."""
         sensor = self.sensor_faults(x)
-        instrument, pending = instruments_of(x[..., _CHECK_COLUMNS])
+        instrument, pending = instruments_of(x[..., SWITCH_CHECK_COLUMNS])
         x = hold_last_good(x)
         warnings = []
         limits_x = x
@@ -707,14 +705,14 @@ class Monitor:
         valve = valve_x = None
         if self.shift_bounds is not None:
             valve = self.limit_fractions(limits_x)
-            valve_x = limits_x[_VALVE_COLUMNS]
+            valve_x = limits_x[VALVE_COLUMNS]
             fraction = float(np.fmax(fraction, valve.max()))
         band, band_channels = float("nan"), None
         if self.band is not None and index < self.band.n_samples_:
             e = self.band.excess_at(index, x[self._band_cols])
             band_channels = (1.0 + e) / (1.0 + self.band.margin)
             band = float(band_channels.max())
-        instrument, pending = instrument_at(x[_CHECK_COLUMNS])
+        instrument, pending = instrument_at(x[SWITCH_CHECK_COLUMNS])
         return Evidence(
             fraction,
             band,

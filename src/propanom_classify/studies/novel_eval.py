@@ -9,8 +9,16 @@ scores the monitor's operator state (``Monitor.assess``) on them:
   report is a trained class (wrong by construction), the share called a sensor fault and,
   for sensor faults, the share naming the right channel; target >= 80 % of alarmed ones not
   reported as a trained class, and the right channel >= 80 %;
+- instrument faults (a limit switch broken, stuck made or chattering on a healthy valve;
+  the valve telemetry lost): among the alarmed, the share not named a valve failure and
+  the share naming the right valve's instrument (valve and switch); targets >= 80 % each,
+  with >= 80 % alarmed (issue 22);
 - trained classes: among the alarmed, the share never reported as a class (left "unknown")
   and the share called a sensor fault; target <= 5 % unknown.
+
+``--kinds instrument`` runs one kind of out-of-catalog fault only; ``--no-switch-checks``
+scores the monitor as it was before its switch checks (their columns read 0), for the
+figure beside.
 """
 
 from __future__ import annotations
@@ -24,11 +32,22 @@ from pathlib import Path
 import numpy as np
 
 from propanom_classify._cli import Parser, run_main
-from propanom_classify.monitor import SENSOR_FAULT, UNKNOWN, Assessment, load_monitor, run_inputs
+from propanom_classify.evidence import instrument_names
+from propanom_classify.monitor import (
+    INSTRUMENT_FAULT,
+    SENSOR_FAULT,
+    SWITCH_CHECK_COLUMNS,
+    UNKNOWN,
+    Assessment,
+    load_monitor,
+    run_inputs,
+)
 from propanom_sim import catalog
 
 
-def plan(seed: int, per_fault: int, per_class: int) -> list[tuple[int, int]]:
+def plan(
+    seed: int, per_fault: int, per_class: int, kinds: Sequence[str] | None = None
+) -> list[tuple[int, int]]:
     """(class id, seed) of every run: ``per_fault`` of each out-of-catalog fault, then
     ``per_class`` of each trained class, each run with a seed of its own
     (``generate.trial_seed(seed, i)``). A seed fixes a run's nominal dispersion, so runs
@@ -36,7 +55,7 @@ def plan(seed: int, per_fault: int, per_class: int) -> list[tuple[int, int]]:
     with its seed "early" (it did: 44 of 236 runs with seeds ``seed + k``)."""
     from propanom_sim.batch.generate import trial_seed
 
-    ids = [f.id for f in catalog.NOVEL for _ in range(per_fault)]
+    ids = [f.id for f in catalog.NOVEL if not kinds or f.kind in kinds for _ in range(per_fault)]
     ids += [c for c in range(1, catalog.N_CLASSES) for _ in range(per_class)]
     return [(c, trial_seed(seed, i)) for i, c in enumerate(ids)]
 
@@ -68,14 +87,18 @@ def outcome(a: Assessment, start_s: float) -> dict:
     elif not told.size:
         first = "unknown"
     else:
-        first = "sensor fault" if told[0] == SENSOR_FAULT else "class"
+        first = {SENSOR_FAULT: "sensor fault", INSTRUMENT_FAULT: "instrument fault"}.get(
+            int(told[0]), "class"
+        )
     channel = int(a.sensor_channel[-1]) if a.sensor_channel is not None else -1
+    lying = instrument_names(int(a.instrument[-1])) if a.instrument is not None else ("", "")
     return {
         "alarmed": alarmed,
         "early": early,
         "first": first,
         "class": int(classes[0]) if classes.size else 0,
         "channel": catalog.CHANNELS[channel] if channel >= 0 else None,
+        "instrument": " ".join(n for n in lying if n) or None,
         "ends_unknown": bool(alarmed and int(a.state[-1]) == UNKNOWN),
     }
 
@@ -87,7 +110,7 @@ def summarize(rows: list[dict]) -> dict:
         alarmed = [r for r in rs if r["alarmed"]]
         n = len(alarmed)
         out = {"runs": len(rs), "alarmed": n, "alarmed_share": n / len(rs) if rs else None}
-        for key in ("class", "sensor fault", "unknown"):
+        for key in ("class", "sensor fault", "instrument fault", "unknown"):
             k = sum(r["first"] == key for r in alarmed)
             out[f"{key.replace(' ', '_')}_share"] = k / n if n else None
         out["not_a_trained_class_share"] = (
@@ -98,6 +121,13 @@ def summarize(rows: list[dict]) -> dict:
             out["right_channel_share"] = (
                 sum(r["channel"] == r["true_channel"] for r in sensor) / len(sensor)
                 if sensor
+                else None
+            )
+        if any(r.get("true_instrument") for r in rs):
+            inst = [r for r in alarmed if r.get("true_instrument")]
+            out["right_instrument_share"] = (
+                sum(r["instrument"] == r["true_instrument"] for r in inst) / len(inst)
+                if inst
                 else None
             )
         return out
@@ -114,10 +144,17 @@ def summarize(rows: list[dict]) -> dict:
         "all out-of-catalog": stats(novel),
         "sensor faults": stats([r for r in novel if r["kind"] == "sensor"]),
         "plant faults": stats([r for r in novel if r["kind"] == "plant"]),
+        "instrument faults": stats([r for r in novel if r["kind"] == "instrument"]),
         "trained classes": stats(trained),
     }
     for mode in sorted({r["mode"] for r in novel}):
         groups[f"mode: {mode}"] = stats([r for r in novel if r["mode"] == mode])
+    for switch in catalog.SWITCHES:
+        for mode in catalog.SWITCH_FAULT_MODES:
+            rs = [r for r in novel if r.get("switch") == switch and r["mode"] == mode]
+            if rs:
+                groups[f"{switch.value} switch {mode.value}"] = stats(rs)
+    groups = {k: v for k, v in groups.items() if v["runs"]}
     return {"per_fault": by_id, "groups": groups}
 
 
@@ -128,16 +165,18 @@ def table(summary: dict) -> str:
         return "—" if x is None else f"{100 * x:.0f} %"
 
     head = (
-        "| faults | runs | alarmed | not a trained class | sensor fault | unknown | trained class "
-        "| right channel |\n|---|---|---|---|---|---|---|---|\n"
+        "| faults | runs | alarmed | not a trained class | sensor fault | instrument fault "
+        "| unknown | trained class | right channel | right instrument |\n"
+        "|---|---|---|---|---|---|---|---|---|---|\n"
     )
 
     def line(name: str, s: dict) -> str:
         return (
             f"| {name} | {s['runs']} | {pct(s['alarmed_share'])} | "
             f"{pct(s['not_a_trained_class_share'])} | {pct(s['sensor_fault_share'])} | "
+            f"{pct(s['instrument_fault_share'])} | "
             f"{pct(s['unknown_share'])} | {pct(s['class_share'])} | "
-            f"{pct(s.get('right_channel_share'))} |\n"
+            f"{pct(s.get('right_channel_share'))} | {pct(s.get('right_instrument_share'))} |\n"
         )
 
     out = head + "".join(line(k, v) for k, v in summary["groups"].items())
@@ -156,6 +195,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--per-fault", type=int, default=3, help="runs per out-of-catalog fault")
     p.add_argument("--per-class", type=int, default=3, help="runs per trained anomaly class")
     p.add_argument("--monitor", default=None, help="monitor card (default: the shipped one)")
+    p.add_argument(
+        "--kinds",
+        default="",
+        help="out-of-catalog kinds to run, comma-separated (sensor, plant, instrument; "
+        "default all)",
+    )
+    p.add_argument(
+        "--no-switch-checks",
+        action="store_true",
+        help="score the monitor without its switch checks (as before issue 22)",
+    )
     p.add_argument("--workers", type=int, default=2)
     return p
 
@@ -169,17 +219,27 @@ def _main(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     monitor = load_monitor(args.monitor)
-    jobs = plan(args.seed, args.per_fault, args.per_class)
+    kinds = [k for k in args.kinds.split(",") if k]
+    unknown = sorted(set(kinds) - {k.value for k in catalog.NovelKind})
+    if unknown:
+        raise ValueError(f"--kinds {unknown}: the kinds are {[k.value for k in catalog.NovelKind]}")
+    jobs = plan(args.seed, args.per_fault, args.per_class, kinds)
     rows = []
     with ProcessPoolExecutor(args.workers) as pool:
         for class_id, seed, x, start in tqdm(
             pool.map(_simulate, jobs), total=len(jobs), desc="runs", unit="run"
         ):
+            if args.no_switch_checks:
+                x[:, SWITCH_CHECK_COLUMNS] = 0.0
             (a,) = monitor.assess([(f"{class_id}-{seed}", x)])
             row = {"class_id": class_id, "seed": seed, **outcome(a, start)}
             if catalog.is_novel(class_id):
                 f = catalog.novel_by_id(class_id)
-                row.update(kind=f.kind, mode=f.mode, true_channel=f.channel)
+                row.update(kind=f.kind, mode=f.mode, true_channel=f.channel, switch=f.switch)
+                if f.kind == catalog.NovelKind.INSTRUMENT:
+                    row["true_instrument"] = (
+                        f"{f.valve} {f.switch}" if f.valve else "valve telemetry"
+                    )
             rows.append(row)
     summary = summarize(rows)
     out = Path(args.out)

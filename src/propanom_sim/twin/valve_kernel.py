@@ -374,8 +374,9 @@ def _settle(state, ref, t, log, log_n, params):
     """Breaks held as bounce whose lockout has passed by ``t`` and the switch did not make
     again: real breaks, at the time they happened."""
     inst = state[7]
+    held = ((_PEND_O, _T_MADE_O, _OPEN_BREAK), (_PEND_C, _T_MADE_C, _CLOSED_BREAK))
     for v in range(N_VALVES):
-        for pend, made, kind in ((_PEND_O, _T_MADE_O, _OPEN_BREAK), (_PEND_C, _T_MADE_C, _CLOSED_BREAK)):  # fmt: skip
+        for pend, made, kind in held:
             tb = inst[v, pend]
             if not np.isnan(tb) and t - inst[v, made] >= BOUNCE_S:
                 inst[v, pend] = np.nan
