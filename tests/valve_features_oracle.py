@@ -318,6 +318,7 @@ def valve_features(
             f"sensors must be ({telemetry.n_samples}, {len(catalog.CHANNELS)}) in "
             f"catalog.CHANNELS order, got {sensors.shape}"
         )
+    telemetry = debounced(telemetry)
     ex = ValveFeatureExtractor(reference, log)
     n = telemetry.n_samples
     out = np.empty((n, _N_FEATURES))
@@ -343,3 +344,53 @@ def measure_stages(telemetry: ValveTelemetry, sensors: np.ndarray) -> list[tuple
     log: list[tuple[int, str, float]] = []
     valve_features(telemetry, sensors, log=log)
     return log
+
+
+def debounced(telemetry: ValveTelemetry) -> ValveTelemetry:
+    """``telemetry`` without its contact bounce: a break of a switch less than
+    ``valve_kernel.BOUNCE_S`` after its make, with the make that ends it before then, is
+    dropped (the kernel's rule, written over a whole run at once)."""
+    import dataclasses
+
+    from propanom_sim.twin.valve_kernel import BOUNCE_S
+
+    makes = {ValveEvent.OPEN_SWITCH_MAKE: "o", ValveEvent.CLOSED_SWITCH_MAKE: "c"}
+    breaks = {ValveEvent.OPEN_SWITCH_BREAK: "o", ValveEvent.CLOSED_SWITCH_BREAK: "c"}
+    made = {}
+    for v in range(len(catalog.VALVES)):
+        made[(v, "o")] = bool(telemetry.open_switch[0, v])
+        made[(v, "c")] = bool(telemetry.closed_switch[0, v])
+    t_made = dict.fromkeys(made, -np.inf)
+    held: dict = {}
+    keep = np.ones(len(telemetry.event_time), dtype=bool)
+    for i, (t, v, kind) in enumerate(
+        zip(telemetry.event_time, telemetry.event_valve, telemetry.event_kind, strict=True)
+    ):
+        kind = ValveEvent(int(kind))
+        if kind in makes:
+            key = (int(v), makes[kind])
+            if key in held:
+                j = held.pop(key)
+                if t < t_made[key] + BOUNCE_S:
+                    keep[i] = keep[j] = False
+                    continue
+                made[key] = False
+            if made[key]:
+                keep[i] = False
+                continue
+            made[key], t_made[key] = True, t
+        elif kind in breaks:
+            key = (int(v), breaks[kind])
+            if not made[key] or key in held:
+                keep[i] = False
+            elif t - t_made[key] < BOUNCE_S:
+                held[key] = i
+            else:
+                made[key] = False
+    return dataclasses.replace(
+        telemetry,
+        event_time=telemetry.event_time[keep],
+        event_valve=telemetry.event_valve[keep],
+        event_kind=telemetry.event_kind[keep],
+        event_sample=telemetry.event_sample[keep],
+    )

@@ -50,7 +50,7 @@ BOUNCE_S = 0.010
 #: switch never made, is chatter: no valve failure of the catalog is that brief (s).
 CHATTER_S = 0.1
 #: Chatter excursions that make a switch fault, and how long one waits for the next (s).
-CHATTER_COUNT = 2
+CHATTER_COUNT = 1
 CHATTER_WAIT_S = 10.0
 #: How long a suspect switch may wait for the pressures to tell (s) before it is let go.
 SUSPECT_WAIT_S = 5.0
@@ -91,8 +91,11 @@ N_CHECKS = N_VALVES + 1  # one per valve, then the valve telemetry lost
 #: start pressure, samples, done), the verdict, chatter count and time.
 _T_MADE_O, _T_MADE_C, _PEND_O, _PEND_C = 0, 1, 2, 3
 _LIMBO_T, _LIMBO_FROM, _SUSP, _SUSP_P0, _SUSP_K, _SUSP_T, _SUSP_DONE = 4, 5, 6, 7, 8, 9, 10
-_VERDICT, _CHAT_N, _CHAT_T, _LIMBO_CMD = 11, 12, 13, 14
-_N_INST = 15
+_VERDICT, _CHAT_N, _CHAT_T, _LIMBO_CMD, _T_CMD, _SUSP_TS, _SUSP_SLOPE = 11, 12, 13, 14, 15, 16, 17
+_N_INST = 18
+#: Samples of each valve's signature kept to take its trend before a suspect (the change a
+#: valve at rest would have shown anyway: the ullage rises as the LO2 fills, a volume cools).
+TREND_SAMPLES = 6
 #: Suspect kinds: both switches made; neither, since the closed one broke; since the open.
 _SUSP_BOTH, _SUSP_FROM_CLOSED, _SUSP_FROM_OPEN = 1.0, 2.0, 3.0
 
@@ -108,8 +111,8 @@ _OPEN_BREAK = int(ValveEvent.OPEN_SWITCH_BREAK)
 
 def new_state(n_volumes: int, slope_samples: int) -> tuple:
     """The arrays of a fresh run: (valve floats, valve flags, scalars, volume times, volume
-    pressures, volume counts, volume last events, instrument floats, previous sensors,
-    previous outputs)."""
+    pressures, volume counts, volume last events, instrument floats, previous outputs, the
+    valves' signature histories)."""
     vf = np.full((N_VALVES, _VALVE_FLOATS), np.nan)
     vf[:, _HELD : _HELD + 7] = 0.0
     vf[:, _UNC_SIGN] = 1.0
@@ -124,9 +127,10 @@ def new_state(n_volumes: int, slope_samples: int) -> tuple:
     inst = np.full((N_VALVES, _N_INST), np.nan)
     inst[:, _T_MADE_O] = inst[:, _T_MADE_C] = -np.inf
     inst[:, _SUSP] = inst[:, _VERDICT] = inst[:, _CHAT_N] = 0.0
-    prev = np.full(len(catalog.CHANNELS), np.nan)
+    inst[:, _T_CMD] = -np.inf
     last = np.zeros(N_FEATURES + N_CHECKS)
-    return vf, flags, g, vol_t, vol_p, vol_n, vol_last, inst, prev, last
+    trend = np.full((N_VALVES, TREND_SAMPLES, 2), np.nan)  # (time s, signature Pa), oldest first
+    return vf, flags, g, vol_t, vol_p, vol_n, vol_last, inst, last, trend
 
 
 @njit(cache=True)
@@ -345,6 +349,7 @@ def _accept(state, ref, t, v, kind, log, log_n, params):
     flags, inst = state[1], state[7]
     _event(state, ref, t, v, kind, log, log_n, params)
     if kind < _CLOSED_BREAK:
+        inst[v, _T_CMD] = t
         return
     if kind == _OPEN_MAKE:
         inst[v, _T_MADE_O] = t
@@ -357,9 +362,9 @@ def _accept(state, ref, t, v, kind, log, log_n, params):
         inst[v, _LIMBO_CMD] = 1.0 if flags[v, _CMD] else 0.0
     elif not limbo and not np.isnan(inst[v, _LIMBO_T]):
         came_back = (kind == _OPEN_MAKE) == (inst[v, _LIMBO_FROM] == 1.0)
-        same_cmd = (inst[v, _LIMBO_CMD] == 1.0) == flags[v, _CMD]
+        quiet = inst[v, _T_CMD] < inst[v, _LIMBO_T] - CHATTER_S  # no command near it
         at_rest = v == LRV or flags[v, _CMD] == (kind == _OPEN_MAKE)
-        if came_back and same_cmd and at_rest and t - inst[v, _LIMBO_T] < CHATTER_S:
+        if came_back and quiet and at_rest and t - inst[v, _LIMBO_T] < CHATTER_S:
             if inst[v, _CHAT_N] > 0 and t - inst[v, _CHAT_T] > CHATTER_WAIT_S:
                 inst[v, _CHAT_N] = 0.0
             inst[v, _CHAT_N] += 1.0
@@ -419,6 +424,41 @@ def _signature(sensors, v):
 
 
 @njit(cache=True)
+def _trend(history, t, now):
+    """(value at ``t``, slope Pa/s) of the least-squares line through a valve's signature
+    history (``now`` and 0 with fewer than 3 samples)."""
+    n = 0
+    st = sp = 0.0
+    for i in range(history.shape[0]):
+        if np.isfinite(history[i, 0]) and np.isfinite(history[i, 1]):
+            n += 1
+            st += history[i, 0]
+            sp += history[i, 1]
+    if n < 3:
+        return now, 0.0
+    mt, mp = st / n, sp / n
+    num = den = 0.0
+    for i in range(history.shape[0]):
+        if np.isfinite(history[i, 0]) and np.isfinite(history[i, 1]):
+            num += (history[i, 0] - mt) * (history[i, 1] - mp)
+            den += (history[i, 0] - mt) ** 2
+    slope = num / den if den > 0.0 else 0.0
+    return mp + slope * (t - mt), slope
+
+
+@njit(cache=True)
+def _remember(state, sensors, t):
+    """Each valve's signature at this sample, into its trend history."""
+    trend = state[9]
+    for v in range(N_VALVES):
+        for i in range(trend.shape[1] - 1):
+            trend[v, i, 0] = trend[v, i + 1, 0]
+            trend[v, i, 1] = trend[v, i + 1, 1]
+        trend[v, -1, 0] = t
+        trend[v, -1, 1] = _signature(sensors, v)
+
+
+@njit(cache=True)
 def _check_switches(state, sensors, t):
     """Each valve's switches against each other, its command and the pressures: a verdict
     (the switch that disagrees) latched in the state, or a suspect still waiting."""
@@ -434,7 +474,15 @@ def _check_switches(state, sensors, t):
             kind = _SUSP_FROM_OPEN if inst[v, _LIMBO_FROM] == 1.0 else _SUSP_FROM_CLOSED
         if kind != inst[v, _SUSP]:
             inst[v, _SUSP] = kind
-            inst[v, _SUSP_P0] = _signature(sensors, v)
+            # A valve at rest before (off its seat, or a second switch made): the change is
+            # judged against the signature's trend; one that was passing gas (left open):
+            # against the signature now, a closed volume holding it.
+            p0, slope = _signature(sensors, v), 0.0
+            if kind != _SUSP_FROM_OPEN:
+                p0, slope = _trend(state[9][v], t, p0)
+            inst[v, _SUSP_P0] = p0
+            inst[v, _SUSP_SLOPE] = slope
+            inst[v, _SUSP_TS] = t
             inst[v, _SUSP_K] = 0.0
             inst[v, _SUSP_T] = inst[v, _LIMBO_T] if kind != _SUSP_BOTH else t
             inst[v, _SUSP_DONE] = 0.0
@@ -452,7 +500,7 @@ def _check_switches(state, sensors, t):
         p = _signature(sensors, v)
         if not (telling and np.isfinite(p) and np.isfinite(inst[v, _SUSP_P0])):
             continue
-        f = p - inst[v, _SUSP_P0]
+        f = p - inst[v, _SUSP_P0] - inst[v, _SUSP_SLOPE] * (t - inst[v, _SUSP_TS])
         flow = f > FLOW_PA[v]
         no_flow = inst[v, _SUSP_K] >= NO_FLOW_SAMPLES and f < NO_FLOW_FRACTION * FLOW_PA[v]
         if not (flow or no_flow):
@@ -526,7 +574,7 @@ def push_sample(
     """One sample: its events into the state, then its (31,) features and (6,) switch checks
     into ``out`` (len N_FEATURES + N_CHECKS). ``lost``: no valve telemetry for this sample
     (the features hold their last values, the checks say it)."""
-    vf, flags, g, inst, prev, last = state[0], state[1], state[2], state[7], state[8], state[9]
+    vf, flags, g, inst, last = state[0], state[1], state[2], state[7], state[8]
     nominal, tol, members = ref[0], ref[2], ref[4]
     min_s, settle_s, window = params[0], params[2], int(params[3])
     if lost:
@@ -534,8 +582,7 @@ def push_sample(
             out[i] = last[i]
         out[N_FEATURES + N_VALVES] = 1.0
         g[_RESYNC] = 1.0
-        for i in range(prev.shape[0]):
-            prev[i] = sensors[i]
+        _remember(state, sensors, elapsed)
         return
     if g[_STARTED] == 0.0:
         g[_STARTED] = 1.0
@@ -591,8 +638,7 @@ def push_sample(
     out[N_FEATURES + N_VALVES] = 0.0
     for i in range(out.shape[0]):
         last[i] = out[i]
-    for i in range(prev.shape[0]):
-        prev[i] = sensors[i]
+    _remember(state, sensors, t)
 
 
 @njit(cache=True)
