@@ -83,6 +83,19 @@ SIGNATURE_CLOSED = np.array(
      (("SOV-PT1", "SOV-PT2"), ("SOV-PT1", "SOV-PT2"), ("LRV",), ("LRV",),
       ("SOV-PT1", "SOV-PT2"))]
 )  # fmt: skip
+#: An LRV off its seat that never made its open switch, and reseated after at least
+#: LRV_FULL_STROKE_S, having vented on average over the samples inside the stroke at
+#: LRV_FULL_VENT_FRACTION or more of the rate it vented at when last full open in the run
+#: (the ullage pressure's fall over the pressure, /s: the tank's ullage shrinks as it fills,
+#: so the run's own last full cycle is the reference) has an open switch that lies: a
+#: slow-opening relief vents at 0.7-0.8 of it on average (measured on the twin), a failed-open
+#: one through a fraction of its area, and a high reseat's partial strokes last 0.5 s. Only
+#: the run's first such long partial stroke is judged: a relief that keeps stroking short
+#: of open, stroke after stroke, is a valve fault (a slow opening's later strokes come
+#: closer to full venting).
+LRV_FULL_STROKE_S = 0.8
+LRV_FULL_VENT_FRACTION = 0.9
+
 #: Switch check codes (the kernel's checks output): the switch that disagrees.
 CHECK_OK, CHECK_PENDING, CHECK_OPEN, CHECK_CLOSED = 0.0, -1.0, 1.0, 2.0
 N_CHECKS = N_VALVES + 1  # one per valve, then the valve telemetry lost
@@ -92,7 +105,9 @@ N_CHECKS = N_VALVES + 1  # one per valve, then the valve telemetry lost
 _T_MADE_O, _T_MADE_C, _PEND_O, _PEND_C = 0, 1, 2, 3
 _LIMBO_T, _LIMBO_FROM, _SUSP, _SUSP_P0, _SUSP_K, _SUSP_T, _SUSP_DONE = 4, 5, 6, 7, 8, 9, 10
 _VERDICT, _CHAT_N, _CHAT_T, _LIMBO_CMD, _T_CMD, _SUSP_TS, _SUSP_SLOPE = 11, 12, 13, 14, 15, 16, 17
-_N_INST = 18
+_LIMBO_LEN, _LIMBO_BACK, _SUSP_RATE, _WAS_OPEN, _FULL_RATE, _SUSP_RAW0 = 18, 19, 20, 21, 22, 23
+_LONG_PARTIALS = 24
+_N_INST = 25
 #: Samples of each valve's signature kept to take its trend before a suspect (the change a
 #: valve at rest would have shown anyway: the ullage rises as the LO2 fills, a volume cools).
 TREND_SAMPLES = 6
@@ -128,6 +143,7 @@ def new_state(n_volumes: int, slope_samples: int) -> tuple:
     inst[:, _T_MADE_O] = inst[:, _T_MADE_C] = -np.inf
     inst[:, _SUSP] = inst[:, _VERDICT] = inst[:, _CHAT_N] = 0.0
     inst[:, _T_CMD] = -np.inf
+    inst[:, _WAS_OPEN] = inst[:, _LONG_PARTIALS] = 0.0
     last = np.zeros(N_FEATURES + N_CHECKS)
     trend = np.full((N_VALVES, TREND_SAMPLES, 2), np.nan)  # (time s, signature Pa), oldest first
     return vf, flags, g, vol_t, vol_p, vol_n, vol_last, inst, last, trend
@@ -364,6 +380,8 @@ def _accept(state, ref, t, v, kind, log, log_n, params):
         came_back = (kind == _OPEN_MAKE) == (inst[v, _LIMBO_FROM] == 1.0)
         quiet = inst[v, _T_CMD] < inst[v, _LIMBO_T] - CHATTER_S  # no command near it
         at_rest = v == LRV or flags[v, _CMD] == (kind == _OPEN_MAKE)
+        inst[v, _LIMBO_LEN] = t - inst[v, _LIMBO_T]
+        inst[v, _LIMBO_BACK] = 1.0 if came_back else 0.0
         if came_back and quiet and at_rest and t - inst[v, _LIMBO_T] < CHATTER_S:
             if inst[v, _CHAT_N] > 0 and t - inst[v, _CHAT_T] > CHATTER_WAIT_S:
                 inst[v, _CHAT_N] = 0.0
@@ -459,6 +477,27 @@ def _remember(state, sensors, t):
 
 
 @njit(cache=True)
+def _vent_rate(state, sensors, t):
+    """The LRV's signature change since the previous sample over its time and the ullage
+    pressure (/s): how fast the relief vents the tank."""
+    last = state[9][LRV, -1]
+    return (_signature(sensors, LRV) - last[1]) / (t - last[0]) / sensors[ULLAGE]
+
+
+@njit(cache=True)
+def _full_vent(state, sensors, t):
+    """The LRV's vent rate between two samples at which it sat full open (its reference for
+    a stroke whose open switch never made)."""
+    flags, inst = state[1], state[7]
+    is_open = flags[LRV, _OPENED] and not flags[LRV, _CLOSED]
+    if is_open and inst[LRV, _WAS_OPEN] != 0.0:
+        rate = _vent_rate(state, sensors, t)
+        if np.isfinite(rate):
+            inst[LRV, _FULL_RATE] = rate
+    inst[LRV, _WAS_OPEN] = 1.0 if is_open else 0.0
+
+
+@njit(cache=True)
 def _check_switches(state, sensors, t):
     """Each valve's switches against each other, its command and the pressures: a verdict
     (the switch that disagrees) latched in the state, or a suspect still waiting."""
@@ -473,7 +512,25 @@ def _check_switches(state, sensors, t):
         elif not o and not c and not np.isnan(inst[v, _LIMBO_T]):
             kind = _SUSP_FROM_OPEN if inst[v, _LIMBO_FROM] == 1.0 else _SUSP_FROM_CLOSED
         if kind != inst[v, _SUSP]:
+            long_partial = (
+                v == LRV
+                and inst[v, _SUSP] == _SUSP_FROM_CLOSED
+                and kind == 0.0
+                and inst[v, _LIMBO_BACK] == 1.0
+                and inst[v, _LIMBO_LEN] >= LRV_FULL_STROKE_S
+            )
+            if long_partial:
+                inst[v, _LONG_PARTIALS] += 1.0
+                vented = (
+                    inst[v, _LONG_PARTIALS] == 1.0
+                    and inst[v, _FULL_RATE] > 0.0
+                    and inst[v, _SUSP_RATE] >= LRV_FULL_VENT_FRACTION * inst[v, _FULL_RATE]
+                )
+                if vented:  # reseated after a full stroke's venting, never made open
+                    inst[v, _VERDICT] = CHECK_OPEN
+                    continue
             inst[v, _SUSP] = kind
+            inst[v, _SUSP_RATE] = 0.0
             # A valve at rest before (off its seat, or a second switch made): the change is
             # judged against the signature's trend; one that was passing gas (left open):
             # against the signature now, a closed volume holding it.
@@ -482,6 +539,7 @@ def _check_switches(state, sensors, t):
                 p0, slope = _trend(state[9][v], t, p0)
             inst[v, _SUSP_P0] = p0
             inst[v, _SUSP_SLOPE] = slope
+            inst[v, _SUSP_RAW0] = _signature(sensors, v)
             inst[v, _SUSP_TS] = t
             inst[v, _SUSP_K] = 0.0
             inst[v, _SUSP_T] = inst[v, _LIMBO_T] if kind != _SUSP_BOTH else t
@@ -501,6 +559,11 @@ def _check_switches(state, sensors, t):
         if not (telling and np.isfinite(p) and np.isfinite(inst[v, _SUSP_P0])):
             continue
         f = p - inst[v, _SUSP_P0] - inst[v, _SUSP_SLOPE] * (t - inst[v, _SUSP_TS])
+        if v == LRV and kind == _SUSP_FROM_CLOSED and inst[v, _SUSP_K] >= 1:
+            # how fast it vented on average while off its seat (the samples inside the stroke)
+            inst[v, _SUSP_RATE] = (
+                (p - inst[v, _SUSP_RAW0]) / (t - inst[v, _SUSP_TS]) / sensors[ULLAGE]
+            )
         flow = f > FLOW_PA[v]
         no_flow = inst[v, _SUSP_K] >= NO_FLOW_SAMPLES and f < NO_FLOW_FRACTION * FLOW_PA[v]
         if not (flow or no_flow):
@@ -522,8 +585,9 @@ def _check_switches(state, sensors, t):
                 verdict = CHECK_OPEN  # commanded open and still passing gas
         if verdict != 0.0:
             inst[v, _VERDICT] = verdict
-        else:
+        elif not (v == LRV and kind == _SUSP_FROM_CLOSED and flow):
             inst[v, _SUSP_DONE] = 1.0  # the pressures say the valve moved: a valve fault
+        # (a venting LRV off its seat waits for its reseat: how long, how fast it vented)
 
 
 @njit(cache=True)
@@ -605,6 +669,7 @@ def push_sample(
         g[_P_PREV] = ullage
     t = elapsed
     _check_switches(state, sensors, t)
+    _full_vent(state, sensors, t)
     i = 0
     for v in range(N_SOV):
         for column in (OPEN_DELAY, OPEN_TRAVEL, CLOSE_DELAY, CLOSE_TRAVEL):
