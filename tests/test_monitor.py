@@ -11,6 +11,7 @@ from propanom_classify.live import LiveMonitor
 from propanom_classify.model import Classifier, LSTMNet
 from propanom_classify.monitor import (
     ALL_INPUTS,
+    INSTRUMENT_FAULT,
     UNKNOWN,
     Monitor,
     StateMachine,
@@ -215,7 +216,8 @@ def test_the_band_redline_raises_the_alarm_in_batch_and_live(monitor):
 @pytest.mark.parametrize("seed", range(6))
 def test_the_compiled_state_loop_is_the_state_machine(seed):
     """``state_kernel.run_states`` (batch) against ``StateMachine.step`` (live), sample for
-    sample, on runs with NaN fractions, band alarms, a classifier rule and sensor faults."""
+    sample, on runs with NaN fractions, band alarms, a classifier rule, sensor faults,
+    instrument faults and switch disagreements pending."""
     from propanom_classify.state_kernel import run_states
 
     rng = np.random.default_rng(seed)
@@ -231,17 +233,27 @@ def test_the_compiled_state_loop_is_the_state_machine(seed):
     sensor = np.full(n, -1)
     if seed % 2:
         sensor[rng.integers(n // 2, n)] = int(rng.integers(7))
+    instrument = np.full(n, -1)
+    if seed % 3 == 1:
+        instrument[rng.integers(n // 2, n) :] = int(rng.integers(16))
+    pending = rng.uniform(size=n) < 0.2
     clf = AlarmRule(threshold=1.6, persistence=2) if seed % 3 else None
     sm = StateMachine(AlarmRule(1.0, 3), debounce=3, classifier_rule=clf)
-    live, latched = [], []
-    for f, p, c, b in zip(fraction, proba, sensor, band, strict=True):
-        live.append(sm.step(f, p, int(c), b))
+    live, latched, lying = [], [], []
+    for f, p, c, b, i, w in zip(fraction, proba, sensor, band, instrument, pending, strict=True):
+        live.append(sm.step(f, p, int(c), b, int(i), bool(w)))
         latched.append(sm.sensor_channel)
-    state, alarm, channel = run_states(
-        fraction, band, classifier_score(proba), np.argmax(proba, -1), sensor, 3,
-        clf.threshold if clf else np.inf, clf.persistence if clf else 0, 3,
+        lying.append(sm.instrument)
+    state, alarm, channel, inst = run_states(
+        fraction, band, classifier_score(proba), np.argmax(proba, -1), sensor, instrument,
+        pending, 3, clf.threshold if clf else np.inf, clf.persistence if clf else 0, 3,
     )  # fmt: skip
     np.testing.assert_array_equal(state, [s for s, _ in live])
     np.testing.assert_array_equal(alarm, [a for _, a in live])
     np.testing.assert_array_equal(channel, latched)
+    np.testing.assert_array_equal(inst, lying)
     assert alarm.any() and (state > 0).any()
+    if seed % 6 == 4:  # an instrument fault and no sensor fault: the state names it
+        assert (state == INSTRUMENT_FAULT).any() and (state[inst >= 0] == INSTRUMENT_FAULT).all()
+    named = np.flatnonzero((state > 0) & pending)
+    assert np.all(state[named] == state[named - 1])  # no class newly reported while pending

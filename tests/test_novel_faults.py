@@ -43,22 +43,31 @@ def novel_trials():
 
 def test_registry_ids_names_and_lookup():
     ids = [f.id for f in NOVEL]
-    assert len(ids) == len(set(ids)) == 35 + 6
+    assert len(ids) == len(set(ids)) == 35 + 6 + 31
     assert min(ids) >= 100 and max(ids) <= 254  # uint8 class_id on the graph, 255 = unknown
     assert catalog.N_CLASSES == 25 and len(catalog.CLASSES) == 25
     assert not set(ids) & set(range(catalog.N_CLASSES))
     for f in NOVEL:
         assert catalog.novel_by_id(f.id) is f and catalog.is_novel(f.id)
         assert catalog.class_name(f.id) == f.name and f.short_name
-        assert f.kind in ("sensor", "plant") and f.mode in {m.value for m in NovelMode}
-        assert (f.channel is None) == (f.kind == "plant")
+        assert f.kind in ("sensor", "plant", "instrument")
+        assert f.mode in {m.value for m in NovelMode}
+        assert (f.channel is not None) == (f.kind == "sensor")
+        assert (f.valve is not None) == (f.kind == "instrument" and f.id < 180)
     for c, channel in enumerate(catalog.CHANNELS):
         for m, mode in enumerate(catalog.SENSOR_FAULT_MODES):
             f = catalog.novel_by_id(100 + 5 * c + m)
             assert (f.channel, f.mode) == (channel, mode.value)
             assert catalog.sensor_fault_id(channel, mode) == f.id
     assert catalog.novel_by_id(np.int64(141)).mode == "ullage external leak"
-    for bad in (0, 24, 99, 135, 146, 255, True, "100"):
+    for v, valve in enumerate(catalog.VALVES):
+        for w, switch in enumerate(catalog.SWITCHES):
+            for m, mode in enumerate(catalog.SWITCH_FAULT_MODES):
+                f = catalog.novel_by_id(150 + 6 * v + 3 * w + m)
+                assert (f.valve, f.switch, f.mode) == (valve, switch.value, mode.value)
+                assert catalog.switch_fault_id(valve, switch, mode) == f.id
+    assert catalog.novel_by_id(catalog.VALVE_TELEMETRY_DROPOUT_ID).name == "valve telemetry dropout"
+    for bad in (0, 24, 99, 135, 146, 181, 255, True, "100"):
         assert not catalog.is_novel(bad)
         with pytest.raises(ValueError, match="out-of-catalog"):
             catalog.novel_by_id(bad)

@@ -96,8 +96,8 @@ def test_table_has_one_row_per_class():
     "states, match",
     [
         (np.zeros((2, 10, 1), int), r"\(M, T\)"),
-        (np.full((1, 10), 25), "-2..24"),
-        (np.full((1, 10), -3), "-2..24"),
+        (np.full((1, 10), 25), "-3..24"),
+        (np.full((1, 10), -4), "-3..24"),
         (np.zeros((1, 10)), "integers"),
     ],
 )

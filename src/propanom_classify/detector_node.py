@@ -60,6 +60,7 @@ class DetectorNode(detect_node.DetectorNode):
         self._pairing = Pairing(("sensor frame", "valve states"), self.bad_sample, _NO_OUTPUT)
         self._next = 0
         self._vehicle_said = 0
+        self._valves_lost_from: int | None = None
         self.file_parameter(
             "monitor_card",
             "monitor card: run its detector, valve, band and sensor checks (the monitor's "
@@ -126,7 +127,6 @@ class DetectorNode(detect_node.DetectorNode):
 
     # -- one sample -----------------------------------------------------------------------
     def _process(self, frame, valves) -> None:
-        start = time.perf_counter()
         trial_id, i = frame.trial_id, int(frame.sample_index)
         if trial_id != self.trial_id:
             if trial_id == self._ended and i > 0:  # 0: a run anew
@@ -134,12 +134,26 @@ class DetectorNode(detect_node.DetectorNode):
             self._start_trial(trial_id, i)
         if i >= self.live.end:
             raise ValueError(f"past the run's {self.live.end} samples; {_NO_OUTPUT}")
+        # Sensor frames before this pair whose valve states never came: lost valve telemetry
+        # (the monitor's instrument state), judged on the frame alone.
+        while self._next < i:
+            lone = self._pairing.pending[0].pop((trial_id, self._next), None)
+            if lone is None:
+                break
+            self._sample(lone, None)
         if i > self._next:
             gap = self._pairing.missing(trial_id, self._next, i)
             self.bad_sample((trial_id, i), f"gap: samples {gap}, {_NO_OUTPUT} for them")
+        self._sample(frame, valves)
+
+    def _sample(self, frame, valves) -> None:
+        """One sample's inputs, evidence and finals (``valves`` None: its ValveStates lost)."""
+        start = time.perf_counter()
+        trial_id, i = frame.trial_id, int(frame.sample_index)
         self._next = i + 1
         self._stamp[i] = frame.header.stamp.sec * 1_000_000_000 + frame.header.stamp.nanosec
         self._elapsed[i] = frame.elapsed
+        self._say_valves_lost(trial_id, i, valves is None)
         try:
             x = self._telemetry.push(frame, valves)
             conditioned, evidence, finals = self.live.push(i, x)
@@ -154,6 +168,24 @@ class DetectorNode(detect_node.DetectorNode):
             self._pairing.drop_trial(trial_id)
             self._ended = trial_id
         self.record_cost(time.perf_counter() - start)
+
+    def _say_valves_lost(self, trial_id: str, i: int, lost: bool) -> None:
+        """A WARN where a span of lost valve telemetry starts, and where it ends (how long)."""
+        if lost and self._valves_lost_from is None:
+            self._valves_lost_from = i
+            self.health.diagnostics.update(
+                rosnode.WARN,
+                f"trial {trial_id}: no valve states from sample {i} on (valve telemetry "
+                "lost: the valve checks hold, the state says instrument fault)",
+            )
+        elif not lost and self._valves_lost_from is not None:
+            n = i - self._valves_lost_from
+            self.health.diagnostics.update(
+                rosnode.WARN,
+                f"trial {trial_id}: valve states back at sample {i} after {n} sample(s) lost",
+            )
+            self.health.diagnostics.set_values(valve_samples_lost=n)
+            self._valves_lost_from = None
 
     def _start_trial(self, trial_id: str, first: int) -> None:
         """A new run from sample ``first``: fresh streams; the last run's finals flushed and
@@ -170,6 +202,7 @@ class DetectorNode(detect_node.DetectorNode):
         self.stream = self.live.stream
         self._telemetry.reset()
         self._vehicle_said = 0
+        self._valves_lost_from = None
         self._next = first
 
     # -- output ---------------------------------------------------------------------------

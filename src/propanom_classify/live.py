@@ -27,7 +27,7 @@ import numpy as np
 
 from propanom_classify.confidence import state_confidence
 from propanom_classify.evidence import Evidence
-from propanom_classify.metrics import SENSOR_FAULT
+from propanom_classify.metrics import INSTRUMENT_FAULT, SENSOR_FAULT
 from propanom_classify.monitor import (
     ALL_INPUTS,
     NO_CHANNEL,
@@ -36,7 +36,7 @@ from propanom_classify.monitor import (
     StateRules,
     mismatch_lines,
 )
-from propanom_classify.reasons import sensor_reason
+from propanom_classify.reasons import instrument_reason, sensor_reason
 from propanom_sim import catalog
 
 _N_SENSORS = len(catalog.CHANNELS)
@@ -191,22 +191,35 @@ class LiveState:
         self.confidence = float("nan")
         #: Why the alarm stands (see Assessment.reason); "" before it.
         self.reason = ""
-        self._sensor_said = False
+        self._fault_said = False
 
     @property
     def sensor_channel(self) -> int:
         """The latched faulty channel (index into catalog.CHANNELS), NO_CHANNEL if none."""
         return self._states.sensor_channel
 
+    @property
+    def instrument(self) -> int:
+        """The latched lying instrument (evidence.instrument_at), NO_INSTRUMENT if none."""
+        return self._states.instrument
+
     def push(self, evidence: Evidence, proba: np.ndarray) -> tuple[int, bool]:
         """(state, alarm) after one sample."""
         state, alarm = self._states.step(
-            evidence.fraction, proba, evidence.sensor_channel, evidence.band_fraction
+            evidence.fraction,
+            proba,
+            evidence.sensor_channel,
+            evidence.band_fraction,
+            evidence.instrument,
+            evidence.switch_pending,
         )
         self.confidence = float(state_confidence(state, proba, self.rules.confidence))
-        if state == SENSOR_FAULT and not self._sensor_said:
+        if state == SENSOR_FAULT and not self._fault_said:
             self.reason = sensor_reason(self._states.sensor_channel)
-            self._sensor_said = True
+            self._fault_said = True
+        elif state == INSTRUMENT_FAULT and not self._fault_said:
+            self.reason = instrument_reason(self._states.instrument)
+            self._fault_said = True
         elif alarm and not self.reason:
             self.reason = evidence.reason(proba, self.rules.rule.threshold)
         return state, alarm
@@ -228,6 +241,10 @@ class LiveMonitor:
     @property
     def sensor_channel(self) -> int:
         return self.state.sensor_channel
+
+    @property
+    def instrument(self) -> int:
+        return self.state.instrument
 
     @property
     def confidence(self) -> float:

@@ -34,13 +34,19 @@ from propanom_sim.ros.pairing import Pairing
 UNKNOWN_NAME = "unknown anomaly"
 
 
-def state_name(state: int, sensor_channel: str = "") -> str:
-    """The name an operator reads for ``state``: a catalog class, "unknown anomaly", or
-    "sensor fault on CHANNEL"."""
-    from propanom_classify.monitor import SENSOR_FAULT
+def state_name(state: int, sensor_channel: str = "", instrument: tuple[str, str] = ("", "")) -> str:
+    """The name an operator reads for ``state``: a catalog class, "unknown anomaly",
+    "sensor fault on CHANNEL" or "instrument fault: VALVE SWITCH limit switch"
+    (``instrument``: the (valve, switch) names, evidence.instrument_names)."""
+    from propanom_classify.monitor import INSTRUMENT_FAULT, SENSOR_FAULT
 
     if state == SENSOR_FAULT:
         return f"sensor fault on {sensor_channel or 'a channel'}"
+    if state == INSTRUMENT_FAULT:
+        valve, switch = instrument
+        if not switch:
+            return f"instrument fault: {valve or 'a valve instrument'}"
+        return f"instrument fault: {valve} {switch} limit switch"
     return UNKNOWN_NAME if state < 0 else catalog.CLASSES[state]
 
 
@@ -159,8 +165,13 @@ class MonitorNode(rosnode.SensorNode):
         return {
             "evidence_received": self.evidence_received,
             **super().count_values(),
-            "state": state_name(self._state, self._sensor_channel_name()),
+            "state": state_name(self._state, self._sensor_channel_name(), self._instrument()),
         }
+
+    def _instrument(self) -> tuple[str, str]:
+        from propanom_classify.evidence import NO_INSTRUMENT, instrument_names
+
+        return instrument_names(self.live.instrument if self.live is not None else NO_INSTRUMENT)
 
     def _sensor_channel_name(self) -> str:
         channel = self.live.sensor_channel if self.live is not None else -1
@@ -193,7 +204,10 @@ class MonitorNode(rosnode.SensorNode):
         msg.elapsed = detection.elapsed
         msg.state = int(state)
         msg.sensor_channel = self._sensor_channel_name()
-        msg.state_name = state_name(int(state), msg.sensor_channel)
+        msg.instrument_valve, msg.instrument_switch = self._instrument()
+        msg.state_name = state_name(
+            int(state), msg.sensor_channel, (msg.instrument_valve, msg.instrument_switch)
+        )
         msg.alarm = bool(alarm)
         msg.alarm_fraction = float(fraction)
         msg.first_alarm_elapsed = self._first_alarm

@@ -66,8 +66,9 @@ def run_states(
         if latched == _NO_CHANNEL and sensor_channel[t] != _NO_CHANNEL:
             latched = sensor_channel[t]
         channel_out[t] = latched
-        if latched != _NO_CHANNEL:
+        if latched != _NO_CHANNEL:  # a bad transducer first: instruments are not judged
             state[t], alarm_out[t] = _SENSOR_FAULT, True
+            instrument_out[t] = lying
             continue
         if lying == _NO_INSTRUMENT and instrument[t] != _NO_INSTRUMENT:
             lying = instrument[t]

@@ -1,5 +1,6 @@
 """A sample's monitor inputs from its telemetry messages: SensorFrame + ValveStates -> the
-38 values of ``monitor.ALL_INPUTS`` (the sensors by name, then the valve features).
+44 values of ``monitor.ALL_INPUTS`` (the sensors by name, the valve features, the switch
+checks); a sensor frame whose ValveStates never came is a sample of lost valve telemetry.
 
 Plain Python on decoded messages (rclpy or rosbags); what a monitor card's detector node
 does with each pair, checked: every refusal is a ValueError saying why.
@@ -59,7 +60,8 @@ class TelemetryInputs:
         self._last_ullage = math.nan
 
     def push(self, frame, valves) -> np.ndarray:
-        """The (len(ALL_INPUTS),) inputs of a sample; ValueError saying why there are none."""
+        """The (len(ALL_INPUTS),) inputs of a sample (``valves`` None: its ValveStates were
+        lost, the features held); ValueError saying why there are none."""
         order = self._order(frame.channel_names)
         values = np.asarray(frame.values, dtype=np.float64)
         if len(values) != len(order):
@@ -74,8 +76,11 @@ class TelemetryInputs:
             raise ValueError("no ullage pressure yet for the LRV shifts")
         held = sensors.copy()
         held[_ULLAGE] = ullage
-        features = self._features.push(valves, held)
+        if valves is None:
+            features = self._features.push_lost(float(frame.elapsed), held)
+        else:
+            features = self._features.push(valves, held)
         if features is None:
             raise ValueError("valve states without limit-switch telemetry")
         self._last_ullage = ullage
-        return np.concatenate([sensors, features])
+        return np.concatenate([sensors, features, self._features.checks])

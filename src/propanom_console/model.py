@@ -15,8 +15,9 @@ Row layouts (JSON arrays, NaN as null; the page reads them by position):
 - detection: ``[sample, F_ovr, anomalous, per_channel_0 ..]`` (final values only)
 - classification: ``[sample, predicted, confidence, p_0 .. p_24]`` (4 decimals)
 - state: ``[sample, state, alarm, alarm_fraction, first_alarm_elapsed, first_reported_class,
-  first_report_elapsed, confidence, state_name, reason]`` (state -2, a sensor fault, where the
-  OperatorState definition has it: its ``state_name`` names the channel)
+  first_report_elapsed, confidence, state_name, reason]`` (state -2, a sensor fault, and -3,
+  an instrument fault, where the OperatorState definition has them: their ``state_name``
+  names the channel, or the valve and its switch)
 - valves: ``[sample, commanded_mask, lrv_lockup, open_switch_mask, closed_switch_mask,
   [position ..], [[event_elapsed, valve, kind] ..]]`` (masks: bit k = valve k; -1 without
   limit-switch telemetry)

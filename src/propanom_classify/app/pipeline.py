@@ -30,7 +30,7 @@ from propanom_sim.cli import Parser, run_main
 from propanom_sim.ros import interfaces
 
 DEFAULT_MODEL = Path("models") / "propanom-lstm.pt"
-#: Collector value of a sample with no OperatorState (the operator states are -2..24).
+#: Collector value of a sample with no OperatorState (the operator states are -3..24).
 NO_STATE = -99
 
 
@@ -55,6 +55,8 @@ class PipelineResult:
     state_alarm: np.ndarray | None = None  # (n,) bool, the operator alarm (latched)
     state_fraction: np.ndarray | None = None  # (n,) causal alarm fraction, 1 = alarm level
     sensor_channel: str = ""  # the channel a sensor-fault state named ("" none)
+    #: (valve, switch) an instrument-fault state named (("", "") none)
+    instrument: tuple[str, str] = ("", "")
     state_confidence: np.ndarray | None = None  # (n,) P(reported class right); NaN none
     reason: str = ""  # why the operator alarm stands (the last state's reason; "" none)
     #: What the final F_ovr is judged against: 1 (its cutoff), or a card's alarm threshold
@@ -84,6 +86,7 @@ class Collector(Node):
         self.state_fraction = np.full(n_samples, np.nan)
         self.state_confidence = np.full(n_samples, np.nan)
         self.sensor_channel = ""
+        self.instrument = ("", "")
         self.reason = ""
         self.sent_at = np.full(n_samples, np.nan)  # wall time a sensor frame was seen
         self.latency = np.full(n_samples, np.nan)
@@ -166,6 +169,8 @@ class Collector(Node):
             self.state_fraction[i] = msg.alarm_fraction
             self.state_confidence[i] = msg.confidence
             self.sensor_channel = msg.sensor_channel or self.sensor_channel
+            if msg.instrument_valve:
+                self.instrument = (msg.instrument_valve, msg.instrument_switch)
             self.reason = getattr(msg, "reason", "") or self.reason
             self.last["state"] = msg
 
@@ -383,6 +388,7 @@ class Pipeline:
             state_confidence=c.state_confidence[:n].copy() if self.monitor is not None else None,
             reason=c.reason,
             sensor_channel=c.sensor_channel,
+            instrument=c.instrument,
             alarm_level=self.detector.monitor.rule.threshold if self.monitor else 1.0,
         )
 
@@ -519,10 +525,11 @@ def operator_summary(result: PipelineResult, anomaly_start: float | None) -> dic
     last = np.flatnonzero(got)
     out: dict = {
         "samples_with_state": int(got.sum()),
-        "final_state": state_name(int(state[last[-1]]), result.sensor_channel)
+        "final_state": state_name(int(state[last[-1]]), result.sensor_channel, result.instrument)
         if len(last)
         else None,
         "sensor_channel": result.sensor_channel or None,
+        "instrument": " ".join(n for n in result.instrument if n) or None,
         "first_alarm_s": float(elapsed[alarmed[0]]) if len(alarmed) else None,
         "first_reported_class": catalog.CLASSES[state[reported[0]]] if len(reported) else None,
         "first_report_s": float(elapsed[reported[0]]) if len(reported) else None,

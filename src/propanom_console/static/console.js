@@ -174,6 +174,7 @@ function banner() {
     reason = a.sreason[k];
     if (s > 0) { kind = "class"; text = "ANOMALY: " + className(s); }
     else if (s === -2) { kind = "fault"; text = "SENSOR FAULT: " + a.sname[k]; }
+    else if (s === -3) { kind = "fault"; text = a.sname[k].toUpperCase(); }
     else if (s < 0) { kind = "unknown"; text = "UNKNOWN ANOMALY"; }
   } else if (R.hasDetection) {
     const d = lastWith(a.fovr, i, NaN);

@@ -28,4 +28,7 @@ float64 band_fraction         # the band check's fraction, its largest channel's
 string[] band_channel_names   # the band check's channels, in order
 string[] valve_check_names    # the valve limit checks (propanom_sim.catalog.VALVE_FEATURES), in order
 string sensor_fault_channel   # a channel failing its sensor checks at this sample (catalog.CHANNELS); empty if none
+string instrument_valve       # a valve whose limit switch the pressures contradict here (catalog.VALVES), or "valve telemetry" where it was lost; empty if none
+string instrument_switch      # with instrument_valve a valve: its lying switch, "open" or "closed" (catalog.SWITCHES)
+bool switch_check_pending     # a switch disagrees with its valve's command or other switch and the pressures have not told yet (no class is newly reported)
 bool final                    # false for provisional values, true once forward windows are complete

@@ -6,14 +6,17 @@
 int16 NOMINAL=0                # state: no alarm
 int16 UNKNOWN_ANOMALY=-1       # state: alarmed, but no trained class reported
 int16 SENSOR_FAULT=-2          # state: a transducer fails its validation checks (sensor_channel)
+int16 INSTRUMENT_FAULT=-3      # state: a valve's limit switch the pressures contradict, or the valve telemetry lost (instrument_valve, instrument_switch)
 
 std_msgs/Header header         # stamp: the stamp of the sensor sample this state describes
 string trial_id                # the run this sample belongs to
 uint32 sample_index            # index of the described sample, 0-based
 float64 elapsed                # s since the start of operations of the described sample
-int16 state                    # NOMINAL, a reported anomaly class 1..24 (propanom_sim.catalog.CLASSES), UNKNOWN_ANOMALY or SENSOR_FAULT
-string state_name              # catalog.CLASSES[state], "unknown anomaly", or "sensor fault on CHANNEL"
+int16 state                    # NOMINAL, a reported anomaly class 1..24 (propanom_sim.catalog.CLASSES), UNKNOWN_ANOMALY, SENSOR_FAULT or INSTRUMENT_FAULT
+string state_name              # catalog.CLASSES[state], "unknown anomaly", "sensor fault on CHANNEL" or "instrument fault: VALVE SWITCH limit switch"
 string sensor_channel          # with SENSOR_FAULT: the faulty channel (catalog.CHANNELS); empty otherwise
+string instrument_valve        # with INSTRUMENT_FAULT: the valve (catalog.VALVES), or "valve telemetry" when it was lost; empty otherwise
+string instrument_switch       # with INSTRUMENT_FAULT on a valve: "open" or "closed"; empty otherwise
 bool alarm                     # the latched alarm: true from the run's first alarmed sample on
 float64 alarm_fraction         # causal alarm fraction (detector over its threshold, valve limit checks); 1 = alarm level
 float64 first_alarm_elapsed    # elapsed of the run's first alarmed sample; NaN until the alarm is up

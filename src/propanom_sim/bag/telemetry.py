@@ -386,6 +386,15 @@ class ValveFeatureStream:
         self.extractor.reset()
         self.trial_id = None
 
+    @property
+    def checks(self) -> np.ndarray:
+        """The switch checks of the last sample (catalog.SWITCH_CHECKS)."""
+        return self.extractor.checks
+
+    def push_lost(self, elapsed: float, sensors: Sequence[float]) -> np.ndarray:
+        """The (31,) features of a sample whose ValveStates never arrived (held)."""
+        return self.extractor.push_lost(elapsed, np.asarray(sensors, dtype=np.float64))
+
     def push(self, msg: Any, sensors: Sequence[float]) -> np.ndarray | None:
         if not has_switches(msg):
             return None
@@ -499,7 +508,9 @@ class EncodedRun:
 
     ``trial_info`` is published once first (transient local), then per sample the sensor
     frame, the valve states and the truth. Timestamps are bag/receive times in ns. Valve
-    messages differ in size with the events they carry, truth messages with the class.
+    messages differ in size with the events they carry, truth messages with the class; a
+    sample whose valve telemetry was lost (``ValveTelemetry.lost``, an instrument fault)
+    has empty valve bytes: it is neither published nor written.
     """
 
     trial_id: str
@@ -507,7 +518,7 @@ class EncodedRun:
     start_ns: int
     timestamps: np.ndarray  # (n,) int64 ns
     sensors: np.ndarray  # (n, size) uint8
-    valves: list[bytes]  # n messages; their size grows with the events they carry
+    valves: list[bytes]  # n messages (b"" where lost); their size grows with their events
     truth: list[bytes]  # n messages; nominal and anomalous samples differ in size
 
     @property
@@ -525,7 +536,8 @@ class EncodedRun:
             t = int(self.timestamps[i])
             sensors, valves, truth = self.sample(i)
             yield interfaces.SENSORS, t, sensors
-            yield interfaces.VALVES, t, valves
+            if valves:
+                yield interfaces.VALVES, t, valves
             yield interfaces.TRUTH, t, truth
 
 
@@ -563,6 +575,8 @@ def encode_run(
         trial.lrv_lockup,
         instruments,
     )
+    if instruments is not None and instruments.lost is not None:
+        valves = [b"" if lost else v for v, lost in zip(valves, instruments.lost, strict=True)]
     labels = np.asarray(trial.labels)
     by_class = {
         int(k): truth_layout(trial_id, int(k), frame_id).encode(common) for k in np.unique(labels)

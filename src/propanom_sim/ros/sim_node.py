@@ -258,7 +258,8 @@ class SimNode(Node):
         for i in range(self._next, min(due, run.n_samples)):
             sensors, valves, truth = run.sample(i)
             self._pub_sensors.publish(sensors)
-            self._pub_valves.publish(valves)
+            if valves:  # b"": this sample's valve telemetry was lost (an instrument fault)
+                self._pub_valves.publish(valves)
             self._pub_truth.publish(truth)
             stamp = int(run.timestamps[i])
             sec, nanosec = divmod(stamp, telemetry.NS_PER_S)
