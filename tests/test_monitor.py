@@ -10,8 +10,8 @@ from propanom_classify.confidence import ConfidenceCalibration
 from propanom_classify.live import LiveMonitor
 from propanom_classify.model import Classifier, LSTMNet
 from propanom_classify.monitor import (
-    ALL_INPUTS,
     INSTRUMENT_FAULT,
+    MODEL_INPUTS,
     UNKNOWN,
     Monitor,
     StateMachine,
@@ -83,10 +83,10 @@ def monitor() -> Monitor:
     det = MDistanceDetector(windows=(1, 20), strides=(1, 1), cutoff="per-channel", cutoff_folds=0)
     det.fit(nominal_inputs(range(900, 908), channels), channels=channels)
     torch.manual_seed(0)
-    net = LSTMNet(n_channels=len(ALL_INPUTS), hidden=(8, 6))
-    x = nominal_inputs(range(900, 904), ALL_INPUTS).reshape(-1, len(ALL_INPUTS))
+    net = LSTMNet(n_channels=len(MODEL_INPUTS), hidden=(8, 6))
+    x = nominal_inputs(range(900, 904), MODEL_INPUTS).reshape(-1, len(MODEL_INPUTS))
     net.set_normalization(x.mean(0), x.std(0))
-    clf = Classifier(net, WindowScheme(), header={"inputs": list(ALL_INPUTS)})
+    clf = Classifier(net, WindowScheme(), header={"inputs": list(MODEL_INPUTS)})
     bounds = [[-5000.0, 5000.0], [-15000.0, 15000.0]]  # wider than any nominal run
     return Monitor(
         clf,

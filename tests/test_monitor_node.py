@@ -24,7 +24,7 @@ def card(tmp_path_factory):
 
     from propanom_classify.model import LSTMNet
     from propanom_classify.modelfile import build_header, save_model
-    from propanom_classify.monitor import ALL_INPUTS, nominal_inputs
+    from propanom_classify.monitor import MODEL_INPUTS, nominal_inputs
     from propanom_classify.windows import WindowScheme
     from propanom_detect import MDistanceDetector
     from propanom_detect.alarm import AlarmRule
@@ -35,10 +35,10 @@ def card(tmp_path_factory):
     det.fit(nominal_inputs(range(900, 906), channels), channels=channels)
     det.save(folder / "detector.npz")
     torch.manual_seed(0)
-    net = LSTMNet(n_channels=len(ALL_INPUTS), hidden=(8, 6))
-    x = nominal_inputs(range(900, 902), ALL_INPUTS).reshape(-1, len(ALL_INPUTS))
+    net = LSTMNet(n_channels=len(MODEL_INPUTS), hidden=(8, 6))
+    x = nominal_inputs(range(900, 902), MODEL_INPUTS).reshape(-1, len(MODEL_INPUTS))
     net.set_normalization(x.mean(0), x.std(0))
-    header = build_header(net, WindowScheme(length=20, stride=10), inputs=ALL_INPUTS)
+    header = build_header(net, WindowScheme(length=20, stride=10), inputs=MODEL_INPUTS)
     save_model(folder / "model.pt", net, header)
     from propanom_detect.redlines import BandRedlines
 
@@ -154,7 +154,7 @@ def _publish_run(executor, spin_until, node, pubs, run, replace=None):
         sensors, valves = replace.get(i, (sensors, valves))
         order = [(interfaces.SENSORS, sensors), (interfaces.VALVES, valves)]
         for topic, msg in order[:: -1 if i % 2 else 1]:
-            if msg is not None:
+            if msg:  # None or b"": not sent (a lost ValveStates)
                 pubs[topic.name].publish(msg)
         if i % 20 == 0:
             executor.spin_once(timeout_sec=0.01)
@@ -394,6 +394,57 @@ def test_a_sensor_dropout_is_published_as_a_sensor_fault_equal_to_assess(
     assert {m.sensor_channel for m in faulty} == {"tower_temperature"}
     assert faulty[0].state_name == "sensor fault on tower_temperature"
     assert all(m.sensor_channel == "" for m in msgs if m.state != SENSOR_FAULT)
+
+
+@pytest.mark.parametrize(
+    "fault",
+    [
+        catalog.switch_fault_id("SOV-HB", "closed", catalog.NovelMode.SWITCH_BROKEN),
+        catalog.VALVE_TELEMETRY_DROPOUT_ID,
+    ],
+    ids=["broken-switch", "telemetry-dropout"],
+)
+def test_an_instrument_fault_is_published_as_one_equal_to_assess(
+    ros_context, executor, spin_until, card, fault
+):
+    """Issue 22: a broken limit switch on a healthy SOV-HB, and ValveStates lost for a span
+    (the sim sends none): the states equal ``assess``, name the instrument, and the lost
+    span is said on /diagnostics."""
+    import torch
+
+    from propanom_classify.monitor import INSTRUMENT_FAULT, load_monitor
+
+    settings = sample_settings(class_id=fault, seed=31, overrides={"anomaly_start_s": 150.0})
+    trial = simulate(settings)
+    torch.set_num_threads(1)
+    expected = load_monitor(card).assess([trial])[0]
+    assert (expected.state == INSTRUMENT_FAULT).any()
+    _node, detector, pubs, got = _graph(ros_context, executor, card)
+    _connected(spin_until, detector, pubs)
+    run = _encode(trial, "inst")
+    lost = sum(not v for v in run.valves)  # ValveStates the sim would not send
+    assert (lost > 0) == (fault == catalog.VALVE_TELEMETRY_DROPOUT_ID)
+    _publish_run(executor, spin_until, detector, pubs, run)
+    n = run.n_samples
+    spin_until(lambda: len(_states(got, "inst")) >= n, timeout=180, what=f"{n} states")
+    msgs = _states(got, "inst")
+    assert [m.sample_index for m in msgs] == list(range(n))
+    np.testing.assert_array_equal([m.state for m in msgs], expected.state)
+    assert [m.reason for m in msgs] == list(expected.reason)
+    faulty = [m for m in msgs if m.state == INSTRUMENT_FAULT]
+    if fault == catalog.VALVE_TELEMETRY_DROPOUT_ID:
+        assert {(m.instrument_valve, m.instrument_switch) for m in faulty} == {
+            ("valve telemetry", "")
+        }
+        assert faulty[0].state_name == "instrument fault: valve telemetry"
+        said = _errors(got)
+        assert any("no valve states from sample" in t for t in said), said
+        assert any(f"after {lost} sample(s) lost" in t for t in said), said
+    else:
+        assert {(m.instrument_valve, m.instrument_switch) for m in faulty} == {("SOV-HB", "closed")}
+        assert faulty[0].state_name == "instrument fault: SOV-HB closed limit switch"
+        assert faulty[0].reason.startswith("instrument: SOV-HB closed limit switch")
+    assert all(m.instrument_valve == "" for m in msgs if m.state != INSTRUMENT_FAULT)
 
 
 def test_another_build_of_the_plant_is_said_once_and_never_a_class(

@@ -146,17 +146,17 @@ def test_a_cards_graph_started_with_the_sim_from_a_cold_cache_loses_no_sample(
 
     from propanom_classify.model import LSTMNet
     from propanom_classify.modelfile import build_header, save_model
-    from propanom_classify.monitor import ALL_INPUTS, load_monitor, nominal_inputs
+    from propanom_classify.monitor import MODEL_INPUTS, load_monitor, nominal_inputs
     from propanom_classify.windows import WindowScheme
     from propanom_detect.alarm import AlarmRule
     from propanom_sim.ros.sim_node import SimNode
 
     torch.manual_seed(0)
-    net = LSTMNet(n_channels=len(ALL_INPUTS), hidden=(6,))
-    x = nominal_inputs(range(900, 902), ALL_INPUTS).reshape(-1, len(ALL_INPUTS))
+    net = LSTMNet(n_channels=len(MODEL_INPUTS), hidden=(6,))
+    x = nominal_inputs(range(900, 902), MODEL_INPUTS).reshape(-1, len(MODEL_INPUTS))
     net.set_normalization(x.mean(0), x.std(0))
     save_model(
-        tmp_path / "model.pt", net, build_header(net, WindowScheme(20, 10), inputs=ALL_INPUTS)
+        tmp_path / "model.pt", net, build_header(net, WindowScheme(20, 10), inputs=MODEL_INPUTS)
     )
     recipe = {
         "settings": {"windows": [1, 20], "strides": [1, 1], "cutoff": "per-channel",

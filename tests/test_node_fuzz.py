@@ -60,16 +60,16 @@ def card(tmp_path_factory, twin_detector_file, trial):
 
     from propanom_classify.model import LSTMNet
     from propanom_classify.modelfile import build_header, save_model
-    from propanom_classify.monitor import ALL_INPUTS, run_inputs
+    from propanom_classify.monitor import MODEL_INPUTS, run_inputs
     from propanom_classify.windows import WindowScheme
     from propanom_detect.alarm import AlarmRule
 
     folder = tmp_path_factory.mktemp("fuzz-monitor")
     torch.manual_seed(2)
-    net = LSTMNet(n_channels=len(ALL_INPUTS), hidden=(6,))
+    net = LSTMNet(n_channels=len(MODEL_INPUTS), hidden=(6,))
     x = run_inputs(trial)[1]
     net.set_normalization(x.mean(0), x.std(0))
-    header = build_header(net, WindowScheme(length=20, stride=10), inputs=ALL_INPUTS)
+    header = build_header(net, WindowScheme(length=20, stride=10), inputs=MODEL_INPUTS)
     save_model(folder / "model.pt", net, header)
     path = folder / "monitor.json"
     path.write_text(

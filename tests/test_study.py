@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from propanom_classify.monitor import ALL_INPUTS, Monitor, nominal_inputs, run_inputs
+from propanom_classify.monitor import ALL_INPUTS, MODEL_INPUTS, Monitor, nominal_inputs, run_inputs
 from propanom_classify.studies import study_data
 from propanom_classify.studies.study import paired_labels
 from propanom_detect import MDistanceDetector
@@ -71,10 +71,10 @@ def test_the_band_gets_what_the_other_parts_leave_of_the_budget(tmp_path):
     det = MDistanceDetector(windows=(1,), strides=(1,), cutoff="per-channel", cutoff_folds=0)
     det.fit(nominal_inputs(range(500, 506), catalog.CHANNELS), channels=catalog.CHANNELS)
     torch.manual_seed(0)
-    net = LSTMNet(n_channels=len(ALL_INPUTS), hidden=(6,))
-    x = nominal_inputs(range(500, 502), ALL_INPUTS).reshape(-1, len(ALL_INPUTS))
+    net = LSTMNet(n_channels=len(MODEL_INPUTS), hidden=(6,))
+    x = nominal_inputs(range(500, 502), MODEL_INPUTS).reshape(-1, len(MODEL_INPUTS))
     net.set_normalization(x.mean(0), x.std(0))
-    clf = Classifier(net, WindowScheme(), header={"inputs": list(ALL_INPUTS)})
+    clf = Classifier(net, WindowScheme(), header={"inputs": list(MODEL_INPUTS)})
 
     def monitor(threshold: float, band=None) -> Monitor:
         return Monitor(

@@ -76,11 +76,13 @@ from propanom_sim.twin.valve_features import (
     trial_valve_features,
 )
 
-#: Every input a monitor may use, in column order: the sensors, the valve features, then
-#: the switch checks (which make the state; no model or detector takes them).
-ALL_INPUTS: tuple[str, ...] = catalog.INPUT_SETS["sensors+valves"] + catalog.SWITCH_CHECKS
-VALVE_COLUMNS = slice(len(catalog.CHANNELS), len(catalog.INPUT_SETS["sensors+valves"]))
-SWITCH_CHECK_COLUMNS = slice(len(catalog.INPUT_SETS["sensors+valves"]), len(ALL_INPUTS))
+#: What a monitor's model and detector may take: the sensors, then the valve features.
+MODEL_INPUTS: tuple[str, ...] = catalog.INPUT_SETS["sensors+valves"]
+#: Every input a monitor uses, in column order: :data:`MODEL_INPUTS`, then the switch
+#: checks (which make the state; no model or detector takes them).
+ALL_INPUTS: tuple[str, ...] = MODEL_INPUTS + catalog.SWITCH_CHECKS
+VALVE_COLUMNS = slice(len(catalog.CHANNELS), len(MODEL_INPUTS))
+SWITCH_CHECK_COLUMNS = slice(len(MODEL_INPUTS), len(ALL_INPUTS))
 #: A stroke stage whose first measurement in a run is already off the monitor's reference by
 #: at most this fraction of the valve's stroke is another build of the valve, not a failure
 #: (the catalog's slowest-to-see opening, 25 ms on SOV-PT, is half its stroke; a second
@@ -432,6 +434,21 @@ def hold_last_good(x: np.ndarray) -> np.ndarray:
     return np.take_along_axis(x, idx, axis=-2)
 
 
+def with_switch_checks(x: np.ndarray) -> np.ndarray:
+    """Inputs ``x (..., len(MODEL_INPUTS) or len(ALL_INPUTS))`` with the switch checks'
+    columns: inputs without them (a dataset's, which carries no limit switches' verdicts)
+    read 0 there, so they never make an instrument state."""
+    x = np.asarray(x, dtype=np.float64)
+    if x.shape[-1] == len(ALL_INPUTS):
+        return x
+    if x.shape[-1] != len(MODEL_INPUTS):
+        raise ValueError(
+            f"inputs must have {len(ALL_INPUTS)} columns (monitor.ALL_INPUTS) or "
+            f"{len(MODEL_INPUTS)} (without the switch checks), got {x.shape[-1]}"
+        )
+    return np.concatenate([x, np.zeros((*x.shape[:-1], len(catalog.SWITCH_CHECKS)))], axis=-1)
+
+
 def run_inputs(run: Any, reference: StrokeReference | None = None) -> tuple[str, np.ndarray]:
     """(trial id, (T, len(ALL_INPUTS)) float64 inputs) of a Trial (its valve features measured
     against ``reference``, default the twin design's prior) or a (trial_id, array) pair (taken
@@ -439,12 +456,12 @@ def run_inputs(run: Any, reference: StrokeReference | None = None) -> tuple[str,
     if isinstance(run, tuple) and len(run) == 2:
         trial_id, x = run
         x = np.asarray(x, dtype=np.float64)
-        if x.ndim != 2 or x.shape[1] != len(ALL_INPUTS):
+        if x.ndim != 2 or x.shape[1] not in (len(MODEL_INPUTS), len(ALL_INPUTS)):
             raise ValueError(
-                f"run {trial_id!r}: inputs must be (T, {len(ALL_INPUTS)}) "
-                f"(catalog.INPUT_SETS['sensors+valves']), got {x.shape}"
+                f"run {trial_id!r}: inputs must be (T, {len(ALL_INPUTS)}) (monitor.ALL_INPUTS) "
+                f"or (T, {len(MODEL_INPUTS)}) without the switch checks, got {x.shape}"
             )
-        return str(trial_id), x
+        return str(trial_id), with_switch_checks(x)
     if hasattr(run, "sensors") and hasattr(run, "events"):
         x = np.concatenate([run.sensors, trial_valve_features(run, reference, checks=True)], axis=1)
         seed = getattr(run.settings, "seed", None)
@@ -604,10 +621,12 @@ class Monitor:
         return np.where(flags.any(axis=-1), flags.argmax(axis=-1), NO_CHANNEL)
 
     def assess_inputs(self, trial_ids: Sequence[str], x: np.ndarray) -> list[Assessment]:
-        """Assess runs given as inputs ``x (M, T, len(ALL_INPUTS))``.
+        """Assess runs given as inputs ``x (M, T, len(ALL_INPUTS))`` (or without the switch
+        checks: :func:`with_switch_checks`).
 
         Non-finite sensor values (a transducer dropout) fail the sensor checks; the detector
         and classifier see the channel's last good value in their place."""
+        x = with_switch_checks(x)
         sensor = self.sensor_faults(x)
         instrument, pending = instruments_of(x[..., SWITCH_CHECK_COLUMNS])
         x = hold_last_good(x)

@@ -378,6 +378,8 @@ def _decode_run(
         vcols, run.valve_telemetry = _decode_valves(
             trial_id, frame_id, valve_raws, valve_store, where
         )
+        if len(vcols["sample_index"]) < run.n_samples:  # lost ValveStates: said, not refused
+            vcols, run.valve_telemetry = _with_lost_valves(run, vcols, run.valve_telemetry)
         _check_aligned(run, vcols["sample_index"], interfaces.VALVES.name, where)
         run.valve_names = vcols["valve_names"]
         run.valve_command = vcols["commanded_open"]
@@ -390,6 +392,45 @@ def _decode_run(
         _check_aligned(run, tcols["sample_index"], interfaces.TRUTH.name, where)
         run.labels = tcols["class_id"]
     return run
+
+
+def _with_lost_valves(
+    run: DecodedRun, cols: dict[str, Any], valves: ValveTelemetry | None
+) -> tuple[dict[str, Any], ValveTelemetry | None]:
+    """A run whose ValveStates are missing for some of its sensor samples (the valve
+    telemetry lost for a span): its valve columns on every sample, the last message's held
+    where one is missing, and its telemetry's ``lost`` mask saying which. Columns whose
+    samples are not a subset of the sensors' are returned as they are (and refused)."""
+    index = np.asarray(cols["sample_index"])
+    rows = np.searchsorted(run.sample_index, index)
+    if (
+        not len(index)
+        or rows.max() >= run.n_samples
+        or not np.array_equal(run.sample_index[rows], index)
+        or rows[0] != 0
+    ):
+        return cols, valves
+    present = np.zeros(run.n_samples, dtype=bool)
+    present[rows] = True
+    held = np.maximum.accumulate(np.where(present, np.arange(run.n_samples), 0))
+    source = np.searchsorted(rows, held)  # the message each sample takes its columns from
+    out = {k: (v if k == "valve_names" else np.asarray(v)[source]) for k, v in cols.items()}
+    out["sample_index"] = run.sample_index.copy()
+    out["elapsed"] = run.elapsed.copy()
+    if valves is None:
+        return out, None
+    return out, ValveTelemetry(
+        time=run.elapsed.copy(),
+        open_switch=valves.open_switch[source],
+        closed_switch=valves.closed_switch[source],
+        commanded_open=valves.commanded_open[source],
+        lrv_lockup=valves.lrv_lockup[source],
+        event_time=valves.event_time,
+        event_valve=valves.event_valve,
+        event_kind=valves.event_kind,
+        event_sample=rows[valves.event_sample].astype(np.int64),
+        lost=~present,
+    )
 
 
 def _check_aligned(run: DecodedRun, index: np.ndarray, topic: str, where: str) -> None:

@@ -46,12 +46,11 @@ _N_SCALARS = 11
 #: A break of a switch within this time after its make is contact bounce, not a move (s):
 #: above the longest bounce measured on real switches (6.2 ms, instruments.BOUNCE_MAX_S).
 BOUNCE_S = 0.010
-#: An excursion off an end shorter than this, with the command unchanged and the other
-#: switch never made, is chatter: no valve failure of the catalog is that brief (s).
+#: An excursion off an end shorter than this, with no command of the valve near it and the
+#: other switch never made, is a chattering switch: no valve failure of the catalog is that
+#: brief (a fail open or closed lasts 0.8-1.6 s), and none was seen in 300 runs of its
+#: classes (s).
 CHATTER_S = 0.1
-#: Chatter excursions that make a switch fault, and how long one waits for the next (s).
-CHATTER_COUNT = 1
-CHATTER_WAIT_S = 10.0
 #: How long a suspect switch may wait for the pressures to tell (s) before it is let go.
 SUSPECT_WAIT_S = 5.0
 #: Samples after the suspect sample before "no flow" is concluded.
@@ -104,10 +103,10 @@ N_CHECKS = N_VALVES + 1  # one per valve, then the valve telemetry lost
 #: start pressure, samples, done), the verdict, chatter count and time.
 _T_MADE_O, _T_MADE_C, _PEND_O, _PEND_C = 0, 1, 2, 3
 _LIMBO_T, _LIMBO_FROM, _SUSP, _SUSP_P0, _SUSP_K, _SUSP_T, _SUSP_DONE = 4, 5, 6, 7, 8, 9, 10
-_VERDICT, _CHAT_N, _CHAT_T, _LIMBO_CMD, _T_CMD, _SUSP_TS, _SUSP_SLOPE = 11, 12, 13, 14, 15, 16, 17
-_LIMBO_LEN, _LIMBO_BACK, _SUSP_RATE, _WAS_OPEN, _FULL_RATE, _SUSP_RAW0 = 18, 19, 20, 21, 22, 23
-_LONG_PARTIALS = 24
-_N_INST = 25
+_VERDICT, _T_CMD, _SUSP_TS, _SUSP_SLOPE = 11, 12, 13, 14
+_LIMBO_LEN, _LIMBO_BACK, _SUSP_RATE, _WAS_OPEN, _FULL_RATE, _SUSP_RAW0 = 15, 16, 17, 18, 19, 20
+_LONG_PARTIALS = 21
+_N_INST = 22
 #: Samples of each valve's signature kept to take its trend before a suspect (the change a
 #: valve at rest would have shown anyway: the ullage rises as the LO2 fills, a volume cools).
 TREND_SAMPLES = 6
@@ -141,7 +140,7 @@ def new_state(n_volumes: int, slope_samples: int) -> tuple:
     vol_last = np.full(n_volumes, np.nan)
     inst = np.full((N_VALVES, _N_INST), np.nan)
     inst[:, _T_MADE_O] = inst[:, _T_MADE_C] = -np.inf
-    inst[:, _SUSP] = inst[:, _VERDICT] = inst[:, _CHAT_N] = 0.0
+    inst[:, _SUSP] = inst[:, _VERDICT] = 0.0
     inst[:, _T_CMD] = -np.inf
     inst[:, _WAS_OPEN] = inst[:, _LONG_PARTIALS] = 0.0
     last = np.zeros(N_FEATURES + N_CHECKS)
@@ -375,20 +374,15 @@ def _accept(state, ref, t, v, kind, log, log_n, params):
     if limbo and np.isnan(inst[v, _LIMBO_T]):
         inst[v, _LIMBO_T] = t
         inst[v, _LIMBO_FROM] = 1.0 if kind == _OPEN_BREAK else 2.0
-        inst[v, _LIMBO_CMD] = 1.0 if flags[v, _CMD] else 0.0
     elif not limbo and not np.isnan(inst[v, _LIMBO_T]):
         came_back = (kind == _OPEN_MAKE) == (inst[v, _LIMBO_FROM] == 1.0)
         quiet = inst[v, _T_CMD] < inst[v, _LIMBO_T] - CHATTER_S  # no command near it
         at_rest = v == LRV or flags[v, _CMD] == (kind == _OPEN_MAKE)
         inst[v, _LIMBO_LEN] = t - inst[v, _LIMBO_T]
         inst[v, _LIMBO_BACK] = 1.0 if came_back else 0.0
-        if came_back and quiet and at_rest and t - inst[v, _LIMBO_T] < CHATTER_S:
-            if inst[v, _CHAT_N] > 0 and t - inst[v, _CHAT_T] > CHATTER_WAIT_S:
-                inst[v, _CHAT_N] = 0.0
-            inst[v, _CHAT_N] += 1.0
-            inst[v, _CHAT_T] = t
-            if inst[v, _CHAT_N] >= CHATTER_COUNT and inst[v, _VERDICT] == 0.0:
-                inst[v, _VERDICT] = CHECK_OPEN if kind == _OPEN_MAKE else CHECK_CLOSED
+        chatter = came_back and quiet and at_rest and t - inst[v, _LIMBO_T] < CHATTER_S
+        if chatter and inst[v, _VERDICT] == 0.0:
+            inst[v, _VERDICT] = CHECK_OPEN if kind == _OPEN_MAKE else CHECK_CLOSED
         inst[v, _LIMBO_T] = np.nan
 
 
@@ -592,8 +586,8 @@ def _check_switches(state, sensors, t):
 
 @njit(cache=True)
 def _check_codes(state, t, checks):
-    """The switch checks' outputs: a verdict, pending (a suspect not yet told, or chatter
-    waiting for its next excursion), or ok."""
+    """The switch checks' outputs: a verdict, pending (a suspect the pressures have not
+    told yet, let go after SUSPECT_WAIT_S), or ok."""
     inst = state[7]
     for v in range(N_VALVES):
         code = inst[v, _VERDICT]
@@ -604,8 +598,7 @@ def _check_codes(state, t, checks):
                 if not np.isnan(start) and t - start > SUSPECT_WAIT_S:
                     inst[v, _SUSP_DONE] = 1.0
                     waiting = False
-            chat = inst[v, _CHAT_N] > 0 and t - inst[v, _CHAT_T] <= CHATTER_WAIT_S
-            code = CHECK_PENDING if waiting or chat else CHECK_OK
+            code = CHECK_PENDING if waiting else CHECK_OK
         checks[v] = code
 
 
