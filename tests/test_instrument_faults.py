@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from propanom_classify.evidence import (
+from propanom_classify.instrument_faults import (
     NO_INSTRUMENT,
     TELEMETRY_LOST,
     instrument_at,

@@ -47,13 +47,8 @@ from typing import Any
 import numpy as np
 
 from propanom_classify.confidence import ConfidenceCalibration, state_confidence
-from propanom_classify.evidence import (
-    NO_CHANNEL,
-    NO_INSTRUMENT,
-    Evidence,
-    instrument_at,
-    instruments_of,
-)
+from propanom_classify.evidence import NO_CHANNEL, Evidence
+from propanom_classify.instrument_faults import NO_INSTRUMENT, instrument_at, instruments_of
 from propanom_classify.metrics import INSTRUMENT_FAULT, SENSOR_FAULT, UNKNOWN
 from propanom_classify.reasons import instrument_reason, sensor_reason
 from propanom_classify.state_kernel import run_states

@@ -169,7 +169,7 @@ class MonitorNode(rosnode.SensorNode):
         }
 
     def _instrument(self) -> tuple[str, str]:
-        from propanom_classify.evidence import NO_INSTRUMENT, instrument_names
+        from propanom_classify.instrument_faults import NO_INSTRUMENT, instrument_names
 
         return instrument_names(self.live.instrument if self.live is not None else NO_INSTRUMENT)
 

@@ -129,7 +129,7 @@ def sensor_reason(channel: int) -> str:
 def instrument_reason(instrument: int) -> str:
     """Why an instrument-fault state stands: the switch the pressures contradict, or the
     valve telemetry lost (``instrument``: an evidence.instrument_at value)."""
-    from propanom_classify.evidence import instrument_names
+    from propanom_classify.instrument_faults import instrument_names
 
     valve, switch = instrument_names(instrument)
     if not switch:

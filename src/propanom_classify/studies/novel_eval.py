@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from propanom_classify._cli import Parser, run_main
-from propanom_classify.evidence import instrument_names
+from propanom_classify.instrument_faults import instrument_names
 from propanom_classify.monitor import (
     INSTRUMENT_FAULT,
     SENSOR_FAULT,
