@@ -78,6 +78,9 @@ NO_EVIDENCE = {
     "band_channel_names": [],
     "valve_check_names": [],
     "sensor_fault_channel": "",
+    "instrument_valve": "",
+    "instrument_switch": "",
+    "switch_check_pending": False,
 }
 
 
@@ -85,8 +88,10 @@ def _store_msg(msgtype: str, **fields):
     store = interfaces.typestore()
     cls = store.types[msgtype]
     for name, _ in store.fielddefs[msgtype][1]:  # fields a newer definition added
-        if name in ("sensor_channel", "reason"):
+        if name in ("sensor_channel", "reason", "instrument_valve", "instrument_switch"):
             fields.setdefault(name, "")
+        elif name == "switch_check_pending":
+            fields.setdefault(name, False)
     header = store.types["std_msgs/msg/Header"](
         stamp=store.types["builtin_interfaces/msg/Time"](sec=12, nanosec=5), frame_id="stand"
     )
@@ -817,6 +822,8 @@ def _banner_for(state) -> str:
         return "ANOMALY: " + catalog.CLASSES[state.state]
     if state.state == -2:
         return "SENSOR FAULT: " + state.state_name
+    if state.state == -3:
+        return state.state_name.upper()
     return "UNKNOWN ANOMALY" if state.state < 0 else "NOMINAL"
 
 
@@ -1051,3 +1058,37 @@ def test_a_cards_evidence_is_the_detector_panel_in_one_layout():
         assert row[3:] == pytest.approx([2.0 * i / threshold] * 7)
     assert not any(r[3].startswith("detector: F_ovr") for r in snap["streams"]["log"])
     assert model.decoders[interfaces.DETECTION_PROVISIONAL.name].slow <= 2
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(300)
+def test_the_page_names_an_instrument_fault(ros_context, small_card, browser):
+    """Issue 22: a broken closed limit switch on a healthy SOV-HB, live: the page's banner
+    and reason are the graph's instrument-fault state."""
+    from propanom_classify.app import pipeline as pl
+    from propanom_console import node as console
+
+    fault = catalog.switch_fault_id("SOV-HB", "closed", catalog.NovelMode.SWITCH_BROKEN)
+    p = pl.Pipeline(
+        ros_context, monitor_card=small_card, anomaly_class=fault, seed=7, real_time_factor=0.0
+    )
+    try:
+        node = console.attach(p, port=0, foxglove=False)
+        browser.get(node.url)
+        _wait_page(browser, lambda g: g["connected"], 20, "connected")
+        p.run(timeout_s=240)
+        n = p.collector.counts[interfaces.SENSORS.name]
+        final = _wait_page(
+            browser,
+            lambda g: g["samples"] >= n and g["counter"] == str(g["samples"]),
+            30,
+            "every sample, drawn",
+            lambda: _spin(p),
+        )
+        last = p.collector.last["state"]
+    finally:
+        p.close()
+    assert last.state == -3, last.state_name
+    assert (last.instrument_valve, last.instrument_switch) == ("SOV-HB", "closed")
+    assert final["state"] == _banner_for(last) == "INSTRUMENT FAULT: SOV-HB CLOSED LIMIT SWITCH"
+    assert final["reason"] == last.reason and last.reason.startswith("instrument: SOV-HB")

@@ -13,6 +13,10 @@ byte: the valves' stroke times scatter from run to run (``PlantDesign.valve_stro
 2 %), which moves every stroke, so every trajectory, the start times placed on valve events,
 and the valve features measured against the design's stroke reference. With the scatter set
 to 0 the digests of 3db0e83/issue 13 come back (checked when PlantDesign was introduced).
+2026-12-21 (issue 22) the settings digest, by the 31 new instrument faults' draws alone
+(without ids 150-180 it is the old one), and the bags: every limit-switch make bounces a few
+ms (``instruments.bounce_s``), extra events in ValveStates; the dataset's valve features
+(debounced), every other array, the detector and the labels keep their bytes.
 
 Versions matter: the pinned numpy, numba, rosbags and mcap of constraints.txt.
 """
@@ -29,7 +33,7 @@ from propanom_sim.batch import generate
 
 pytestmark = pytest.mark.slow
 
-SETTINGS = "dd33ec5736799067"  # sample_settings(class, seed) of every class, seeds 0-2
+SETTINGS = "28c35e7dec13e5f8"  # sample_settings(class, seed) of every class, seeds 0-2
 SIMULATED = {  # sensors, valve positions, labels and events of simulate(sample_settings(c, 7))
     0: "1dea15d32bf2bf57",
     2: "46cf21e09c61c215",
@@ -38,7 +42,7 @@ SIMULATED = {  # sensors, valve positions, labels and events of simulate(sample_
     100: "6efd6e658823a8b8",
     145: "cb35f854b076bcf2",
 }
-BAGS = {"shard-00000": "e43f3172d41011a6", "shard-00001": "30f7b6fc2838a3b4"}
+BAGS = {"shard-00000": "47a3add51aab95c1", "shard-00001": "bd49be52b0e54dea"}
 DATASET = {  # after relabeling; trials.json with the set's folder written TMP
     "dataset.json": "1ffa10e200c43fc8",
     "labels_relabeled.npy": "b92d090be046b60b",

@@ -67,7 +67,7 @@ def card(tmp_path_factory, twin_detector_file, trial):
     folder = tmp_path_factory.mktemp("fuzz-monitor")
     torch.manual_seed(2)
     net = LSTMNet(n_channels=len(MODEL_INPUTS), hidden=(6,))
-    x = run_inputs(trial)[1]
+    x = run_inputs(trial)[1][:, : len(MODEL_INPUTS)]
     net.set_normalization(x.mean(0), x.std(0))
     header = build_header(net, WindowScheme(length=20, stride=10), inputs=MODEL_INPUTS)
     save_model(folder / "model.pt", net, header)

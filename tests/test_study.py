@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from propanom_classify.monitor import ALL_INPUTS, MODEL_INPUTS, Monitor, nominal_inputs, run_inputs
+from propanom_classify.monitor import MODEL_INPUTS, Monitor, nominal_inputs, run_inputs
 from propanom_classify.studies import study_data
 from propanom_classify.studies.study import paired_labels
 from propanom_detect import MDistanceDetector
@@ -37,8 +37,8 @@ def test_counterfactuals_are_the_fault_free_twins(study):
     x = ds.inputs("sensors+valves")
     np.testing.assert_array_equal(cf[0], x[0])  # a nominal trial is its own counterfactual
     _, twin = run_inputs(simulate(nominal_settings(42)))
-    np.testing.assert_array_equal(cf[1], twin.astype(np.float32))
-    assert ds.valve_features is not None and x.names == ALL_INPUTS
+    np.testing.assert_array_equal(cf[1], twin[:, : len(MODEL_INPUTS)].astype(np.float32))
+    assert ds.valve_features is not None and x.names == MODEL_INPUTS
 
 
 def test_paired_labels_keep_what_only_the_fault_explains(study):

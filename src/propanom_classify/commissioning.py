@@ -38,6 +38,7 @@ import numpy as np
 from propanom_classify.errors import CommissioningError
 from propanom_classify.monitor import (
     ALL_INPUTS,
+    VALVE_COLUMNS,
     Monitor,
     cache_detector,
     run_inputs,
@@ -362,7 +363,7 @@ def rebase(
         x_nom[..., det_cols], channels=recipe["channels"]
     )
     cache_detector(detector, recipe)
-    features = x_nom[..., len(catalog.CHANNELS) :]
+    features = x_nom[..., VALVE_COLUMNS]
     shift_bounds, slope_bounds = fit_shift_bounds(features), fit_slope_bounds(features)
     calib_seeds = [s for _, _, s in class_plan(calib_trials, CALIB_SEED, classes=[0])]
     say(f"simulating {len(calib_seeds)} calibration runs ({time.time() - t0:.0f} s so far)")

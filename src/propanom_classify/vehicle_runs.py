@@ -44,7 +44,9 @@ def save_runs(runs: Sequence[VehicleRun], path: Path) -> None:
     }
     for i, r in enumerate(runs):  # the telemetry's arrays, run by run (events differ in count)
         for f in fields(ValveTelemetry):
-            payload[f"telemetry{i}_{f.name}"] = getattr(r.telemetry, f.name)
+            value = getattr(r.telemetry, f.name)
+            if value is not None:  # ``lost``: only a run whose valve telemetry was lost
+                payload[f"telemetry{i}_{f.name}"] = value
     np.savez_compressed(path, **payload)
 
 
@@ -55,7 +57,7 @@ def load_runs(path: str | os.PathLike[str]) -> list[VehicleRun]:
     with np.load(path, allow_pickle=False) as z:
         names = [f.name for f in fields(ValveTelemetry)]
         telemetry = [
-            ValveTelemetry(**{n: z[f"telemetry{i}_{n}"] for n in names})
+            ValveTelemetry(**{n: z[f"telemetry{i}_{n}"] for n in names if f"telemetry{i}_{n}" in z})
             for i in range(len(z["trial_id"]))
         ]
         return [

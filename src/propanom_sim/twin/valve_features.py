@@ -36,13 +36,14 @@ contradicts lies (on the LRV, the venting tells); neither made (the valve claims
 between its ends) is a suspect (-1) until the pressure the valve moves (its SIGNATURE_*)
 tells whether gas passed: a valve that shows it stayed where a switch says it left, or got
 where a switch says it never did, has a lying switch (1 open, 2 closed); one that shows it
-moved is a valve fault, left to the rest of the monitor. An excursion off an end shorter
-than ``CHATTER_S`` with no command near it is a chattering switch; an LRV whose first long
-partial stroke vents like its last full-open one has an open switch that lies. From a
-verdict on, the valve's features read 0 (and the slopes of the volumes it closes): the
-other valves stay watched. A sample whose ValveStates never arrived holds the
-last features and reads 1 in ``valve_telemetry_lost``; the next message's switch states
-start the history again.
+moved is a valve fault, left to the rest of the monitor. An SOV commanded open for
+``OPEN_NEVER_MADE_S`` that left its seat and never made its open switch has an open switch
+that lies; a valve the pressures saw seated while its closed switch said otherwise, and that
+then made its open switch, a closed switch that lies; an excursion off an end shorter than
+``CHATTER_S`` with no command near it is a chattering switch. From a verdict on, the
+valve's features read 0 (and the slopes of the volumes it closes): the other valves stay
+watched. A sample whose ValveStates never arrived holds the last features and reads 1 in
+``valve_telemetry_lost``; the next message's switch states start the history again.
 
 Each value holds until the next measurement of its kind; while a stroke or excursion is
 still in progress past the design stroke plus a tolerance, the running value is shown

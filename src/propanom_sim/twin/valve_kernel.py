@@ -51,8 +51,16 @@ BOUNCE_S = 0.010
 #: brief (a fail open or closed lasts 0.8-1.6 s), and none was seen in 300 runs of its
 #: classes (s).
 CHATTER_S = 0.1
-#: How long a suspect switch may wait for the pressures to tell (s) before it is let go.
-SUSPECT_WAIT_S = 5.0
+#: How long a suspect switch may wait for the pressures to tell (s) before it is let go
+#: (while other valves of its volume move, they cannot).
+SUSPECT_WAIT_S = 10.0
+#: An SOV commanded open this long that left its seat and never made its open switch has an
+#: open switch that lies: the catalog's slowest opening adds 0.25 s to a 50 ms stroke, and
+#: a fail closed returns the valve to its seat at once (s).
+OPEN_NEVER_MADE_S = 0.5
+#: An LRV or uncommanded SOV off its seat this long that then made its open switch, while
+#: the pressures showed no gas passing, was seated all along: its closed switch lies (s).
+SEATED_LIMBO_S = 1.0
 #: Samples after the suspect sample before "no flow" is concluded.
 NO_FLOW_SAMPLES = 2
 #: A valve off its seat with no flow is a seat switch that lies only once it has been off
@@ -62,8 +70,12 @@ OFF_SEAT_S = 2.5
 #: Per valve (catalog.VALVES order): the pressure that moves when it passes gas, as weights
 #: on catalog.CHANNELS: for SOV-TOW the helium of Tower and Bottle together (the Bottle's
 #: pressure by its volume over the Tower's: SOV-HB only moves gas between them), for SOV-HB
-#: the Bottle, for the SOV-PTs the ullage and, falling, for the LRV; the change (Pa) that is
-#: flow, and the valves that must sit closed for it to tell (else the check waits).
+#: the Bottle, for the SOV-PTs the ullage and, falling, for the LRV; the rate of change
+#: (Pa/s, beyond the signature's trend) that is flow, and the valves that must sit closed
+#: for it to tell (else the check waits). Full open moves them by 0.8-1.6 MPa/s (SOV-TOW,
+#: SOV-HB), 120 kPa/s (an SOV-PT) and 6 kPa/s (the LRV); a catalog fail open, at 10-30 % of
+#: the stroke, by a tenth of that or more; a closed volume's thermal relaxation, the LO2
+#: fill's compression of the ullage and its recovery after a reseat by a few percent of it.
 _TOWER, _BOTTLE = (
     catalog.CHANNELS.index("tower_pressure"),
     catalog.CHANNELS.index("bottle_pressure"),
@@ -74,42 +86,34 @@ SIGNATURE[0, _BOTTLE] = pd.BOTTLE_VOLUME_M3 / pd.TOWER_VOLUME_M3
 SIGNATURE[1, _BOTTLE] = 1.0
 SIGNATURE[2, ULLAGE] = SIGNATURE[3, ULLAGE] = 1.0
 SIGNATURE[4, ULLAGE] = -1.0
-FLOW_PA = np.array([100.0e3, 100.0e3, 3.0e3, 3.0e3, 1.5e3])
-#: A change under this fraction of FLOW_PA is no flow.
+FLOW_PA_S = np.array([150.0e3, 150.0e3, 8.0e3, 8.0e3, 2.0e3])
+#: A rate under this fraction of FLOW_PA_S is no flow.
 NO_FLOW_FRACTION = 0.3
 SIGNATURE_CLOSED = np.array(
     [[v in req for v in catalog.VALVES] for req in
      (("SOV-PT1", "SOV-PT2"), ("SOV-PT1", "SOV-PT2"), ("LRV",), ("LRV",),
       ("SOV-PT1", "SOV-PT2"))]
 )  # fmt: skip
-#: An LRV off its seat that never made its open switch, and reseated after at least
-#: LRV_FULL_STROKE_S, having vented on average over the samples inside the stroke at
-#: LRV_FULL_VENT_FRACTION or more of the rate it vented at when last full open in the run
-#: (the ullage pressure's fall over the pressure, /s: the tank's ullage shrinks as it fills,
-#: so the run's own last full cycle is the reference) has an open switch that lies: a
-#: slow-opening relief vents at 0.7-0.8 of it on average (measured on the twin), a failed-open
-#: one through a fraction of its area, and a high reseat's partial strokes last 0.5 s. Only
-#: the run's first such long partial stroke is judged: a relief that keeps stroking short
-#: of open, stroke after stroke, is a valve fault (a slow opening's later strokes come
-#: closer to full venting).
-LRV_FULL_STROKE_S = 0.8
-LRV_FULL_VENT_FRACTION = 0.9
-
 #: Switch check codes (the kernel's checks output): the switch that disagrees.
 CHECK_OK, CHECK_PENDING, CHECK_OPEN, CHECK_CLOSED = 0.0, -1.0, 1.0, 2.0
 N_CHECKS = N_VALVES + 1  # one per valve, then the valve telemetry lost
 #: Per-valve instrument floats: last accepted make of each switch, a break held as bounce,
-#: the limbo (neither switch made) start and which switch left, the suspect state (kind,
-#: start pressure, samples, done), the verdict, chatter count and time.
+#: the limbo (neither switch made: its start, which switch left, the command then, how long
+#: it lasted, whether the same switch made again), the suspect state (kind, start time and
+#: signature, trend, samples, the rate the pressures last told, done), the verdict, the last
+#: command, and when the valves that confound its signature last moved.
 _T_MADE_O, _T_MADE_C, _PEND_O, _PEND_C = 0, 1, 2, 3
 _LIMBO_T, _LIMBO_FROM, _SUSP, _SUSP_P0, _SUSP_K, _SUSP_T, _SUSP_DONE = 4, 5, 6, 7, 8, 9, 10
 _VERDICT, _T_CMD, _SUSP_TS, _SUSP_SLOPE = 11, 12, 13, 14
-_LIMBO_LEN, _LIMBO_BACK, _SUSP_RATE, _WAS_OPEN, _FULL_RATE, _SUSP_RAW0 = 15, 16, 17, 18, 19, 20
-_LONG_PARTIALS = 21
-_N_INST = 22
-#: Samples of each valve's signature kept to take its trend before a suspect (the change a
-#: valve at rest would have shown anyway: the ullage rises as the LO2 fills, a volume cools).
+_LIMBO_LEN, _LIMBO_BACK, _LIMBO_CMD, _T_LOUD, _SUSP_FLAST, _SUSP_TOLD = 15, 16, 17, 18, 19, 20
+_N_INST = 21
+#: Samples of each valve's signature kept to take its trend before a suspect: the change a
+#: valve at rest would have shown anyway. Only the SOV-PTs' signature drifts toward what
+#: flow looks like (the ullage rises as the LO2 fills); the others' drift away from it (a
+#: filled volume cools, a filling tank's ullage rises against the LRV's), where a trend
+#: extrapolated past a change of regime (the fill's end) would only invent flow.
 TREND_SAMPLES = 6
+TREND_CORRECTED = np.array([v in ("SOV-PT1", "SOV-PT2") for v in catalog.VALVES])
 #: Suspect kinds: both switches made; neither, since the closed one broke; since the open.
 _SUSP_BOTH, _SUSP_FROM_CLOSED, _SUSP_FROM_OPEN = 1.0, 2.0, 3.0
 
@@ -142,7 +146,7 @@ def new_state(n_volumes: int, slope_samples: int) -> tuple:
     inst[:, _T_MADE_O] = inst[:, _T_MADE_C] = -np.inf
     inst[:, _SUSP] = inst[:, _VERDICT] = 0.0
     inst[:, _T_CMD] = -np.inf
-    inst[:, _WAS_OPEN] = inst[:, _LONG_PARTIALS] = 0.0
+    inst[:, _T_LOUD] = -np.inf
     last = np.zeros(N_FEATURES + N_CHECKS)
     trend = np.full((N_VALVES, TREND_SAMPLES, 2), np.nan)  # (time s, signature Pa), oldest first
     return vf, flags, g, vol_t, vol_p, vol_n, vol_last, inst, last, trend
@@ -363,6 +367,9 @@ def _accept(state, ref, t, v, kind, log, log_n, params):
     (neither switch made) it starts or ends."""
     flags, inst = state[1], state[7]
     _event(state, ref, t, v, kind, log, log_n, params)
+    for w in range(N_VALVES):  # the valves whose signature this valve's strokes move
+        if SIGNATURE_CLOSED[w, v]:
+            inst[w, _T_LOUD] = t
     if kind < _CLOSED_BREAK:
         inst[v, _T_CMD] = t
         return
@@ -374,6 +381,7 @@ def _accept(state, ref, t, v, kind, log, log_n, params):
     if limbo and np.isnan(inst[v, _LIMBO_T]):
         inst[v, _LIMBO_T] = t
         inst[v, _LIMBO_FROM] = 1.0 if kind == _OPEN_BREAK else 2.0
+        inst[v, _LIMBO_CMD] = 1.0 if flags[v, _CMD] else 0.0
     elif not limbo and not np.isnan(inst[v, _LIMBO_T]):
         came_back = (kind == _OPEN_MAKE) == (inst[v, _LIMBO_FROM] == 1.0)
         quiet = inst[v, _T_CMD] < inst[v, _LIMBO_T] - CHATTER_S  # no command near it
@@ -436,13 +444,14 @@ def _signature(sensors, v):
 
 
 @njit(cache=True)
-def _trend(history, t, now):
+def _trend(history, t, now, quiet_from):
     """(value at ``t``, slope Pa/s) of the least-squares line through a valve's signature
-    history (``now`` and 0 with fewer than 3 samples)."""
+    history since ``quiet_from`` (s: the other valves of its volume last moved a second
+    before; ``now`` and 0 with fewer than 3 such samples)."""
     n = 0
     st = sp = 0.0
     for i in range(history.shape[0]):
-        if np.isfinite(history[i, 0]) and np.isfinite(history[i, 1]):
+        if np.isfinite(history[i, 1]) and history[i, 0] > quiet_from:
             n += 1
             st += history[i, 0]
             sp += history[i, 1]
@@ -451,7 +460,7 @@ def _trend(history, t, now):
     mt, mp = st / n, sp / n
     num = den = 0.0
     for i in range(history.shape[0]):
-        if np.isfinite(history[i, 0]) and np.isfinite(history[i, 1]):
+        if np.isfinite(history[i, 1]) and history[i, 0] > quiet_from:
             num += (history[i, 0] - mt) * (history[i, 1] - mp)
             den += (history[i, 0] - mt) ** 2
     slope = num / den if den > 0.0 else 0.0
@@ -471,27 +480,6 @@ def _remember(state, sensors, t):
 
 
 @njit(cache=True)
-def _vent_rate(state, sensors, t):
-    """The LRV's signature change since the previous sample over its time and the ullage
-    pressure (/s): how fast the relief vents the tank."""
-    last = state[9][LRV, -1]
-    return (_signature(sensors, LRV) - last[1]) / (t - last[0]) / sensors[ULLAGE]
-
-
-@njit(cache=True)
-def _full_vent(state, sensors, t):
-    """The LRV's vent rate between two samples at which it sat full open (its reference for
-    a stroke whose open switch never made)."""
-    flags, inst = state[1], state[7]
-    is_open = flags[LRV, _OPENED] and not flags[LRV, _CLOSED]
-    if is_open and inst[LRV, _WAS_OPEN] != 0.0:
-        rate = _vent_rate(state, sensors, t)
-        if np.isfinite(rate):
-            inst[LRV, _FULL_RATE] = rate
-    inst[LRV, _WAS_OPEN] = 1.0 if is_open else 0.0
-
-
-@njit(cache=True)
 def _check_switches(state, sensors, t):
     """Each valve's switches against each other, its command and the pressures: a verdict
     (the switch that disagrees) latched in the state, or a suspect still waiting."""
@@ -506,36 +494,23 @@ def _check_switches(state, sensors, t):
         elif not o and not c and not np.isnan(inst[v, _LIMBO_T]):
             kind = _SUSP_FROM_OPEN if inst[v, _LIMBO_FROM] == 1.0 else _SUSP_FROM_CLOSED
         if kind != inst[v, _SUSP]:
-            long_partial = (
-                v == LRV
-                and inst[v, _SUSP] == _SUSP_FROM_CLOSED
-                and kind == 0.0
-                and inst[v, _LIMBO_BACK] == 1.0
-                and inst[v, _LIMBO_LEN] >= LRV_FULL_STROKE_S
-            )
-            if long_partial:
-                inst[v, _LONG_PARTIALS] += 1.0
-                vented = (
-                    inst[v, _LONG_PARTIALS] == 1.0
-                    and inst[v, _FULL_RATE] > 0.0
-                    and inst[v, _SUSP_RATE] >= LRV_FULL_VENT_FRACTION * inst[v, _FULL_RATE]
-                )
-                if vented:  # reseated after a full stroke's venting, never made open
-                    inst[v, _VERDICT] = CHECK_OPEN
-                    continue
+            verdict = _limbo_over(inst, v, kind)
+            if verdict != 0.0:
+                inst[v, _VERDICT] = verdict
+                continue
             inst[v, _SUSP] = kind
-            inst[v, _SUSP_RATE] = 0.0
             # A valve at rest before (off its seat, or a second switch made): the change is
-            # judged against the signature's trend; one that was passing gas (left open):
-            # against the signature now, a closed volume holding it.
+            # judged against the signature's trend (TREND_CORRECTED); one that was passing
+            # gas (left open): against the signature now, a closed volume holding it.
             p0, slope = _signature(sensors, v), 0.0
-            if kind != _SUSP_FROM_OPEN:
-                p0, slope = _trend(state[9][v], t, p0)
+            if kind != _SUSP_FROM_OPEN and TREND_CORRECTED[v]:
+                p0, slope = _trend(state[9][v], t, p0, inst[v, _T_LOUD] + 1.0)
             inst[v, _SUSP_P0] = p0
             inst[v, _SUSP_SLOPE] = slope
-            inst[v, _SUSP_RAW0] = _signature(sensors, v)
             inst[v, _SUSP_TS] = t
             inst[v, _SUSP_K] = 0.0
+            inst[v, _SUSP_FLAST] = -np.inf
+            inst[v, _SUSP_TOLD] = 0.0
             inst[v, _SUSP_T] = inst[v, _LIMBO_T] if kind != _SUSP_BOTH else t
             inst[v, _SUSP_DONE] = 0.0
             if kind == _SUSP_BOTH and v != LRV:
@@ -550,16 +525,26 @@ def _check_switches(state, sensors, t):
             if SIGNATURE_CLOSED[v, w] and not flags[w, _CLOSED]:
                 telling = False
         p = _signature(sensors, v)
-        if not (telling and np.isfinite(p) and np.isfinite(inst[v, _SUSP_P0])):
+        elapsed = t - inst[v, _SUSP_TS]
+        f = (p - inst[v, _SUSP_P0]) / elapsed - inst[v, _SUSP_SLOPE] if elapsed > 0 else 0.0
+        told = telling and np.isfinite(f) and elapsed > 0
+        if told:
+            inst[v, _SUSP_FLAST] = f  # the rate over the whole suspect so far
+            inst[v, _SUSP_TOLD] += 1.0
+        never_made = (
+            kind == _SUSP_FROM_CLOSED
+            and v != LRV
+            and cmd
+            and inst[v, _LIMBO_CMD] == 1.0
+            and t - inst[v, _LIMBO_T] >= OPEN_NEVER_MADE_S
+        )
+        if never_made and not (told and f < NO_FLOW_FRACTION * FLOW_PA_S[v]):
+            inst[v, _VERDICT] = CHECK_OPEN  # commanded open, off its seat, never open
             continue
-        f = p - inst[v, _SUSP_P0] - inst[v, _SUSP_SLOPE] * (t - inst[v, _SUSP_TS])
-        if v == LRV and kind == _SUSP_FROM_CLOSED and inst[v, _SUSP_K] >= 1:
-            # how fast it vented on average while off its seat (the samples inside the stroke)
-            inst[v, _SUSP_RATE] = (
-                (p - inst[v, _SUSP_RAW0]) / (t - inst[v, _SUSP_TS]) / sensors[ULLAGE]
-            )
-        flow = f > FLOW_PA[v]
-        no_flow = inst[v, _SUSP_K] >= NO_FLOW_SAMPLES and f < NO_FLOW_FRACTION * FLOW_PA[v]
+        if not told:
+            continue
+        flow = f > FLOW_PA_S[v]
+        no_flow = inst[v, _SUSP_K] >= NO_FLOW_SAMPLES and f < NO_FLOW_FRACTION * FLOW_PA_S[v]
         if not (flow or no_flow):
             continue
         verdict = 0.0
@@ -579,9 +564,30 @@ def _check_switches(state, sensors, t):
                 verdict = CHECK_OPEN  # commanded open and still passing gas
         if verdict != 0.0:
             inst[v, _VERDICT] = verdict
-        elif not (v == LRV and kind == _SUSP_FROM_CLOSED and flow):
+        else:
             inst[v, _SUSP_DONE] = 1.0  # the pressures say the valve moved: a valve fault
-        # (a venting LRV off its seat waits for its reseat: how long, how fast it vented)
+
+
+@njit(cache=True)
+def _limbo_over(inst, v, kind):
+    """The verdict when a valve's limbo (neither switch made) ends: an SOV commanded open
+    long enough that never made its open switch before it was closed again (its open switch
+    lies), or a valve seen seated all along by the pressures that then made its open switch
+    (its closed switch lies); 0 for none."""
+    if inst[v, _SUSP] != _SUSP_FROM_CLOSED or kind != 0.0:
+        return 0.0
+    if inst[v, _LIMBO_BACK] == 1.0:  # back on its seat
+        span = inst[v, _T_CMD] - inst[v, _LIMBO_T]  # commanded open, then closed again
+        if v != LRV and inst[v, _LIMBO_CMD] == 1.0 and span >= OPEN_NEVER_MADE_S:
+            return CHECK_OPEN
+        return 0.0
+    seated = (
+        inst[v, _LIMBO_LEN] >= SEATED_LIMBO_S
+        and inst[v, _SUSP_TOLD] >= NO_FLOW_SAMPLES
+        and inst[v, _SUSP_FLAST] < NO_FLOW_FRACTION * FLOW_PA_S[v]
+        and (v == LRV or inst[v, _LIMBO_CMD] == 0.0)
+    )
+    return CHECK_CLOSED if seated else 0.0
 
 
 @njit(cache=True)
@@ -662,7 +668,6 @@ def push_sample(
         g[_P_PREV] = ullage
     t = elapsed
     _check_switches(state, sensors, t)
-    _full_vent(state, sensors, t)
     i = 0
     for v in range(N_SOV):
         for column in (OPEN_DELAY, OPEN_TRAVEL, CLOSE_DELAY, CLOSE_TRAVEL):
