@@ -222,6 +222,7 @@ def _faulty_switch(
                 break
             state, t_prev = e[2] == make, e[0]
         out = list(mine)
+        n_mine = len(out)
         t = t0 + float(rng.exponential(NOVEL_CHATTER_INTERVAL_S))
         while t < min(end, t_end):
             width = float(rng.uniform(*NOVEL_CHATTER_OPEN_S))
@@ -229,6 +230,12 @@ def _faulty_switch(
             if any(a < tb and tm + catalog.EVENT_RESOLUTION_S < b for a, b in spans):
                 out += [(tb, v, int(brk)), (tm, v, int(make))]
             t += float(rng.exponential(NOVEL_CHATTER_INTERVAL_S))
+        if len(out) == n_mine and spans:  # none fell while made: one, mid the longest span
+            a, b = max(spans, key=lambda s: s[1] - s[0])
+            width = float(rng.uniform(*NOVEL_CHATTER_OPEN_S))
+            tb = _tick(0.5 * (a + b - width))
+            if a < tb and tb + width + 2 * catalog.EVENT_RESOLUTION_S < b:
+                out += [(tb, v, int(brk)), (_tick(tb + width), v, int(make))]
         return rest + out
     return rest + out
 
