@@ -106,7 +106,8 @@ _T_MADE_O, _T_MADE_C, _PEND_O, _PEND_C = 0, 1, 2, 3
 _LIMBO_T, _LIMBO_FROM, _SUSP, _SUSP_P0, _SUSP_K, _SUSP_T, _SUSP_DONE = 4, 5, 6, 7, 8, 9, 10
 _VERDICT, _T_CMD, _SUSP_TS, _SUSP_SLOPE = 11, 12, 13, 14
 _LIMBO_LEN, _LIMBO_BACK, _LIMBO_CMD, _T_LOUD, _SUSP_FLAST, _SUSP_TOLD = 15, 16, 17, 18, 19, 20
-_N_INST = 21
+_BOTH_SEEN = 21
+_N_INST = 22
 #: Samples of each valve's signature kept to take its trend before a suspect: the change a
 #: valve at rest would have shown anyway. Only the SOV-PTs' signature drifts toward what
 #: flow looks like (the ullage rises as the LO2 fills); the others' drift away from it (a
@@ -144,7 +145,7 @@ def new_state(n_volumes: int, slope_samples: int) -> tuple:
     vol_last = np.full(n_volumes, np.nan)
     inst = np.full((N_VALVES, _N_INST), np.nan)
     inst[:, _T_MADE_O] = inst[:, _T_MADE_C] = -np.inf
-    inst[:, _SUSP] = inst[:, _VERDICT] = 0.0
+    inst[:, _SUSP] = inst[:, _VERDICT] = inst[:, _BOTH_SEEN] = 0.0
     inst[:, _T_CMD] = -np.inf
     inst[:, _T_LOUD] = -np.inf
     last = np.zeros(N_FEATURES + N_CHECKS)
@@ -377,6 +378,7 @@ def _accept(state, ref, t, v, kind, log, log_n, params):
         inst[v, _T_MADE_O] = t
     elif kind == _CLOSED_MAKE:
         inst[v, _T_MADE_C] = t
+    _both_made(inst, flags, v, kind)
     limbo = not flags[v, _OPENED] and not flags[v, _CLOSED]
     if limbo and np.isnan(inst[v, _LIMBO_T]):
         inst[v, _LIMBO_T] = t
@@ -392,6 +394,27 @@ def _accept(state, ref, t, v, kind, log, log_n, params):
         if chatter and inst[v, _VERDICT] == 0.0:
             inst[v, _VERDICT] = CHECK_OPEN if kind == _OPEN_MAKE else CHECK_CLOSED
         inst[v, _LIMBO_T] = np.nan
+
+
+@njit(cache=True)
+def _both_made(inst, flags, v, kind):
+    """Both switches made, as an event makes it so or ends it (also between two samples):
+    an SOV's command says which lies; on the LRV, the switch that then breaks is the real
+    one (a stuck switch never breaks)."""
+    o, c = flags[v, _OPENED], flags[v, _CLOSED]
+    if inst[v, _VERDICT] != 0.0:
+        return
+    if (kind == _OPEN_MAKE or kind == _CLOSED_MAKE) and o and c:
+        if v != LRV:
+            inst[v, _VERDICT] = CHECK_CLOSED if flags[v, _CMD] else CHECK_OPEN
+        else:
+            inst[v, _BOTH_SEEN] = 1.0
+    elif inst[v, _BOTH_SEEN] != 0.0 and (kind == _OPEN_BREAK or kind == _CLOSED_BREAK):
+        inst[v, _BOTH_SEEN] = 0.0
+        if c and not o:  # the open switch moved, the seat switch stayed made
+            inst[v, _VERDICT] = CHECK_CLOSED
+        elif o and not c:
+            inst[v, _VERDICT] = CHECK_OPEN
 
 
 @njit(cache=True)
