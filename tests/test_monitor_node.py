@@ -256,6 +256,17 @@ def test_bad_input_gives_a_warning_and_the_next_trial_runs_through(
     state = [m.state for m in _states(got, "good")]
     np.testing.assert_array_equal(state, expected.state)
     assert node.context.ok()
+    # Issue 23 item 3: the cut-short run's loss is counted when it ends, by each node.
+    said = f"trial bad: {catalog.N_SAMPLES - 56} of {catalog.N_SAMPLES} sample(s) had no output"
+    for name in ("propanom_detector", "propanom_classifier", "propanom_monitor"):
+        spin_until(
+            lambda n=name: any(
+                s.name.startswith(n) and s.message.startswith(said) for s in got["diag"]
+            ),
+            timeout=5,
+            what=f"{name} to count the samples it missed",
+        )
+    assert not any(e.startswith("trial good:") for e in _errors(got)), _errors(got)
 
 
 def _first_samples(run, n):

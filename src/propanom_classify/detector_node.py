@@ -163,7 +163,7 @@ class DetectorNode(detect_node.DetectorNode):
         self._pub_provisional.publish(self._evidence_message(evidence))
         self._publish(self._pub_final, finals, final=True)
         self._say_vehicle(trial_id)
-        if self.is_last(trial_id, i):
+        if self.sample_done(trial_id, i):
             self._finish_trial()
             self._pairing.drop_trial(trial_id)
             self._ended = trial_id

@@ -156,7 +156,7 @@ class MonitorNode(rosnode.SensorNode):
             raise ValueError(f"{exc}; no state") from None
         state, alarm = self.live.push(evidence, proba)
         self._publish(detection, state, evidence.overall, alarm)
-        if self.is_last(trial_id, i):
+        if self.sample_done(trial_id, i):
             self.end_run()
         self._state = state
         self.record_cost(time.perf_counter() - start)

@@ -178,7 +178,7 @@ class ClassifierNode(rosnode.SensorNode):
             self.bad_input(msg, f"gap: samples {self._next}..{i - 1} missing; the window restarts")
         self._next = i + 1
         self._publish(msg, self.card_live.push(i, x))
-        if self.is_last(msg.trial_id, i):
+        if self.sample_done(msg.trial_id, i):
             self.end_run()
         self.record_cost(time.perf_counter() - start)
 
@@ -196,7 +196,7 @@ class ClassifierNode(rosnode.SensorNode):
             warn=lambda text: self.bad_input(frame, text),
         )
         self._publish(frame, probabilities)
-        if self.is_last(frame.trial_id, frame.sample_index):
+        if self.sample_done(frame.trial_id, frame.sample_index):
             self.end_run()
 
     def _publish(self, frame, probabilities: np.ndarray) -> None:

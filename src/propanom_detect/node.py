@@ -88,7 +88,7 @@ class DetectorNode(rosnode.SensorNode):
         if self.publish_provisional:
             self._publish(self._pub_provisional, provisional, final=False)
         self._publish(self._pub_final, finals, final=True)
-        if self.is_last(frame.trial_id, i):
+        if self.sample_done(frame.trial_id, i):
             self._finish_trial()
             self._ended = frame.trial_id
 

@@ -429,6 +429,12 @@ class SensorNode(Node):
         self._files: dict[str, _FileParameter] = {}
         self._pending: dict[str, Any] = {}  # loaded by the on-set check, installed after
         self._cost_s: list[float] = []
+        #: Samples of the run under way the node gave output for, and whether one is open.
+        self._run_done = 0
+        self._run_open = False
+        self._run_trial: str | None = None
+        #: Samples of all runs so far the node gave no output for (said per run at its end).
+        self.samples_missed_total = 0
         self._installed = False  # a file went into use
         self._subscribed = False  # its inputs are subscribed
         topic = interfaces.READY
@@ -600,8 +606,13 @@ class SensorNode(Node):
     def start_run(self, trial_id: str, first: int = 0) -> None:
         """``trial_id`` is the run under way from its sample ``first``: its input is watched
         for stalls. A node that joins a run after its sample 0 says how many it missed (a
-        WARN, counted in ``errors``): its outputs do not cover the whole run."""
+        WARN, counted in ``errors``): its outputs do not cover the whole run. The run before,
+        if it never reached its last sample, is closed (:meth:`end_run`)."""
+        self._close_run()
         self.trial_id = trial_id
+        self._run_trial = trial_id
+        self._run_done = 0
+        self._run_open = True
         self.health.active = True
         if first > 0:
             self.health.bad_input(
@@ -610,11 +621,35 @@ class SensorNode(Node):
             )
 
     def end_run(self) -> None:
-        """The run is over: silence is not a stall."""
+        """The run is over: silence is not a stall. How many of its samples (its TrialInfo's
+        count) the node gave no output for is said: ``samples_missed`` on /diagnostics, and,
+        where any, a WARN naming the trial (counted in ``errors``)."""
         self.health.active = False
+        self._close_run()
 
-    def is_last(self, trial_id: str, sample_index: int) -> bool:
-        """Whether ``sample_index`` is the last sample of ``trial_id`` (by its TrialInfo)."""
+    def _close_run(self) -> None:
+        if not self._run_open:
+            return
+        self._run_open = False
+        trial_id = self._run_trial
+        n = self.expected.get(trial_id)
+        if n is None:
+            return
+        missed = max(n - self._run_done, 0)
+        self.samples_missed_total += missed
+        self.diagnostics.set_values(
+            samples_missed=missed, samples_missed_total=self.samples_missed_total
+        )
+        if missed:
+            self.health.bad_input(
+                f"trial {trial_id}: {missed} of {n} sample(s) had no output from this node"
+            )
+
+    def sample_done(self, trial_id: str, sample_index: int) -> bool:
+        """Count sample ``sample_index`` of ``trial_id`` as one the node gave output for
+        (what :meth:`end_run` counts), and say whether it is the run's last (by its
+        TrialInfo)."""
+        self._run_done += 1
         return int(sample_index) == self.expected.get(trial_id, -1) - 1
 
     def on_frame(self, frame: Any) -> None:
