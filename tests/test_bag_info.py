@@ -172,6 +172,39 @@ def test_bag_info_topic_names_only(generated, capsys):
     assert names == [t.name for t in interfaces.TELEMETRY_TOPICS]
 
 
+def test_bag_info_counts_each_runs_samples_per_topic(generated, tmp_path, capsys):
+    """Issue 23 item 3: what a bag lacks of each run is counted (`--samples`, and the
+    recorder's exit lines): a complete run, and one whose ValveStates were lost for a span
+    (an instrument fault: the sim sends none)."""
+    from propanom_sim import catalog, sample_settings, simulate
+    from propanom_sim.bag import telemetry
+    from propanom_sim.twin.instruments import ValveTelemetry
+
+    assert bag_info.main([str(generated[0]), "--samples"]) == 0
+    n = generated[1].n_samples
+    lines = capsys.readouterr().out.splitlines()
+    assert lines == [
+        f"trial {generated[1].trial_id}: {t.name} {n} of {n} samples"
+        for t in (interfaces.SENSORS, interfaces.VALVES, interfaces.TRUTH)
+    ]
+    trial = simulate(sample_settings(catalog.VALVE_TELEMETRY_DROPOUT_ID, 4))
+    instruments = ValveTelemetry.from_trial(trial)
+    run = telemetry.encode_run(
+        trial, "lost", seed=4, settings=trial.settings.to_dict(), start_ns=10**18,
+        instruments=instruments,
+    )  # fmt: skip
+    bags.write_runs(tmp_path / "lost", [run])
+    (valves,) = [c for c in bags.sample_coverage(tmp_path / "lost") if c.missing]
+    lost = [int(k) for k in instruments.lost.nonzero()[0]]
+    assert (valves.topic, valves.present, valves.missing) == (
+        interfaces.VALVES.name, n - len(lost), tuple(lost),
+    )  # fmt: skip
+    assert valves.line() == (
+        f"trial lost: {interfaces.VALVES.name} {n - len(lost)} of {n} samples "
+        f"({len(lost)} missing: {lost[0]}..{lost[-1]})"
+    )
+
+
 def test_bag_info_reads_sqlite3_and_bags_without_metadata(generated, tmp_path):
     """The same topics and counts from sqlite3 storage, a bare .mcap file, a bare folder."""
     path, run = generated

@@ -260,11 +260,17 @@ def format_summary(summary: BagSummary) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``propanom-bag-info BAG [-t]``: print a bag's summary, like `ros2 bag info`."""
+    """``propanom-bag-info BAG [-t | --samples]``: print a bag's summary, like `ros2 bag
+    info` (or its topic names, or how many samples of each run each topic holds)."""
     parser = cli.Parser(prog="propanom-bag-info", description=__doc__.split("\n")[0])
     parser.add_argument("bag", type=Path, help="bag folder, or one .mcap or .db3 file")
     parser.add_argument(
         "-t", "--topic-name", action="store_true", help="only print the topic names"
+    )
+    parser.add_argument(
+        "--samples",
+        action="store_true",
+        help="per run and per-sample topic, the samples held of the TrialInfo's count",
     )
     args = parser.parse_args(argv)
     try:
@@ -276,6 +282,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         for topic in summary.topics:
             if not topic.is_service_event:
                 print(topic.name)
+    elif args.samples:
+        for coverage in bags.sample_coverage(args.bag):
+            print(coverage.line())
     else:
         print(format_summary(summary))
     return 0

@@ -546,3 +546,63 @@ def _peek_trial_id(raw: bytes) -> str | None:
         return text.decode()
     except (UnicodeDecodeError, ValueError):
         return None
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """How much of one run one per-sample topic of a bag holds (its TrialInfo's count)."""
+
+    trial_id: str
+    topic: str
+    present: int
+    expected: int
+    missing: tuple[int, ...]  # sample indices with no message, in order
+
+    def line(self) -> str:
+        """``trial T: /topic N of M samples (K missing: a..b, c)``."""
+        text = f"trial {self.trial_id}: {self.topic} {self.present} of {self.expected} samples"
+        if self.missing:
+            text += f" ({len(self.missing)} missing: {spans(self.missing)})"
+        return text
+
+
+def sample_coverage(path: Path) -> list[Coverage]:
+    """Per run (by its TrialInfo) and per per-sample topic the bag has, the samples it
+    holds and those it lacks: what a recording missed (a consumer killed and restarted, a
+    gap), counted after the fact. Runs without a TrialInfo in the bag are not judged."""
+    store = interfaces.typestore()
+    reader = open_reader(path)
+    try:
+        names = {t.name: t for t in (interfaces.TRIAL, *interfaces.PER_SAMPLE_TOPICS)}
+        conns = [c for c in reader.connections if c.topic in names]
+        expected: dict[str, int] = {}
+        seen: dict[tuple[str, str], set[int]] = defaultdict(set)
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = store.deserialize_cdr(raw, conn.msgtype)
+            if conn.topic == interfaces.TRIAL.name:
+                expected[msg.trial_id] = int(msg.n_samples)
+            else:
+                seen[(msg.trial_id, conn.topic)].add(int(msg.sample_index))
+        topics = [
+            t.name for t in interfaces.PER_SAMPLE_TOPICS if any(c.topic == t.name for c in conns)
+        ]
+    finally:
+        reader.close()
+    out = []
+    for trial_id, n in expected.items():
+        for topic in topics:
+            got = seen.get((trial_id, topic), set())
+            missing = tuple(i for i in range(n) if i not in got)
+            out.append(Coverage(trial_id, topic, n - len(missing), n, missing))
+    return out
+
+
+def spans(indices: Sequence[int]) -> str:
+    """Sorted sample indices as runs: ``[2, 3, 4, 7]`` -> ``"2..4, 7"``."""
+    runs: list[list[int]] = []
+    for i in indices:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return ", ".join(str(a) if a == b else f"{a}..{b}" for a, b in runs)

@@ -173,6 +173,17 @@ CLOCK = Topic("/clock", "rosgraph_msgs/msg/Clock", CLOCK_QOS)
 
 #: What a simulator or a replay publishes: the telemetry of one run.
 TELEMETRY_TOPICS: tuple[Topic, ...] = (TRIAL, SENSORS, VALVES, TRUTH)
+#: The topics with one message per sample of a run (``trial_id``, ``sample_index``).
+PER_SAMPLE_TOPICS: tuple[Topic, ...] = (
+    SENSORS,
+    VALVES,
+    TRUTH,
+    INPUTS,
+    DETECTION_PROVISIONAL,
+    DETECTION,
+    CLASSIFICATION,
+    STATE,
+)
 #: Every topic of the graph.
 TOPICS: tuple[Topic, ...] = (
     *TELEMETRY_TOPICS,

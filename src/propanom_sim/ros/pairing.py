@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from propanom_sim.bag.bags import spans
 from propanom_sim.ros import interfaces
 
 #: Halves waiting for their other half, at most (each side): the per-sample topics' depth.
@@ -84,19 +85,8 @@ class Pairing:
             else:
                 lacks["both"].append(j)
         parts = [
-            f"no {what} for {_span(js)}" for what, js in lacks.items() if js and what != "both"
+            f"no {what} for {spans(js)}" for what, js in lacks.items() if js and what != "both"
         ]
         if lacks["both"]:
-            parts.append(f"nothing for {_span(lacks['both'])}")
+            parts.append(f"nothing for {spans(lacks['both'])}")
         return f"{start}..{stop - 1} missing ({', '.join(parts)})"
-
-
-def _span(indices: list[int]) -> str:
-    """Sorted sample indices as runs: ``[2, 3, 4, 7]`` -> ``"2..4, 7"``."""
-    runs: list[list[int]] = []
-    for i in indices:
-        if runs and i == runs[-1][1] + 1:
-            runs[-1][1] = i
-        else:
-            runs.append([i, i])
-    return ", ".join(str(a) if a == b else f"{a}..{b}" for a, b in runs)

@@ -163,7 +163,27 @@ def record_main(argv: Sequence[str] | None = None) -> int:
     finally:
         writer.close()
     print(f"propanom-record: {writer.message_count} messages in {args.out}")
+    _say_coverage(args.out)
     return 0
+
+
+def _say_coverage(path: Path) -> None:
+    """After the bag is closed: the runs it holds, and each per-sample topic that lacks
+    samples of one (issue 23 item 3: what a recording missed is counted and said)."""
+    from propanom_sim.bag import bags
+
+    try:
+        coverage = bags.sample_coverage(path)
+    except bags.BagError as exc:
+        print(f"propanom-record: cannot count the bag's samples: {exc}", file=sys.stderr)
+        return
+    short = [c for c in coverage if c.missing]
+    runs = len({c.trial_id for c in coverage})
+    topics = len({c.topic for c in coverage})
+    if not short:
+        print(f"propanom-record: every sample of {runs} run(s) on {topics} topic(s)")
+    for c in short:
+        print(f"propanom-record: {c.line()}")
 
 
 def recover_main(argv: Sequence[str] | None = None) -> int:
