@@ -247,9 +247,22 @@ def test_snapshot_then_deltas_hold_every_sample_once(encoded_run):
     np.testing.assert_allclose(row[3:], trial_values["values"][0])
     assert math.isclose(row[1], 1000 * catalog.SAMPLE_PERIOD, rel_tol=1e-12)
     assert delta["status"]["samples"] == catalog.N_SAMPLES
+    assert delta["status"]["missing"] == {"sensors": 0, "valves": 0}
     # The valve events the run carries are all there.
     events = sum(len(r[6]) for r in snap["streams"]["valves"] + delta["streams"]["valves"])
     assert events == len(ValveTelemetry.from_trial(simulate(sample_settings(21, 7))).event_kind)
+
+
+def test_what_a_run_lacks_is_counted_per_stream(encoded_run):
+    """Issue 23 item 3: samples a per-sample stream never got (before its latest one) are
+    counted in the status the page shows beside its sample counter."""
+    model = ConsoleModel()
+    messages = _telemetry(encoded_run)[: 1 + 2 * 300]
+    lost_sensors = {1 + 2 * i for i in range(100, 110)}  # frames of samples 100..109
+    lost_valves = {2 + 2 * i for i in range(200, 203)}  # valve states of 200..202
+    load_messages(model, [m for k, m in enumerate(messages) if k not in lost_sensors | lost_valves])
+    status = _strict(model.message(None)[0])["status"]
+    assert status["missing"] == {"sensors": 10, "valves": 3}
 
 
 def test_a_new_trial_info_of_the_same_run_starts_a_new_page_run(encoded_run):

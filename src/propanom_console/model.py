@@ -61,6 +61,8 @@ TOPICS: tuple[interfaces.Topic, ...] = (
     interfaces.DIAGNOSTICS,
 )
 STREAM_NAMES = (*STREAMS.values(), "log")
+#: Streams with one row per sample of a run: what is missing of them is counted (issue 23).
+COUNTED_STREAMS = ("sensors", "valves", "classification", "state")
 #: Rows kept per stream and run (a run of the standard grid has 2721).
 MAX_ROWS = 200_000
 #: Messages waiting to be decoded; past this the oldest are dropped (counted in ``dropped``).
@@ -105,6 +107,8 @@ class Run:
         default_factory=lambda: {name: [] for name in STREAM_NAMES}
     )
     rows: dict[str, int] = field(default_factory=lambda: dict.fromkeys(STREAM_NAMES, 0))
+    #: The highest sample index each counted stream got (-1: none yet).
+    heads: dict[str, int] = field(default_factory=lambda: dict.fromkeys(COUNTED_STREAMS, -1))
     first_sample: int | None = None
     last_sample: int = -1
     last_elapsed: float = float("nan")
@@ -121,6 +125,17 @@ class Run:
         rows = rows[:room]
         self.chunks[stream].append((self.rows[stream], _json_rows(rows)))
         self.rows[stream] += len(rows)
+        if stream in self.heads:
+            self.heads[stream] = max(self.heads[stream], max(int(r[0]) for r in rows))
+
+    def missing(self) -> dict[str, int]:
+        """Per counted stream that has rows, the samples before its latest one it lacks."""
+        first = self.first_sample or 0
+        return {
+            s: max(head + 1 - first - self.rows[s], 0)
+            for s, head in self.heads.items()
+            if head >= 0
+        }
 
     def starts_over(self, first_index: int) -> bool:
         """Whether sensor frames from ``first_index`` on are this run played again: a run that
@@ -555,6 +570,7 @@ class ConsoleModel:
             out.update(
                 {
                     "samples": run.rows["sensors"],
+                    "missing": run.missing(),
                     "last_sample": run.last_sample,
                     "last_elapsed": _finite(run.last_elapsed),
                     **run.rates(),

@@ -219,6 +219,10 @@ function runbar(status) {
     document.getElementById("samples").textContent = String(R.samples);
   }
   if (status) {
+    // Samples a per-sample stream lacks behind its latest one (a gap, a node restarted).
+    const lost = Object.entries(status.missing || {}).filter(([, n]) => n > 0)
+      .map(([s, n]) => n + " " + s);
+    document.getElementById("missing").textContent = lost.length ? "missing " + lost.join(", ") : "";
     const hz = m && m.sample_period > 0 ? (1 / m.sample_period).toFixed(2) + " Hz" : "—";
     const got = status.samples_per_s;
     document.getElementById("rate").textContent =
