@@ -116,20 +116,11 @@ def summarize(rows: list[dict]) -> dict:
         out["not_a_trained_class_share"] = (
             sum(r["first"] != "class" for r in alarmed) / n if n else None
         )
-        if any(r.get("true_channel") for r in rs):
-            sensor = [r for r in alarmed if r.get("true_channel")]
-            out["right_channel_share"] = (
-                sum(r["channel"] == r["true_channel"] for r in sensor) / len(sensor)
-                if sensor
-                else None
-            )
-        if any(r.get("true_instrument") for r in rs):
-            inst = [r for r in alarmed if r.get("true_instrument")]
-            out["right_instrument_share"] = (
-                sum(r["instrument"] == r["true_instrument"] for r in inst) / len(inst)
-                if inst
-                else None
-            )
+        for what in ("channel", "instrument"):  # the sensor, or the valve switch, named right
+            if any(r.get(f"true_{what}") for r in rs):
+                named = [r for r in alarmed if r.get(f"true_{what}")]
+                right = sum(r[what] == r[f"true_{what}"] for r in named)
+                out[f"right_{what}_share"] = right / len(named) if named else None
         return out
 
     by_id: dict[str, dict] = {}
