@@ -200,8 +200,8 @@ def card_processes(trials: int, wait_for: str, tmp: Path, domain_id: int) -> dic
             if procs[-1].poll() is not None and time.monotonic() - start > 30 and not first:
                 break
         end = time.monotonic()
-        quiet = time.monotonic() + 5  # what was still on its way
-        while time.monotonic() < quiet and not done():
+        quiet = time.monotonic() + 5  # what was still on its way, to us and to the recorder
+        while time.monotonic() < quiet:
             executor.spin_once(timeout_sec=0.1)
     finally:
         _stop(procs, executor, node, context)
