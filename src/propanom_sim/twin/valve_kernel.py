@@ -593,16 +593,10 @@ def _check_switches(state, sensors, t):
 
 @njit(cache=True)
 def _limbo_over(inst, v, kind):
-    """The verdict when a valve's limbo (neither switch made) ends: an SOV commanded open
-    long enough that never made its open switch before it was closed again (its open switch
-    lies), or a valve seen seated all along by the pressures that then made its open switch
-    (its closed switch lies); 0 for none."""
-    if inst[v, _SUSP] != _SUSP_FROM_CLOSED or kind != 0.0:
-        return 0.0
-    if inst[v, _LIMBO_BACK] == 1.0:  # back on its seat
-        span = inst[v, _T_CMD] - inst[v, _LIMBO_T]  # commanded open, then closed again
-        if v != LRV and inst[v, _LIMBO_CMD] == 1.0 and span >= OPEN_NEVER_MADE_S:
-            return CHECK_OPEN
+    """The verdict when a valve's limbo (neither switch made) ends: a valve seen seated all
+    along by the pressures that then made its open switch (its closed switch lies); 0 for
+    none (one back on its seat says nothing more)."""
+    if inst[v, _SUSP] != _SUSP_FROM_CLOSED or kind != 0.0 or inst[v, _LIMBO_BACK] == 1.0:
         return 0.0
     seated = (
         inst[v, _LIMBO_LEN] >= SEATED_LIMBO_S
