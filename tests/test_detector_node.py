@@ -153,8 +153,11 @@ def test_bad_input_gives_a_warning_and_node_keeps_running(
     warnings = [s.message for s in got["diag"] if s.level == bytes([rosnode.WARN])]
     for needle in ("sample 30", "sample 50", "sample 71", "sample 99"):
         assert any(needle in e for e in warnings), f"no WARN diagnostic for {needle}: {warnings}"
-    assert node.health.errors == 4
-    assert {kv.key: kv.value for kv in got["diag"][-1].values}["errors"] == "4"
+    # Four bad inputs, and at the run's end the count of its samples it never processed
+    # (the gap at 70; issue 23 item 3).
+    assert any(f"trial t2: 1 of {N_SAMPLES} sample(s) not processed" in e for e in warnings)
+    assert node.health.errors == 5
+    assert {kv.key: kv.value for kv in got["diag"][-1].values}["errors"] == "5"
     finals = got["final"]
     assert [m.sample_index for m in finals] == list(range(N_SAMPLES))
     assert math.isnan(finals[30].overall) and math.isnan(finals[70].overall)

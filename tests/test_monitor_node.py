@@ -257,7 +257,7 @@ def test_bad_input_gives_a_warning_and_the_next_trial_runs_through(
     np.testing.assert_array_equal(state, expected.state)
     assert node.context.ok()
     # Issue 23 item 3: the cut-short run's loss is counted when it ends, by each node.
-    said = f"trial bad: {catalog.N_SAMPLES - 56} of {catalog.N_SAMPLES} sample(s) had no output"
+    said = f"trial bad: {catalog.N_SAMPLES - 56} of {catalog.N_SAMPLES} sample(s) not processed"
     for name in ("propanom_detector", "propanom_classifier", "propanom_monitor"):
         spin_until(
             lambda n=name: any(

@@ -578,9 +578,13 @@ def sample_coverage(path: Path) -> list[Coverage]:
         expected: dict[str, int] = {}
         seen: dict[tuple[str, str], set[int]] = defaultdict(set)
         for conn, _, raw in reader.messages(connections=conns):
-            msg = store.deserialize_cdr(raw, conn.msgtype)
+            try:  # a recording keeps whatever came, malformed messages too: those are skipped
+                msg = store.deserialize_cdr(raw, conn.msgtype)
+            except Exception:
+                continue
             if conn.topic == interfaces.TRIAL.name:
-                expected[msg.trial_id] = int(msg.n_samples)
+                if 1 <= int(msg.n_samples) <= interfaces.MAX_RUN_SAMPLES:  # as the nodes do
+                    expected[msg.trial_id] = int(msg.n_samples)
             else:
                 seen[(msg.trial_id, conn.topic)].add(int(msg.sample_index))
         topics = [
@@ -591,9 +595,9 @@ def sample_coverage(path: Path) -> list[Coverage]:
     out = []
     for trial_id, n in expected.items():
         for topic in topics:
-            got = seen.get((trial_id, topic), set())
-            missing = tuple(i for i in range(n) if i not in got)
-            out.append(Coverage(trial_id, topic, n - len(missing), n, missing))
+            got = np.fromiter(seen.get((trial_id, topic), ()), dtype=np.int64)
+            missing = np.setdiff1d(np.arange(n), got)
+            out.append(Coverage(trial_id, topic, n - len(missing), n, tuple(missing.tolist())))
     return out
 
 

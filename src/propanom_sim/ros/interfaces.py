@@ -173,6 +173,9 @@ CLOCK = Topic("/clock", "rosgraph_msgs/msg/Clock", CLOCK_QOS)
 
 #: What a simulator or a replay publishes: the telemetry of one run.
 TELEMETRY_TOPICS: tuple[Topic, ...] = (TRIAL, SENSORS, VALVES, TRUTH)
+#: The longest run a TrialInfo may announce: nodes size their per-run state by it, and a
+#: bag's TrialInfo that says more is not taken (``bags.sample_coverage``).
+MAX_RUN_SAMPLES = 1_000_000
 #: The topics with one message per sample of a run (``trial_id``, ``sample_index``).
 PER_SAMPLE_TOPICS: tuple[Topic, ...] = (
     SENSORS,

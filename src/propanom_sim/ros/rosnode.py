@@ -303,8 +303,8 @@ class InputMonitor:
             self.diagnostics.update(OK, "input resumed")
 
 
-#: The longest run a TrialInfo may announce: nodes size their per-run state by it.
-MAX_RUN_SAMPLES = 1_000_000
+#: The longest run a TrialInfo may announce (interfaces owns the fact).
+MAX_RUN_SAMPLES = interfaces.MAX_RUN_SAMPLES
 #: The longest trial id a message may carry; a longer one is not a name but garbage.
 MAX_TRIAL_ID = 256
 #: What loading a node's file (detector, model, card) raises when the file will not do.
@@ -429,11 +429,11 @@ class SensorNode(Node):
         self._files: dict[str, _FileParameter] = {}
         self._pending: dict[str, Any] = {}  # loaded by the on-set check, installed after
         self._cost_s: list[float] = []
-        #: Samples of the run under way the node gave output for, and whether one is open.
+        #: Samples of the run under way the node processed, and whether one is open.
         self._run_done = 0
         self._run_open = False
         self._run_trial: str | None = None
-        #: Samples of all runs so far the node gave no output for (said per run at its end).
+        #: Samples of all runs so far the node did not process (said per run at its end).
         self.samples_missed_total = 0
         self._installed = False  # a file went into use
         self._subscribed = False  # its inputs are subscribed
@@ -622,7 +622,7 @@ class SensorNode(Node):
 
     def end_run(self) -> None:
         """The run is over: silence is not a stall. How many of its samples (its TrialInfo's
-        count) the node gave no output for is said: ``samples_missed`` on /diagnostics, and,
+        count) the node did not process is said: ``samples_missed`` on /diagnostics, and,
         where any, a WARN naming the trial (counted in ``errors``)."""
         self.health.active = False
         self._close_run()
@@ -642,11 +642,11 @@ class SensorNode(Node):
         )
         if missed:
             self.health.bad_input(
-                f"trial {trial_id}: {missed} of {n} sample(s) had no output from this node"
+                f"trial {trial_id}: {missed} of {n} sample(s) not processed by this node"
             )
 
     def sample_done(self, trial_id: str, sample_index: int) -> bool:
-        """Count sample ``sample_index`` of ``trial_id`` as one the node gave output for
+        """Count sample ``sample_index`` of ``trial_id`` as one the node processed
         (what :meth:`end_run` counts), and say whether it is the run's last (by its
         TrialInfo)."""
         self._run_done += 1
